@@ -1,0 +1,120 @@
+"""Real ports: ptys and anything pyserial can open, behind the `ByteStream` API.
+
+A pty carries real bytes through the kernel, so a Dynamixel client or a terminal can sit on the other end. In
+virtual time the kernel's asynchronous tty buffering would make delivery depend on scheduling, so `PtyEnd.drain`
+lets a reader wait until exactly the bytes its peer wrote have arrived: the same seed then gives the same run.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import time
+import tty
+
+import serial
+
+
+class PtyEnd:
+    """One end of a pty (master or slave side) as a non-blocking byte stream."""
+
+    def __init__(self, fd: int, path: str, name: str) -> None:
+        self.fd = fd
+        self.path = path
+        self.name = name
+        self.closed = False
+        self.peer: PtyEnd | None = None
+        self.bytes_written = 0
+        self.bytes_read = 0
+        os.set_blocking(fd, False)
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(bytes(data))
+        sent = 0
+        while sent < len(view):
+            try:
+                sent += os.write(self.fd, view[sent:])
+            except BlockingIOError:
+                select.select([], [self.fd], [], 0.05)
+        self.bytes_written += sent
+        return sent
+
+    def read(self, size: int = -1, timeout: float = 0.0) -> bytes:
+        if timeout > 0:
+            select.select([self.fd], [], [], timeout)
+        out = bytearray()
+        while size < 0 or len(out) < size:
+            try:
+                chunk = os.read(self.fd, 4096 if size < 0 else size - len(out))
+            except BlockingIOError:
+                break
+            except OSError as exc:  # the other side closed (EIO on a pty master)
+                if exc.errno == errno.EIO:
+                    break
+                raise
+            if not chunk:
+                break
+            out += chunk
+        self.bytes_read += len(out)
+        return bytes(out)
+
+    def drain(self, timeout: float = 5.0) -> bytes:
+        """Read until everything the peer end has written so far has arrived (deterministic delivery)."""
+        if self.peer is None:
+            return self.read()
+        want = self.peer.bytes_written - self.bytes_read
+        out = bytearray()
+        deadline = time.monotonic() + timeout
+        while len(out) < want:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"{self.name}: {want - len(out)} of {want} bytes never arrived on the pty")
+            out += self.read(want - len(out), timeout=min(left, 0.05))
+        return bytes(out)
+
+    @property
+    def in_waiting(self) -> int:
+        r, _, _ = select.select([self.fd], [], [], 0)
+        return 1 if r else 0
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> PtyEnd:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_pty() -> tuple[int, str]:
+    """A new raw pty: (master fd, slave path). Nothing is echoed or translated by the line discipline."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tty.setraw(master)
+    path = os.ttyname(slave)
+    os.close(slave)  # clients open the path themselves
+    return master, path
+
+
+def pty_pair(name_a: str = "a", name_b: str = "b") -> tuple[PtyEnd, PtyEnd]:
+    """Two connected pty ends (master, slave), both open in this process, raw and non-blocking."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    a = PtyEnd(master, path, f"{name_a}->{name_b}")
+    b = PtyEnd(slave, path, f"{name_b}->{name_a}")
+    a.peer, b.peer = b, a
+    return a, b
+
+
+def open_serial(url: str, baudrate: int = 1_000_000, timeout: float = 0.0) -> serial.SerialBase:
+    """Open a device path or any pyserial URL (`loop://`, `socket://`, `spy://`, ...)."""
+    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)

@@ -1,0 +1,94 @@
+"""Virtual time for single-process runs.
+
+Everything in a single-process run is driven by one scheduler, so a five-minute mission runs as fast as the host
+allows and the same seed gives the same result. Time is an integer number of microseconds: floats would make
+event order depend on rounding. Events at the same instant run in the order they were scheduled.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+US_PER_S = 1_000_000
+US_PER_MS = 1_000
+
+
+@dataclass(order=True)
+class _Event:
+    time_us: int
+    seq: int
+    callback: Callable[[], None] = field(compare=False)
+    cancelled: bool = field(default=False, compare=False)
+
+
+class EventHandle:
+    """Returned by `schedule`; `cancel()` stops the event from running."""
+
+    def __init__(self, event: _Event) -> None:
+        self._event = event
+
+    @property
+    def time_us(self) -> int:
+        return self._event.time_us
+
+    def cancel(self) -> None:
+        self._event.cancelled = True
+
+
+class VirtualClock:
+    """An event scheduler with an integer microsecond clock."""
+
+    def __init__(self, start_us: int = 0) -> None:
+        self._now = int(start_us)
+        self._queue: list[_Event] = []
+        self._seq = 0
+
+    @property
+    def now_us(self) -> int:
+        return self._now
+
+    @property
+    def now_s(self) -> float:
+        return self._now / US_PER_S
+
+    def schedule_at(self, time_us: int, callback: Callable[[], None]) -> EventHandle:
+        if time_us < self._now:
+            raise ValueError(f"cannot schedule in the past: {time_us} us < now {self._now} us")
+        event = _Event(int(time_us), self._seq, callback)
+        self._seq += 1
+        heapq.heappush(self._queue, event)
+        return EventHandle(event)
+
+    def schedule_in(self, delay_us: int, callback: Callable[[], None]) -> EventHandle:
+        if delay_us < 0:
+            raise ValueError(f"negative delay {delay_us} us")
+        return self.schedule_at(self._now + int(delay_us), callback)
+
+    def every(self, period_us: int, callback: Callable[[], None], start_us: int | None = None) -> None:
+        """Run `callback` periodically; it keeps running until the run ends."""
+        if period_us <= 0:
+            raise ValueError(f"period must be positive, got {period_us} us")
+
+        def tick() -> None:
+            callback()
+            self.schedule_in(period_us, tick)
+
+        self.schedule_at(self._now if start_us is None else start_us, tick)
+
+    def next_time_us(self) -> int | None:
+        while self._queue and self._queue[0].cancelled:
+            heapq.heappop(self._queue)
+        return self._queue[0].time_us if self._queue else None
+
+    def run_until(self, end_us: int) -> None:
+        """Run every event due at or before `end_us`, then set the clock to `end_us`."""
+        while True:
+            nxt = self.next_time_us()
+            if nxt is None or nxt > end_us:
+                break
+            event = heapq.heappop(self._queue)
+            self._now = event.time_us
+            event.callback()
+        self._now = max(self._now, int(end_us))
