@@ -1,0 +1,265 @@
+"""Camera frame -> polar detections of walls, gates and robots, plus the bearings that are seen empty.
+
+Pipeline (all on the 8-bit frame, integer only after the start-up tables):
+1. OpenCV colour segmentation: BGR -> HSV, one `inRange` mask per class (wall dark, gate light yellow, robot
+   saturated non-yellow, border near-white unsaturated), 3x3 opening against sensor noise.
+2. OpenCV blob extraction (`connectedComponentsWithStats`); blobs smaller than `min_blob_px` are noise.
+3. Column scan: for each column and class, the lowest pixel = the ground contact (for a gate: the lintel's
+   bottom edge, whose height is known). Columns are grouped into bands (`band_px` wide, 16 bands on 176 px) so a
+   wide wall gives one detection per band, i.e. roughly one per map cell it covers.
+4. Vision-to-polar through integer lookup tables built from the `CameraModel` at start-up:
+   row -> forward distance (mm) per contact height, column -> bearing (bau) and 1/cos(bearing) (Q14).
+   range = forward * sec >> 14.
+5. Certainty 1..255 = edge sharpness (blur spreads the contact edge over rows) x band completeness x a range
+   falloff x truncation (contact below the image) x stepping (accelerometer hint).
+
+Free rays: bands with no wall/gate contact out to `max_range_mm` (2000 mm by default): the map decrements
+landmarks their ray crosses. A band blocked by a robot or the border gives a free ray that ends there (less a
+margin). The border is never a landmark; its contacts go to `border_rays` so the filter can use the known arena
+outline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from phone_app import budget
+from phone_app.fixedpoint import Q14, bau_from_rad
+
+INFINITE_MM = 1 << 30
+DEFAULT_MAX_RANGE_MM = 2000
+
+
+@dataclass(frozen=True)
+class Detection:
+    range_mm: int
+    bearing_bau: int  # signed, left positive, relative to the camera axis
+    cls: str  # "wall" | "gate" | "robot"
+    certainty: int  # 1..255
+    hue: int = -1  # robots: OpenCV hue 0..179 of the blob (tells robots apart); -1 otherwise
+
+
+@dataclass
+class VisionResult:
+    detections: list[Detection] = field(default_factory=list)
+    free_rays: list[tuple[int, int]] = field(default_factory=list)  # (bearing_bau, range_mm)
+    cycles: int = 0
+    border_rays: list[tuple[int, int, int]] = field(default_factory=list)  # (bearing_bau, range_mm, certainty)
+    max_range_mm: int = DEFAULT_MAX_RANGE_MM
+
+    def landmarks(self) -> list[Detection]:
+        return [d for d in self.detections if d.cls in ("wall", "gate")]
+
+
+@dataclass(frozen=True)
+class VisionParams:
+    max_range_mm: int = DEFAULT_MAX_RANGE_MM
+    band_px: int = 11
+    min_band_cols: int = 3
+    min_blob_px: int = 8
+    min_robot_px: int = 20
+    wall_v_max: int = 72
+    gate_h_lo: int = 14
+    gate_h_hi: int = 40
+    gate_s_min: int = 90
+    gate_v_min: int = 110
+    robot_s_min: int = 110
+    robot_v_min: int = 60
+    border_s_max: int = 45
+    border_v_min: int = 172
+    free_margin_permille: int = 80  # free rays end this share short of a robot/border contact
+    stepping_certainty_q8: int = 160
+
+
+class Vision:
+    """Built once from the camera calibration; `process` is the per-frame hot path."""
+
+    def __init__(self, calib, params: VisionParams | None = None, gate_clear_m: float | None = None) -> None:
+        from world import render as _render  # calibration constants only (scene geometry the team measured)
+
+        self.calib = calib
+        self.params = params or VisionParams()
+        p = self.params
+        if calib.width % p.band_px:
+            raise ValueError(f"Vision: band_px {p.band_px} must divide the frame width {calib.width}")
+        self.width, self.height = int(calib.width), int(calib.height)
+        clear = _render.GATE_CLEAR_M if gate_clear_m is None else gate_clear_m
+        # Start-up tables (floats allowed here, never in process()).
+        fwd_ground = calib.ground_forward_of_row(np.arange(self.height), 0.0)
+        fwd_gate = calib.ground_forward_of_row(np.arange(self.height), clear)
+        self.row_forward_mm = {"ground": self._mm_table(fwd_ground), "gate": self._mm_table(fwd_gate)}
+        bearings = calib.column_bearings()
+        self.col_bearing_bau = np.array([bau_from_rad(b) for b in bearings], dtype=np.int64)
+        self.col_bearing_bau = ((self.col_bearing_bau + 32768) & 0xFFFF) - 32768
+        self.col_sec_q14 = np.round(Q14 / np.cos(bearings)).astype(np.int64)
+        self.n_bands = self.width // p.band_px
+        self.band_centre_col = np.arange(self.n_bands) * p.band_px + p.band_px // 2
+        # Rows that can hold a contact within max range (scan cost and validity).
+        self.first_row = int(np.argmax(self.row_forward_mm["ground"] <= p.max_range_mm * 2))
+        self._kernel = np.ones((3, 3), np.uint8)
+        self.cost = budget.DEFAULT_COST
+
+    @staticmethod
+    def _mm_table(forward_m: np.ndarray) -> np.ndarray:
+        out = np.where(np.isfinite(forward_m), np.round(forward_m * 1000.0), INFINITE_MM)
+        return np.minimum(out, INFINITE_MM).astype(np.int64)
+
+    def _check(self, frame) -> None:
+        if not isinstance(frame, np.ndarray):
+            raise ValueError(f"Vision.process: frame must be a numpy array, got {type(frame).__name__}")
+        if frame.dtype != np.uint8 or frame.shape != (self.height, self.width, 3):
+            raise ValueError(f"Vision.process: frame must be uint8 {(self.height, self.width, 3)} BGR, "
+                             f"got {frame.dtype} {frame.shape}")
+
+    def masks(self, frame: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-class uint8 masks (0/255) after segmentation, opening and the blob-size filter."""
+        p = self.params
+        hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+        wall = cv2.inRange(hsv, (0, 0, 0), (179, 255, p.wall_v_max))
+        gate = cv2.inRange(hsv, (p.gate_h_lo, p.gate_s_min, p.gate_v_min), (p.gate_h_hi, 255, 255))
+        sat = cv2.inRange(hsv, (0, p.robot_s_min, p.robot_v_min), (179, 255, 255))
+        robot = cv2.bitwise_and(sat, cv2.bitwise_not(cv2.inRange(hsv, (p.gate_h_lo, 0, 0), (p.gate_h_hi, 255, 255))))
+        border = cv2.inRange(hsv, (0, 0, p.border_v_min), (179, p.border_s_max, 255))
+        out = {}
+        for name, m, min_px in (("wall", wall, p.min_blob_px), ("gate", gate, p.min_blob_px),
+                                ("robot", robot, p.min_robot_px), ("border", border, p.min_blob_px)):
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
+            if name != "border":
+                n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+                keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+                keep[0] = False
+                m = np.where(keep[labels], 255, 0).astype(np.uint8)
+                if name == "robot":
+                    out["robot_stats"] = stats[keep]
+            out[name] = m
+        out["value"] = hsv[:, :, 2]
+        out["hue"] = hsv[:, :, 0]
+        return out
+
+    def _bottoms(self, mask: np.ndarray) -> np.ndarray:
+        """Lowest set row per column, -1 where the column is empty."""
+        present = mask.any(axis=0)
+        low = self.height - 1 - np.argmax(mask[::-1, :] > 0, axis=0)
+        return np.where(present, low, -1).astype(np.int64)
+
+    def _forward(self, rows: np.ndarray, table: str) -> np.ndarray:
+        t = self.row_forward_mm[table]
+        return np.where(rows >= 0, t[np.maximum(rows, 0)], INFINITE_MM)
+
+    def _sharpness_q8(self, value: np.ndarray, row: int, col: int) -> int:
+        """How crisp the contact edge is: max one-row step over the full contrast (256 = crisp)."""
+        lo, hi = max(0, row - 3), min(self.height - 1, row + 4)
+        colv = value[lo : hi + 1, col].astype(np.int64)
+        if colv.shape[0] < 3:
+            return 128
+        steps = np.abs(np.diff(colv))
+        contrast = abs(int(colv[-2:].sum()) - int(colv[:2].sum())) >> 1
+        return min(256, int(steps.max()) * 256 // max(contrast, 24))
+
+    def process(self, frame: np.ndarray, stepping: bool = False) -> VisionResult:
+        """Detections and free rays for one frame. stepping: the accelerometer says the robot is walking."""
+        self._check(frame)
+        p = self.params
+        m = self.masks(frame)
+        value = m["value"]
+        bottoms = {"wall": self._bottoms(m["wall"]), "gate": self._bottoms(m["gate"]),
+                   "robot": self._bottoms(m["robot"]), "border": self._bottoms(m["border"])}
+        sec = self.col_sec_q14
+        ranges = {
+            "wall": (self._forward(bottoms["wall"], "ground") * sec) >> 14,
+            "gate": (self._forward(bottoms["gate"], "gate") * sec) >> 14,
+            "robot": (self._forward(bottoms["robot"], "ground") * sec) >> 14,
+            "border": (self._forward(bottoms["border"], "ground") * sec) >> 14,
+        }
+        in_range = {k: (bottoms[k] >= 0) & (r <= p.max_range_mm) for k, r in ranges.items()}
+        result = VisionResult(max_range_mm=p.max_range_mm)
+        nb, bw = self.n_bands, p.band_px
+        centre = self.band_centre_col
+        landmark_band = np.zeros(nb, dtype=bool)
+        blocked_mm = np.full(nb, p.max_range_mm, dtype=np.int64)
+        for cls in ("wall", "gate"):
+            ok = in_range[cls].reshape(nb, bw)
+            count = ok.sum(axis=1)
+            landmark_band |= count > 0
+            for b in np.nonzero(count >= p.min_band_cols)[0]:
+                cols = np.nonzero(ok[b])[0] + b * bw
+                col = int(cols[np.argmin(np.abs(cols - centre[b]))])
+                row = int(bottoms[cls][col])
+                rng_mm = int(ranges[cls][col])
+                cert = self._certainty(value, row, col, int(count[b]), rng_mm, stepping)
+                result.detections.append(Detection(rng_mm, int(self.col_bearing_bau[col]), cls, cert))
+        # Nearest non-landmark blocker per band (robot or border) shortens that band's free ray.
+        for cls in ("robot", "border"):
+            r = np.where(in_range[cls], ranges[cls], INFINITE_MM).reshape(nb, bw)
+            near = r.min(axis=1)
+            blocked_mm = np.minimum(blocked_mm, near)
+        border_ok = in_range["border"].reshape(nb, bw)
+        for b in range(nb):
+            if not landmark_band[b]:
+                length = int(blocked_mm[b])
+                if length < p.max_range_mm:
+                    length -= length * p.free_margin_permille // 1000
+                result.free_rays.append((int(self.col_bearing_bau[centre[b]]), length))
+            if border_ok[b].sum() >= p.min_band_cols:
+                cols = np.nonzero(border_ok[b])[0] + b * bw
+                col = int(cols[np.argmin(np.abs(cols - centre[b]))])
+                rng_mm = int(ranges["border"][col])
+                if rng_mm <= int(np.where(in_range["robot"], ranges["robot"], INFINITE_MM)[b * bw:(b + 1) * bw].min()):
+                    cert = self._certainty(value, int(bottoms["border"][col]), col, int(border_ok[b].sum()), rng_mm,
+                                           stepping)
+                    result.border_rays.append((int(self.col_bearing_bau[col]), rng_mm, cert))
+        for x0, y0, w, h, _area in m["robot_stats"]:
+            row = int(y0 + h - 1)
+            col = int(x0 + w // 2)
+            fwd = int(self.row_forward_mm["ground"][row])
+            if fwd >= INFINITE_MM:
+                continue
+            rng_mm = (fwd * int(sec[col])) >> 14
+            cert = self._certainty(value, row, col, bw, rng_mm, stepping)
+            hue = int(m["hue"][int(y0 + h // 2), col])
+            result.detections.append(Detection(rng_mm, int(self.col_bearing_bau[col]), "robot", cert, hue))
+        rows_scanned = self.width * (self.height - self.first_row) * 4
+        result.cycles = self.cost.vision(self.width * self.height, 4, 3, rows_scanned, len(result.detections)
+                                         + len(result.border_rays))
+        return result
+
+    def _certainty(self, value: np.ndarray, row: int, col: int, cols_present: int, rng_mm: int,
+                   stepping: bool) -> int:
+        p = self.params
+        c = 255 * self._sharpness_q8(value, row, col) >> 8
+        c = c * min(256, cols_present * 256 // p.band_px) >> 8
+        c = c * (256 - rng_mm * 96 // max(1, p.max_range_mm)) >> 8
+        if row >= self.height - 1:
+            c = c >> 2  # contact below the image: the range is only an upper bound
+        if stepping:
+            c = c * p.stepping_certainty_q8 >> 8
+        return max(1, min(255, c))
+
+
+def classify_motion(samples_digits, still_var: int = 9, fallen_z_max: int = 28) -> str:
+    """'standing' | 'stepping' | 'fallen' from recent LIS302DL samples (int8 digits, 18 mg each, shape (n, 3)).
+
+    Upright, gravity is on the body's z axis (~56 digits); lying, it is not (|z| below ~0.5 g). Stepping shakes
+    the magnitude: its variance over the window (integer digits^2) exceeds `still_var` (~0.05 g sd).
+    """
+    a = np.asarray(samples_digits, dtype=np.int64)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 2:
+        raise ValueError(f"classify_motion: need samples of shape (n>=2, 3), got {a.shape}")
+    z = a[:, 2]
+    if int(np.abs(z).sum()) < fallen_z_max * a.shape[0]:
+        return "fallen"
+    n = a.shape[0]
+    # variance of z (a proxy for magnitude while upright), integer: (n*sum(z^2) - sum(z)^2) / n^2
+    var = (n * int((z * z).sum()) - int(z.sum()) ** 2) // (n * n)
+    return "stepping" if var > still_var else "standing"
+
+
+def default_vision() -> Vision:
+    """Vision for the default camera (what the app builds at start-up)."""
+    from world.render import DEFAULT_CAMERA
+
+    return Vision(DEFAULT_CAMERA)
+

@@ -1,0 +1,207 @@
+"""Integer particle filter vs float references; the paper's weight update and resampling; dead reckoning."""
+
+import math
+
+import numpy as np
+import pytest
+
+from phone_app.fixedpoint import bau_from_deg, rad_from_bau
+from phone_app.localization import WEIGHT_TOTAL, DeadReckoning, FilterParams, ParticleFilter
+from phone_app.recency_map import RecencyMap
+from phone_app.vision import Detection, VisionResult
+
+
+def float_step(x, y, th, fwd, left, turn):
+    th += turn / 2
+    x += fwd * math.cos(th) - left * math.sin(th)
+    y += fwd * math.sin(th) + left * math.cos(th)
+    return x, y, th + turn / 2
+
+
+@pytest.mark.parametrize("kind,fwd,left,turn_deg", [("forward", 50, 0, 0), ("back", -50, 0, 0),
+                                                    ("side_left", 0, 30, 0), ("side_right", 0, -30, 0),
+                                                    ("turn_left", 0, 0, 15), ("crawl", 20, 0, 0)])
+def test_dead_reckoning_matches_float_within_2mm_per_10_steps(kind, fwd, left, turn_deg):
+    start = (1000, 1200, bau_from_deg(37))
+    dr = DeadReckoning(start)
+    x, y, th = 1000.0, 1200.0, math.radians(37)
+    for _ in range(10):
+        dr.predict(kind, 1)
+        x, y, th = float_step(x, y, th, fwd, left, math.radians(turn_deg))
+    ex, ey, et = dr.estimate()
+    assert abs(ex - x) <= 2 + 10 and abs(ey - y) <= 2 + 10  # 1 mm truncation per step + table error
+    assert abs(math.remainder(rad_from_bau(et) - th, math.tau)) < math.radians(0.2)
+
+
+def test_predict_mean_and_spread_match_float_reference():
+    pf = ParticleFilter(2000, (2000, 2000, 0), seed=3, start_sd_mm=0, start_sd_bau=0)
+    pf.predict("forward", 10)
+    # float reference: 10 steps of N(50, 18) with heading drift N(0, 3 deg) per step
+    rng = np.random.default_rng(0)
+    xs = []
+    for _ in range(4000):
+        x = y = th = 0.0
+        for _ in range(10):
+            x, y, th = float_step(x, y, th, rng.normal(50, 18), 0.0, rng.normal(0, math.radians(3)))
+        xs.append((x, y))
+    ref = np.array(xs)
+    assert abs((pf.x - 2000).mean() - ref[:, 0].mean()) < 8
+    assert abs((pf.x - 2000).std() - ref[:, 0].std()) < 8
+    assert abs((pf.y - 2000).std() - ref[:, 1].std()) < 8
+    assert pf.x.dtype == np.int64 and pf.th.dtype == np.int64
+
+
+def test_turn_noise_sd_is_4_degrees():
+    pf = ParticleFilter(3000, (2000, 2000, 0), seed=4, start_sd_mm=0, start_sd_bau=0)
+    pf.predict("turn_left", 1)
+    th = np.array([rad_from_bau(int(t)) for t in pf.th])
+    assert abs(np.degrees(th.mean()) - 15) < 0.5
+    assert abs(np.degrees(th.std()) - 4) < 0.4
+
+
+def test_same_seed_same_particles():
+    a = ParticleFilter(100, (1000, 1000, 0), seed=9)
+    b = ParticleFilter(100, (1000, 1000, 0), seed=9)
+    for pf in (a, b):
+        pf.predict("forward", 3)
+        pf.predict("turn_right", 2)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.th, b.th)
+
+
+def wall_map():
+    m = RecencyMap(16, 16, 250)
+    m.grid[2:14, 8] = 128  # a wall column at x in [2000, 2250]
+    return m
+
+
+def test_update_favours_particles_consistent_with_the_map():
+    m = wall_map()
+    pf = ParticleFilter(2, (0, 0, 0), seed=1, start_sd_mm=0, start_sd_bau=0)
+    pf.x[:] = [1000, 1500]
+    pf.y[:] = [2000, 2000]
+    pf.th[:] = 0
+    pf.params = FilterParams(resampler="systematic")  # keep weights visible: N_eff gate
+    res = VisionResult(detections=[Detection(1000, 0, "wall", 200)])  # truth: particle 0
+    pf.update(res, m)
+    assert pf.w[0] > pf.w[1]
+    assert int(pf.w.sum()) <= WEIGHT_TOTAL
+
+
+def float_weights(w, scores, decay_q8, gain_q8):
+    mean = WEIGHT_TOTAL / len(w)
+    new = w * (256 - decay_q8) / 256 + scores * mean * gain_q8 / 65536
+    return new / new.sum() * WEIGHT_TOTAL
+
+
+def test_weight_update_matches_float_reference_within_0_1_percent():
+    m = wall_map()
+    pf = ParticleFilter(5, (0, 0, 0), seed=2, start_sd_mm=0, start_sd_bau=0,
+                        params=FilterParams(resampler="systematic", use_border=False))
+    pf.x[:] = [1000, 1000, 1100, 1500, 700]
+    pf.y[:] = 2000
+    pf.th[:] = 0
+    pf.w[:] = [100000, 300000, 200000, 250000, 198576]
+    w0 = pf.w.astype(float)
+    cert = 180
+    res = VisionResult(detections=[Detection(1000, 0, "wall", cert)])
+    pf.update(res, m)
+    # end points at x + 1100 (range + depth offset): 2100 (in the wall), 2100, 2200 (in), 2600 (cell 10: no
+    # landmark next to it), 1800 (cell 7: next to the wall)
+    match = np.array([256, 256, 256, 0, 128])
+    ref = float_weights(w0, (match * cert) // 256, 64, 64)
+    assert np.allclose(pf.w, ref, rtol=1e-3)
+
+
+def test_select_with_replacement_concentrates_on_heavy_particles():
+    pf = ParticleFilter(100, (1000, 1000, 0), seed=5)
+    pf.w[:] = 1
+    pf.w[7] = WEIGHT_TOTAL
+    pf.x[7] = 4242
+    pf._resample_if_needed()
+    assert (pf.x == 4242).sum() >= 98
+    assert int(pf.w.sum()) == (WEIGHT_TOTAL // 100) * 100
+
+
+def test_systematic_resampler_is_neff_gated():
+    pf = ParticleFilter(100, (1000, 1000, 0), seed=5, params=FilterParams(resampler="systematic"))
+    before = pf.x.copy()
+    assert pf.neff() == 100
+    pf._resample_if_needed()
+    assert np.array_equal(pf.x, before)
+    pf.w[:] = 1
+    pf.w[3] = WEIGHT_TOTAL
+    assert pf.neff() < 50
+    pf._resample_if_needed()
+    assert (pf.x == before[3]).all()
+
+
+def test_weighted_mean_and_cluster_estimates():
+    pf = ParticleFilter(10, (0, 0, 0), seed=1, start_sd_mm=0, start_sd_bau=0)
+    pf.x[:] = [1000] * 6 + [3000] * 4
+    pf.y[:] = 500
+    pf.th[:] = [bau_from_deg(350)] * 3 + [bau_from_deg(10)] * 3 + [bau_from_deg(90)] * 4
+    x, y, th = pf.estimate()
+    assert x == 1800 and y == 500
+    pf.params = FilterParams(estimator="cluster")
+    x, y, th = pf.estimate()
+    assert x == 1000 and y == 500 and abs(((th + 32768) & 0xFFFF) - 32768) < 30
+
+
+def test_border_contact_localises():
+    m = RecencyMap(16, 16, 250)
+    pf = ParticleFilter(2, (0, 0, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
+                        params=FilterParams(resampler="systematic"))
+    pf.x[:] = [2000, 2000]
+    pf.y[:] = [1000, 1400]
+    pf.th[:] = bau_from_deg(-90)
+    pf.update(VisionResult(border_rays=[(0, 1000, 200)]), m)  # south border 1 m ahead: particle 0
+    assert pf.w[0] * 100 > 120 * pf.w[1]  # tempered: one contact moves weight ~25 %
+
+
+def test_free_ray_through_a_mapped_landmark_is_penalised():
+    m = wall_map()
+    pf = ParticleFilter(2, (0, 0, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
+                        params=FilterParams(resampler="systematic"))
+    pf.x[:] = [1000, 1000]
+    pf.y[:] = 2000
+    pf.th[:] = [bau_from_deg(180), 0]  # particle 1 would look through the wall
+    pf.update(VisionResult(free_rays=[(0, 2000)], detections=[Detection(900, bau_from_deg(90), "robot", 99)]), m)
+    assert pf.w[0] > pf.w[1]
+
+
+def test_random_particle_recovery_injects_when_evidence_collapses():
+    pf = ParticleFilter(100, (1000, 1000, 0), seed=1, params=FilterParams(recovery_permille=100))
+    m = wall_map()
+    good = VisionResult(detections=[Detection(1000 - 1000 + 1000, 0, "wall", 250)])
+    pf.x[:] = 900
+    pf.y[:] = 2000
+    pf.th[:] = 0
+    for _ in range(30):
+        pf.update(good, m)
+    assert pf.recovered == 0
+    bad = VisionResult(detections=[Detection(300, 0, "wall", 250)])
+    for _ in range(10):
+        pf.update(bad, m)
+    assert pf.recovered > 0
+
+
+def test_bad_arguments_are_clear_errors():
+    with pytest.raises(ValueError, match="particle"):
+        ParticleFilter(0, (0, 0, 0), seed=1)
+    pf = ParticleFilter(10, (0, 0, 0), seed=1)
+    with pytest.raises(ValueError, match="kind"):
+        pf.predict("fly", 1)
+    with pytest.raises(ValueError, match="steps"):
+        pf.predict("forward", -1)
+    with pytest.raises(ValueError, match="resampler"):
+        ParticleFilter(10, (0, 0, 0), seed=1, params=FilterParams(resampler="magic"))
+
+
+def test_resize_for_budget_degradation():
+    pf = ParticleFilter(100, (1000, 1000, 0), seed=1)
+    pf.resize(50)
+    assert pf.n == 50 and pf.x.shape == (50,) and int(pf.w.sum()) == (WEIGHT_TOTAL // 50) * 50
+    pf.predict("forward", 1)
+    pf.resize(120)
+    pf.predict("forward", 1)
+    assert pf.x.shape == (120,)

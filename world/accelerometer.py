@@ -1,0 +1,49 @@
+"""LIS302DL-like 3-axis accelerometer of the Nokia 5500: what the phone app reads to tell stepping from standing.
+
+Datasheet figures used: +-2 g full scale, 18 mg per digit typical sensitivity, 8-bit two's complement output
+(so readings saturate at -128..127 digits, i.e. about +-2.3 g), 100 Hz output data rate. Noise ~1 mg rms/sqrt(Hz)
+class, modelled as 0.5 digit sd per sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+MG_PER_DIGIT = 18
+ODR_HZ = 100
+SAMPLE_PERIOD_US = 1_000_000 // ODR_HZ
+FULL_SCALE_G = 2.0
+
+
+class Accelerometer:
+    """Quantises the body's acceleration (g, body frame) into 8-bit samples on a 100 Hz grid."""
+
+    def __init__(self, rng: np.random.Generator, noise_digits: float = 0.5) -> None:
+        self.rng = rng
+        self.noise_digits = float(noise_digits)
+        self._last_sample_us: int | None = None
+        self._last: tuple[int, int, int] = (0, 0, 0)
+
+    def quantise(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
+        """One sample (digits) of acceleration `accel_g` (ax, ay, az) in g."""
+        if len(accel_g) != 3:
+            raise ValueError(f"Accelerometer: need (ax, ay, az) in g, got {accel_g!r}")
+        a = np.asarray(accel_g, dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"Accelerometer: acceleration must be finite, got {accel_g!r}")
+        digits = a * 1000.0 / MG_PER_DIGIT + self.rng.normal(0.0, self.noise_digits, 3)
+        q = np.clip(np.rint(digits), -128, 127).astype(int)
+        return int(q[0]), int(q[1]), int(q[2])
+
+    def read(self, t_us: int, accel_g: Sequence[float]) -> tuple[int, int, int]:
+        """The register value at time t_us: a new sample only when a 10 ms output period has passed."""
+        if self._last_sample_us is None or t_us - self._last_sample_us >= SAMPLE_PERIOD_US:
+            self._last = self.quantise(accel_g)
+            self._last_sample_us = t_us - (t_us % SAMPLE_PERIOD_US)
+        return self._last
+
+    def samples(self, accel_series_g: Sequence[Sequence[float]]) -> np.ndarray:
+        """Quantise a 100 Hz series of accelerations: (n, 3) int8 digits."""
+        return np.array([self.quantise(a) for a in accel_series_g], dtype=np.int8).reshape(-1, 3)
