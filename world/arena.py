@@ -1,0 +1,221 @@
+"""Arenas: the text and PNG formats, the built-in arenas, and the ground truth they imply.
+
+The text format is exact so that arenas written by others load:
+
+- lines starting with `;` are comments; optional `key: value` header lines (`name`, `cell_cm` default 25,
+  `heading` start heading in degrees, 0 = east, counter-clockwise positive, default 90) come before the grid;
+- grid rows use `.` free, `W` wall, `G` gate, `S` the start cell (exactly one); the first grid line is the north
+  row; all rows have the same length;
+- PNG arenas use one pixel per cell: black wall, yellow (255,255,0) gate, green (0,255,0) start, white free.
+
+The arena is enclosed by a border robots cannot cross and vision does not map. Every bad file raises
+`ArenaFormatError` naming the line and column (or pixel) and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+FREE, WALL, GATE = 0, 1, 2
+_CHAR_TO_CELL = {".": FREE, "W": WALL, "G": GATE, "S": FREE}
+_CELL_TO_CHAR = {FREE: ".", WALL: "W", GATE: "G"}
+# RGB colours of the PNG format
+_PNG_COLOURS = {(0, 0, 0): WALL, (255, 255, 0): GATE, (0, 255, 0): "S", (255, 255, 255): FREE}
+BUILTIN = ("arena1", "arena2", "arena3")
+
+
+class ArenaFormatError(ValueError):
+    """A bad arena file; the message names the place (file:line:column or pixel) and what was expected."""
+
+
+@dataclass(frozen=True, eq=False)
+class Arena:
+    name: str
+    cell_m: float
+    heading_deg: float
+    grid: np.ndarray  # (rows, cols) uint8 of FREE / WALL / GATE; row 0 is north
+    start: tuple[int, int]  # (row, col)
+
+    @property
+    def rows(self) -> int:
+        return int(self.grid.shape[0])
+
+    @property
+    def cols(self) -> int:
+        return int(self.grid.shape[1])
+
+    @property
+    def width_m(self) -> float:
+        return self.cols * self.cell_m
+
+    @property
+    def height_m(self) -> float:
+        return self.rows * self.cell_m
+
+    def cell_center(self, row: int, col: int) -> tuple[float, float]:
+        return ((col + 0.5) * self.cell_m, (self.rows - row - 0.5) * self.cell_m)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
+        """The cell containing world point (x, y), or None outside the arena."""
+        if not (0.0 <= x < self.width_m and 0.0 <= y < self.height_m):
+            return None
+        return (self.rows - 1 - int(y / self.cell_m), int(x / self.cell_m))
+
+    def start_pose(self) -> tuple[float, float, float]:
+        x, y = self.cell_center(*self.start)
+        return (x, y, math.radians(self.heading_deg))
+
+    def occupied(self) -> np.ndarray:
+        """Ground truth for scoring: a cell is occupied when it holds a wall or a gate."""
+        return self.grid != FREE
+
+    def clusters(self) -> list[list[tuple[int, int]]]:
+        return clusters_of(self.occupied())
+
+    def to_text(self) -> str:
+        lines = [f"name: {self.name}", f"cell_cm: {self.cell_m * 100:g}", f"heading: {self.heading_deg:g}"]
+        for r in range(self.rows):
+            row = "".join(_CELL_TO_CHAR[int(v)] for v in self.grid[r])
+            if r == self.start[0]:
+                c = self.start[1]
+                row = row[:c] + "S" + row[c + 1 :]
+            lines.append(row)
+        return "\n".join(lines) + "\n"
+
+    def to_png(self, path: str | Path) -> None:
+        rgb = np.full((self.rows, self.cols, 3), 255, np.uint8)
+        rgb[self.grid == WALL] = (0, 0, 0)
+        rgb[self.grid == GATE] = (255, 255, 0)
+        rgb[self.start] = (0, 255, 0)
+        if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"could not write {path}")
+
+
+def clusters_of(occupied: np.ndarray) -> list[list[tuple[int, int]]]:
+    """8-connected clusters of True cells, in row-major order of their first cell."""
+    occ = np.asarray(occupied, bool)
+    rows, cols = occ.shape
+    label = np.zeros(occ.shape, np.int32)
+    out: list[list[tuple[int, int]]] = []
+    for r0 in range(rows):
+        for c0 in range(cols):
+            if not occ[r0, c0] or label[r0, c0]:
+                continue
+            label[r0, c0] = len(out) + 1
+            stack, cells = [(r0, c0)], []
+            while stack:
+                r, c = stack.pop()
+                cells.append((r, c))
+                for dr in (-1, 0, 1):
+                    for dc in (-1, 0, 1):
+                        rr, cc = r + dr, c + dc
+                        if 0 <= rr < rows and 0 <= cc < cols and occ[rr, cc] and not label[rr, cc]:
+                            label[rr, cc] = len(out) + 1
+                            stack.append((rr, cc))
+            out.append(sorted(cells))
+    return out
+
+
+def parse_arena_text(text: str, source: str = "<text>") -> Arena:
+    header: dict[str, str] = {}
+    rows: list[str] = []
+    row_lines: list[int] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.rstrip("\r").rstrip()
+        if not line.strip() or line.lstrip().startswith(";"):
+            if rows and not line.strip():
+                continue  # blank lines after the grid are tolerated
+            continue
+        if not rows and ":" in line:
+            key, _, value = line.partition(":")
+            key = key.strip().lower()
+            if key not in ("name", "cell_cm", "heading"):
+                raise ArenaFormatError(f"{source}:{lineno}:1: unknown header key {key!r}; expected name, cell_cm "
+                                       f"or heading")
+            header[key] = value.strip()
+            continue
+        for col, ch in enumerate(line, start=1):
+            if ch not in _CHAR_TO_CELL:
+                raise ArenaFormatError(f"{source}:{lineno}:{col}: unexpected character {ch!r}; expected one of "
+                                       f"'.' free, 'W' wall, 'G' gate, 'S' start")
+        if rows and len(line) != len(rows[0]):
+            raise ArenaFormatError(f"{source}:{lineno}:{min(len(line), len(rows[0])) + 1}: row has {len(line)} "
+                                   f"cells; expected {len(rows[0])} like the first grid row (line {row_lines[0]})")
+        rows.append(line)
+        row_lines.append(lineno)
+    if not rows:
+        raise ArenaFormatError(f"{source}: no grid rows found; expected rows of '.', 'W', 'G', 'S'")
+    starts = [(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch == "S"]
+    if len(starts) != 1:
+        where = ", ".join(f"line {row_lines[r]} column {c + 1}" for r, c in starts)
+        raise ArenaFormatError(f"{source}: found {len(starts)} start cells{' (' + where + ')' if where else ''}; "
+                               f"expected exactly one 'S'")
+    grid = np.array([[_CHAR_TO_CELL[ch] for ch in row] for row in rows], np.uint8)
+    cell_cm = _number(header.get("cell_cm", "25"), source, "cell_cm", positive=True)
+    heading = _number(header.get("heading", "90"), source, "heading")
+    name = header.get("name") or Path(source).stem
+    return Arena(name, cell_cm / 100.0, heading, grid, starts[0])
+
+
+def _number(value: str, source: str, key: str, positive: bool = False) -> float:
+    try:
+        number = float(value)
+    except ValueError:
+        raise ArenaFormatError(f"{source}: header {key}: {value!r} is not a number") from None
+    if not math.isfinite(number) or (positive and number <= 0):
+        raise ArenaFormatError(f"{source}: header {key}: {value!r} must be a {'positive ' if positive else ''}"
+                               f"finite number")
+    return number
+
+
+def parse_arena_png(path: str | Path) -> Arena:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ArenaFormatError(f"{path}: not a readable PNG image")
+    if image.ndim == 2:
+        rgb = np.stack([image] * 3, axis=-1)
+    else:
+        rgb = cv2.cvtColor(image[:, :, :3], cv2.COLOR_BGR2RGB)
+    if rgb.dtype != np.uint8:
+        raise ArenaFormatError(f"{path}: expected an 8-bit PNG, got {rgb.dtype}")
+    grid = np.zeros(rgb.shape[:2], np.uint8)
+    starts = []
+    for y in range(rgb.shape[0]):
+        for x in range(rgb.shape[1]):
+            colour = tuple(int(v) for v in rgb[y, x])
+            kind = _PNG_COLOURS.get(colour)
+            if kind is None:
+                raise ArenaFormatError(f"{path}: pixel (x={x}, y={y}) has colour RGB{colour}; expected black wall, "
+                                       f"yellow (255,255,0) gate, green (0,255,0) start or white free")
+            if kind == "S":
+                starts.append((y, x))
+            else:
+                grid[y, x] = kind
+    if len(starts) != 1:
+        raise ArenaFormatError(f"{path}: found {len(starts)} green start pixels {starts}; expected exactly one")
+    return Arena(Path(path).stem, 0.25, 90.0, grid, starts[0])
+
+
+def load_arena(name_or_path: str | Path) -> Arena:
+    """A built-in arena by name, or a text / PNG arena file."""
+    key = str(name_or_path)
+    if key in BUILTIN:
+        text = resources.files("world").joinpath(f"arenas/{key}.txt").read_text()
+        return parse_arena_text(text, f"{key}.txt")
+    path = Path(key)
+    if not path.exists():
+        raise ArenaFormatError(f"{key}: no such arena file, and not a built-in arena (built-ins: "
+                               f"{', '.join(BUILTIN)})")
+    if path.suffix.lower() == ".png":
+        return parse_arena_png(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ArenaFormatError(f"{path}: not a UTF-8 text arena ({exc})") from None
+    return parse_arena_text(text, str(path))
