@@ -1,0 +1,85 @@
+"""`maslam run`: the main job — an emulated robot team, headless, in one process on one virtual clock."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+from tools.cli import UsageError
+
+log = logging.getLogger(__name__)
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by `run` and `experiment`."""
+    parser.add_argument("--minutes", type=positive_float, default=5.0, help="simulated minutes (default 5)")
+    parser.add_argument("--phone-mhz", type=positive_float, default=235.0,
+                        help="phone CPU clock in MHz for the ARM9 cycle budget (default 235)")
+    parser.add_argument("--particles", type=positive_int, default=100, help="particles per robot (default 100)")
+    parser.add_argument("--policy", choices=("paper", "coordinated"), default="paper",
+                        help="frontier target policy (default: the paper's rule)")
+    parser.add_argument("--deploy-interval", type=positive_float, default=5.0,
+                        help="seconds between robots entering from the start cell (default 5)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--agents", type=positive_int, default=2, help="number of robots (default 2)")
+    parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--video", action="store_true", help="also write map.mp4 of the maps being built")
+    add_mission_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.mission import Mission, MissionConfig
+    from tools.report import summary_table
+    from world.arena import ArenaFormatError, load_arena
+
+    try:
+        arena = load_arena(args.arena)
+    except ArenaFormatError as exc:
+        raise UsageError(str(exc)) from None
+    out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create run folder {out}: {exc}") from None
+    cfg = MissionConfig(
+        arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
+        particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
+    )
+    started = time.monotonic()
+    mission = Mission(cfg)
+    try:
+        metrics = mission.run(progress=not args.no_progress)
+    finally:
+        mission.close()
+    metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+    mission.write_outputs(out, metrics, video=args.video)
+    print(summary_table(metrics))
+    print(f"\nwrote {out}/metrics.json and {out}/map.png")
+    return 0
