@@ -1,0 +1,351 @@
+"""The Dynamixel bus server: instruction bytes in, status bytes out, as a chain of AX-12As would answer.
+
+Push-based like every engine here: `ServoBus.feed(bytes)` returns the reply bytes, nothing touches a port.
+`LocalBusPort` wraps a bus as a ByteStream (the in-process controller↔servo wire). Policies a real AX bus leaves
+open are documented in docs/firmware.md and chosen by constructor arguments:
+
+- bad checksum: `"reply"` (default: status with bit 4, as the error bit's existence implies) or `"silent"`;
+- BULK READ (0x92): `"ignore"` (default: an AX has no BULK READ and the packet is broadcast, so nothing answers)
+  or `"mx"` (answer like an MX bus: each listed servo in turn);
+- broadcast PING: never answered (Protocol 1.0 has no broadcast ping);
+- malformed parameters (READ without two parameters, WRITE without data, PING with parameters): instruction error.
+
+`BusFaults` turns the emulator into a deliberately faulty one (wrong checksums, echo, stray bytes) so conformance
+checks can be shown to catch such a device.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from bridge import dynamixel as dx
+from bridge.stream import Tap
+from firmware_emu import control_table as ct
+from firmware_emu.servo import AX12, Battery
+
+log = logging.getLogger(__name__)
+
+BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
+BITS_PER_BYTE = 10  # 8N1
+
+
+@dataclass
+class BusFaults:
+    """Deliberate misbehaviour for testing conformance checkers (all off for a faithful bus)."""
+
+    wrong_checksum: bool = False  # every reply's checksum byte is off by one
+    echo: bool = False  # the instruction bytes are sent back before the reply (a half-duplex adapter bug)
+    reply_to_broadcast: bool = False  # broadcast WRITEs draw a status packet
+    stray_byte: bool = False  # a 0x00 after every reply
+
+
+@dataclass
+class BusCounters:
+    instructions: int = 0
+    replies: int = 0
+    reply_bytes: int = 0
+    broadcasts: int = 0
+    checksum_errors: int = 0
+    instruction_errors: int = 0
+    range_errors: int = 0
+    unanswered_unknown_id: int = 0
+    bulk_reads_ignored: int = 0
+    malformed_sync_writes: int = 0
+
+
+@dataclass
+class TimedReply:
+    """A reply and when its last byte would have left a real servo (relative to the instruction's end)."""
+
+    delay_us: int
+    data: bytes
+
+
+@dataclass
+class ServoBus:
+    servos: list[AX12]
+    baud_bps: int = 1_000_000
+    bad_checksum: str = "reply"
+    bulk_read: str = "ignore"
+    faults: BusFaults = field(default_factory=BusFaults)
+    battery: Battery | None = None
+    max_params: int = dx.DEFAULT_MAX_PARAMS
+    counters: BusCounters = field(default_factory=BusCounters)
+
+    def __post_init__(self) -> None:
+        if self.bad_checksum not in ("reply", "silent"):
+            raise ValueError(f"bad_checksum policy {self.bad_checksum!r}: expected 'reply' or 'silent'")
+        if self.bulk_read not in ("ignore", "mx"):
+            raise ValueError(f"bulk_read policy {self.bulk_read!r}: expected 'ignore' or 'mx'")
+        self.servos = list(self.servos)
+        if self.battery is not None:
+            for s in self.servos:
+                s.supply = self.battery
+                s._update_conditions()
+        self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True)
+        self._index()
+
+    @classmethod
+    def humanoid(cls, count: int = 18, battery: Battery | None = None, **kwargs: object) -> ServoBus:
+        """The robot's chain: IDs 1..count, all at 512, sharing one battery."""
+        bat = battery if battery is not None else Battery()
+        return cls([AX12(i, supply=bat) for i in range(1, count + 1)], battery=bat, **kwargs)
+
+    # ------------------------------------------------------------------------------------------------ lookup
+    def _index(self) -> None:
+        self._by_id: dict[int, list[AX12]] = {}
+        for s in self.servos:
+            self._by_id.setdefault(s.id, []).append(s)
+
+    def _listening(self, servo: AX12) -> bool:
+        return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
+
+    def servo(self, servo_id: int) -> AX12:
+        found = self._by_id.get(servo_id)
+        if not found:
+            raise KeyError(f"no servo with id {servo_id} on the bus")
+        return found[0]
+
+    def positions(self) -> list[int]:
+        """Present positions, index = servo id (index 0 and absent ids are 0)."""
+        top = max((s.id for s in self.servos), default=0)
+        out = [0] * (max(top, 18) + 1)
+        for s in self.servos:
+            out[s.id] = s.present_position
+        return out
+
+    # ------------------------------------------------------------------------------------------------ time
+    def advance(self, dt_us: int) -> None:
+        total = 0.0
+        for s in self.servos:
+            s.advance(dt_us)
+            total += s.current_a
+        if self.battery is not None:
+            self.battery.draw(total, dt_us)
+
+    def reply_delay_us(self, servo: AX12, reply_len: int) -> int:
+        """Return Delay Time plus the reply's own time on the wire at the bus baud rate."""
+        return servo.return_delay_us + (reply_len * BITS_PER_BYTE * 1_000_000) // self.baud_bps
+
+    # ------------------------------------------------------------------------------------------------ bytes
+    def feed(self, data: bytes, now_us: int | None = None) -> bytes:
+        """Bytes from the host → every reply the servos send, in order (b"" when nothing answers)."""
+        return b"".join(r.data for r in self.feed_timed(data, now_us))
+
+    def feed_timed(self, data: bytes, now_us: int | None = None) -> list[TimedReply]:
+        out: list[TimedReply] = []
+        for packet in self.parser.feed(data, now_us):
+            out.extend(self.handle(packet))
+        return out
+
+    def handle(self, packet: dx.Packet) -> list[TimedReply]:
+        """One instruction packet → the replies (in bus order). Never raises on a well-framed packet."""
+        self.counters.instructions += 1
+        replies = self._handle(packet)
+        faults = self.faults
+        if faults.echo and replies is not None:
+            replies.insert(0, TimedReply(0, packet.encode() if packet.checksum_ok else b""))
+        final: list[TimedReply] = []
+        for r in replies:
+            data = r.data
+            if faults.wrong_checksum and data:
+                data = data[:-1] + bytes(((data[-1] + 1) & 0xFF,))
+            if faults.stray_byte and data:
+                data += b"\x00"
+            if data:
+                final.append(TimedReply(r.delay_us, data))
+                self.counters.replies += 1
+                self.counters.reply_bytes += len(data)
+        return final
+
+    def _status(self, servo: AX12, error: int, params: bytes = b"", reply_id: int | None = None,
+                after_us: int = 0) -> TimedReply:
+        data = dx.status(servo.id if reply_id is None else reply_id, error, params)
+        if error & dx.ERR_INSTRUCTION:
+            self.counters.instruction_errors += 1
+        if error & dx.ERR_RANGE:
+            self.counters.range_errors += 1
+        return TimedReply(after_us + self.reply_delay_us(servo, len(data)), data)
+
+    def _handle(self, p: dx.Packet) -> list[TimedReply]:
+        inst, params = p.code, p.params
+        if p.id == dx.BROADCAST_ID:
+            self.counters.broadcasts += 1
+            if not p.checksum_ok:
+                self.counters.checksum_errors += 1
+                return []
+            return self._broadcast(inst, params)
+        targets = [s for s in self._by_id.get(p.id, ()) if self._listening(s)]
+        if not targets:
+            self.counters.unanswered_unknown_id += 1
+            return []
+        if not p.checksum_ok:
+            self.counters.checksum_errors += 1
+            if self.bad_checksum == "silent":
+                return []
+            return [self._status(s, s.errors | dx.ERR_CHECKSUM) for s in targets if self._answers(s, inst)]
+        out: list[TimedReply] = []
+        reindex = False
+        for s in targets:
+            old_id = s.id
+            error, data = self._execute(s, inst, params)
+            if inst in (dx.WRITE, dx.FACTORY_RESET, dx.ACTION) or s.id != old_id:
+                reindex = True
+            if self._answers(s, inst):
+                out.append(self._status(s, error, data, reply_id=old_id))
+        if reindex:
+            self._index()
+        return out
+
+    @staticmethod
+    def _answers(servo: AX12, inst: int) -> bool:
+        level = servo.status_return_level
+        if inst == dx.PING:
+            return True
+        if inst == dx.READ:
+            return level >= 1
+        return level >= 2
+
+    def _execute(self, s: AX12, inst: int, params: bytes) -> tuple[int, bytes]:
+        """Run one unicast instruction on one servo: (error byte, reply parameters)."""
+        if inst == dx.PING:
+            return (s.errors, b"") if not params else (s.errors | dx.ERR_INSTRUCTION, b"")
+        if inst == dx.READ:
+            if len(params) != 2:
+                return s.errors | dx.ERR_INSTRUCTION, b""
+            return s.read(params[0], params[1])
+        if inst in (dx.WRITE, dx.REG_WRITE):
+            if len(params) < 2:
+                return s.errors | dx.ERR_INSTRUCTION, b""
+            op = s.write if inst == dx.WRITE else s.reg_write
+            return op(params[0], params[1:]), b""
+        if inst == dx.ACTION:
+            if params:
+                return s.errors | dx.ERR_INSTRUCTION, b""
+            return s.action(), b""
+        if inst == dx.FACTORY_RESET:
+            if params:
+                return s.errors | dx.ERR_INSTRUCTION, b""
+            error = s.errors
+            s.factory_reset()
+            return error, b""
+        return s.errors | dx.ERR_INSTRUCTION, b""  # SYNC WRITE / BULK READ unicast, unknown codes
+
+    def _broadcast(self, inst: int, params: bytes) -> list[TimedReply]:
+        listeners = [s for s in self.servos if self._listening(s)]
+        replies: list[TimedReply] = []
+        if inst == dx.SYNC_WRITE:
+            self._sync_write(params, listeners)
+        elif inst == dx.BULK_READ:
+            if self.bulk_read == "mx":
+                replies = self._bulk_read(params)
+            else:
+                self.counters.bulk_reads_ignored += 1
+        elif inst in (dx.WRITE, dx.REG_WRITE, dx.ACTION, dx.FACTORY_RESET):
+            for s in listeners:
+                error, _ = self._execute(s, inst, params)
+                if self.faults.reply_to_broadcast and inst == dx.WRITE:
+                    replies.append(self._status(s, error))
+            self._index()
+        return replies
+
+    def _sync_write(self, params: bytes, listeners: Iterable[AX12]) -> None:
+        if len(params) < 2 or params[1] == 0 or (len(params) - 2) % (params[1] + 1):
+            self.counters.malformed_sync_writes += 1
+            return
+        addr, size = params[0], params[1]
+        chunks: dict[int, bytes] = {}
+        for i in range(2, len(params), size + 1):
+            chunks[params[i]] = params[i + 1 : i + 1 + size]
+        touched_id = addr <= ct.ID < addr + size
+        for s in listeners:
+            chunk = chunks.get(s.id)
+            if chunk is not None:
+                s.write(addr, chunk)
+        if touched_id:
+            self._index()
+
+    def _bulk_read(self, params: bytes) -> list[TimedReply]:
+        """MX-style BULK READ: `00` then (length, id, address) triples; each servo answers after the previous."""
+        if len(params) < 4 or params[0] != 0 or (len(params) - 1) % 3:
+            self.counters.malformed_sync_writes += 1
+            return []
+        out: list[TimedReply] = []
+        after = 0
+        for i in range(1, len(params), 3):
+            length, servo_id, addr = params[i], params[i + 1], params[i + 2]
+            targets = [s for s in self._by_id.get(servo_id, ()) if self._listening(s)]
+            if not targets:
+                break  # the chain stalls: the next servo waits for a reply that never comes
+            s = targets[0]
+            error, data = s.read(addr, length)
+            reply = self._status(s, error, data, after_us=after)
+            after = reply.delay_us
+            out.append(reply)
+        return out
+
+
+class LocalBusPort:
+    """The in-process controller↔servo wire: a ByteStream whose `write` feeds the bus, `read` returns replies.
+
+    With `clock` (anything with `now_us`) and `timing=True`, a reply only becomes readable once a real 1 Mbps bus
+    would have delivered it (instruction time + Return Delay Time + reply time); otherwise replies are immediate.
+    `tap(direction, data)` sees both directions ("host->bus", "bus->host").
+    """
+
+    def __init__(self, bus: ServoBus, *, clock: object | None = None, timing: bool = False,
+                 tap: Tap | None = None) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.timing = timing and clock is not None
+        self.tap = tap
+        self.closed = False
+        self._ready: deque[tuple[int, bytes]] = deque()
+        self.bytes_written = 0
+        self.bytes_read = 0
+
+    def _now(self) -> int | None:
+        return getattr(self.clock, "now_us", None) if self.clock is not None else None
+
+    def write(self, data: bytes) -> int:
+        if self.closed:
+            raise OSError("write on a closed LocalBusPort")
+        data = bytes(data)
+        if self.tap is not None and data:
+            self.tap("host->bus", data)
+        self.bytes_written += len(data)
+        now = self._now()
+        wire_us = (len(data) * BITS_PER_BYTE * 1_000_000) // self.bus.baud_bps
+        for reply in self.bus.feed_timed(data, now):
+            ready = (now or 0) + wire_us + reply.delay_us if self.timing else 0
+            self._ready.append((ready, reply.data))
+        return len(data)
+
+    def read(self, size: int = -1) -> bytes:
+        now = self._now() if self.timing else None
+        out = bytearray()
+        while self._ready and (size < 0 or len(out) < size):
+            ready, data = self._ready[0]
+            if now is not None and ready > now:
+                break
+            take = len(data) if size < 0 else min(len(data), size - len(out))
+            out += data[:take]
+            if take < len(data):
+                self._ready[0] = (ready, data[take:])
+            else:
+                self._ready.popleft()
+        if out and self.tap is not None:
+            self.tap("bus->host", bytes(out))
+        self.bytes_read += len(out)
+        return bytes(out)
+
+    @property
+    def in_waiting(self) -> int:
+        now = self._now() if self.timing else None
+        return sum(len(d) for r, d in self._ready if now is None or r <= now)
+
+    def close(self) -> None:
+        self.closed = True
