@@ -3,25 +3,42 @@
     phone_app --send(bytes)--> PhoneLink ==SIR frames on a ByteStream (pty)==> Mcp2150Link --HostUart--> Controller
     phone_app <--recv()------- PhoneLink <================================== Mcp2150Link <--HostUart-- Controller
 
-Nothing here runs by itself: in a single-process virtual-time run the owner calls `phone.pump(now_us)` and
-`chip.pump(now_us)` once per step (any step works; 1-8 ms is typical), in that order, before the controller's
-tick. Each pump reads what arrived on its wire, runs the link state machine and writes its answer. See
-docs/irda.md for the full picture.
+Nothing here runs by itself. In a single-process virtual-time run the owner calls, once per step (1 ms is a good
+step; anything up to the idle poll interval works),
+
+    phone.pump(now_us); chip.pump(now_us); controller.tick(now_us)
+
+Each pump reads everything its peer wrote (a pty is drained exactly, so runs repeat), feeds the SIR receiver and
+the IrLAP station, runs the station's timers and writes the frames it produced (through the optional pacer).
+`IrdaPair` bundles the usual wiring: a pty pair, optional seeded faults, both endpoints. See docs/irda.md.
 """
 
 from __future__ import annotations
 
 import logging
 
+import numpy as np
+
 from bridge.irda import sir
-from bridge.irda.mcp2150 import DATA_SIZE, HostUart
+from bridge.irda.faults import FaultyStream, WireFaults
+from bridge.irda.irlap import (
+    DATA_SIZES,
+    LinkEvent,
+    Primary,
+    PrimaryTiming,
+    Qos,
+    Secondary,
+    SecondaryTiming,
+)
+from bridge.irda.mcp2150 import DATA_SIZE, IR_BAUDS, MAX_TURNAROUND_US, HostUart
+from bridge.irda.pacing import Pacer
 from bridge.phonelink import Message, MessageParser
-from bridge.stream import ByteStream
+from bridge.ports import pty_pair
+from bridge.stream import ByteStream, memory_pair
 
 log = logging.getLogger(__name__)
 
-UI_ADDRESS = 0xFF  # broadcast address with C/R set
-UI_CONTROL = 0x03
+HOST_RX_LIMIT = 4096  # bytes waiting for the controller before the chip answers RNR
 
 
 def read_wire(wire: ByteStream) -> bytes:
@@ -30,62 +47,168 @@ def read_wire(wire: ByteStream) -> bytes:
     return drain() if drain is not None else wire.read()
 
 
-class PhoneLink:
-    """The phone's end (the IrDA primary)."""
+def device_address(seed: int, salt: int) -> int:
+    """A random 32-bit IrDA device address (never 0 or broadcast), reproducible from the seed."""
+    return int(np.random.default_rng([seed, salt]).integers(1, 0xFFFFFFFF))
 
-    def __init__(self, wire: ByteStream, data_size: int = DATA_SIZE) -> None:
+
+class _Endpoint:
+    """Wire plumbing common to both ends: SIR in, station, SIR out (paced or not)."""
+
+    def __init__(self, wire: ByteStream, station: Primary | Secondary, max_frame: int, paced: bool) -> None:
         self.wire = wire
-        self.data_size = data_size
-        self.rx = sir.SirReceiver(max_frame=data_size + 2)
-        self.parser = MessageParser()
-        self._tx = bytearray()
-        self._rx = bytearray()
+        self.station = station
+        self.rx = sir.SirReceiver(max_frame=max_frame)
+        self.pacer = Pacer(station.baud) if paced else None
+        self.bytes_out = 0
 
     @property
     def connected(self) -> bool:
-        return True
+        return self.station.connected
+
+    @property
+    def counters(self):  # noqa: ANN201 - the station's IrlapCounters
+        return self.station.counters
+
+    def _exchange(self, now_us: int) -> list[LinkEvent]:
+        out: list[bytes] = []
+        for frame in self.rx.feed(read_wire(self.wire)):
+            out += self.station.feed(frame, now_us)
+        out += self.station.tick(now_us)
+        self._transmit(out, now_us)
+        return self.station.pop_events()
+
+    def _transmit(self, frames: list[bytes], now_us: int) -> None:
+        data = b"".join(sir.wrap(f, self.station.xbofs) for f in frames)
+        if self.pacer is not None:
+            self.pacer.set_baud(self.station.baud)
+            self.pacer.push(data, now_us)
+            data = self.pacer.release(now_us)
+        if data:
+            self.bytes_out += len(data)
+            self.wire.write(data)
+
+
+class PhoneLink(_Endpoint):
+    """The phone's end (the IrDA primary): discovers the MCP2150, connects, and carries a byte stream.
+
+    Bytes passed to `send` wait while the link is down and go out once connected; bytes in flight when the link
+    is lost are discarded (counted in `counters.bytes_discarded`), as a phone socket would lose them.
+    """
+
+    def __init__(self, wire: ByteStream, *, seed: int = 0, address: int | None = None, nickname: str = "Nokia 5500",
+                 link_disconnect_s: int = 3, window: int = 7, data_size: int = 2048, paced: bool = False,
+                 timing: PrimaryTiming | None = None) -> None:
+        if data_size not in DATA_SIZES:
+            raise ValueError(f"data_size must be one of {DATA_SIZES}, got {data_size}")
+        qos = Qos.station(link_disconnect_s=link_disconnect_s, window=window, data_size=data_size)
+        station = Primary(address or device_address(seed, 0x50), nickname, qos, timing=timing)
+        super().__init__(wire, station, data_size + 2, paced)
+        self.parser = MessageParser()
+        self.events: list[LinkEvent] = []
 
     def send(self, data: bytes) -> None:
         """Queue application bytes (usually one encoded phonelink Message) for the controller."""
-        self._tx += data
+        self.station.send(bytes(data))
 
     def recv(self) -> bytes:
-        """All bytes that arrived from the controller since the last call."""
-        out = bytes(self._rx)
-        self._rx.clear()
-        return out
+        """All bytes that arrived from the controller since the last call, in order, each exactly once."""
+        return self.station.recv()
 
     def messages(self) -> list[Message]:
         """Phonelink messages that arrived from the controller since the last call."""
         return self.parser.feed(self.recv())
 
+    def disconnect(self) -> None:
+        self.station.disconnect()
+
+    def connect(self) -> None:
+        self.station.connect()
+
+    def pop_events(self) -> list[LinkEvent]:
+        out, self.events = self.events, []
+        return out
+
     def pump(self, now_us: int) -> None:
-        for frame in self.rx.feed(read_wire(self.wire)):
-            if len(frame) >= 2 and frame[1] == UI_CONTROL:
-                self._rx += frame[2:]
-        while self._tx:
-            chunk = bytes(self._tx[: self.data_size])
-            del self._tx[: self.data_size]
-            self.wire.write(sir.wrap(bytes([UI_ADDRESS, UI_CONTROL]) + chunk))
+        for event in self._exchange(now_us):
+            self.events.append(event)
 
 
-class Mcp2150Link:
-    """The MCP2150's end (the IrDA secondary); `host` is the UART the controller reads and writes."""
+class Mcp2150Link(_Endpoint):
+    """The MCP2150's end (the IrDA secondary); `host` is the UART the controller reads and writes.
 
-    def __init__(self, wire: ByteStream, host: HostUart | None = None) -> None:
-        self.wire = wire
-        self.host = host if host is not None else HostUart()
-        self.rx = sir.SirReceiver(max_frame=DATA_SIZE + 2)
-        self.host.set_cd(True)
+    `host.cd` follows the IR link; `host.cts` says the chip can take another packet's worth of bytes.
+    `turnaround_us` is the chip's answer delay after a poll: an int, or a (min, max) range drawn per answer from
+    the seed (the real chip takes up to ~100 ms).
+    """
+
+    def __init__(self, wire: ByteStream, *, seed: int = 1, address: int | None = None, nickname: str = "MCP2150",
+                 uart_baud: int = 115200, ir_bauds: tuple[int, ...] = IR_BAUDS, window: int = 1,
+                 turnaround_us: int | tuple[int, int] = 5_000, host: HostUart | None = None,
+                 paced: bool = False) -> None:
+        qos = Qos.station(bauds=ir_bauds, data_size=DATA_SIZE, window=window,
+                          max_turnaround_ms=MAX_TURNAROUND_US // 1000, link_disconnect_s=40)
+        low, high = (turnaround_us, turnaround_us) if isinstance(turnaround_us, int) else turnaround_us
+        if not 0 <= low <= high <= MAX_TURNAROUND_US:
+            raise ValueError(f"turnaround must lie in 0..{MAX_TURNAROUND_US} us, got {turnaround_us}")
+        station = Secondary(address or device_address(seed, 0x4D), nickname, qos, timing=SecondaryTiming(high))
+        station.rx_limit = 2 * DATA_SIZE
+        station.tx_data_cap = DATA_SIZE  # the chip's packets are 64 bytes both ways
+        station.tx_window_cap = window
+        super().__init__(wire, station, DATA_SIZE + 2, paced)
+        self.host = host if host is not None else HostUart(uart_baud=uart_baud, paced=paced)
+        self._turnaround = (low, high)
+        self._rng = np.random.default_rng([seed, 0x7A])
+
+    def pump(self, now_us: int) -> None:
+        station, host = self.station, self.host
+        if self._turnaround[0] != self._turnaround[1]:
+            station.timing.turnaround_us = int(self._rng.integers(self._turnaround[0], self._turnaround[1] + 1))
+        if station.connected:
+            room = min(station.params.tx_window, station.tx_window_cap) * DATA_SIZE - len(station.pending)
+            if room > 0 and host.pending_for_ir:
+                station.send(host.take_for_ir(room))
+        for event in self._exchange(now_us):
+            host.set_cd(event.kind == "up")
+        if host.in_waiting < HOST_RX_LIMIT and station.received:
+            host.deliver(station.recv(), now_us)
+        host.advance(now_us)
+
+
+class IrdaPair:
+    """The usual wiring: phone and chip on two ends of a pty (or an in-memory pair), with optional faults.
+
+    `pump(now_us)` pumps both ends in the right order; `close()` closes the wires.
+    """
+
+    def __init__(self, *, seed: int = 0, faults: WireFaults | None = None, paced: bool = False, use_pty: bool = True,
+                 phone_options: dict | None = None, chip_options: dict | None = None) -> None:
+        a, b = pty_pair("phone", "mcp2150") if use_pty else memory_pair("phone", "mcp2150")
+        self.ends = (a, b)
+        self.faults = faults
+        wire_a: ByteStream = a
+        wire_b: ByteStream = b
+        if faults is not None:
+            wire_a, wire_b = faults.wrap(a), faults.wrap(b)
+        self.phone = PhoneLink(wire_a, seed=seed, paced=paced, **(phone_options or {}))
+        self.chip = Mcp2150Link(wire_b, seed=seed + 1, paced=paced, **(chip_options or {}))
 
     @property
-    def connected(self) -> bool:
-        return self.host.cd
+    def host(self) -> HostUart:
+        return self.chip.host
 
     def pump(self, now_us: int) -> None:
-        for frame in self.rx.feed(read_wire(self.wire)):
-            if len(frame) >= 2 and frame[1] == UI_CONTROL:
-                self.host.deliver(frame[2:])
-        while self.host.pending_for_ir:
-            chunk = self.host.take_for_ir(DATA_SIZE)
-            self.wire.write(sir.wrap(bytes([UI_ADDRESS, UI_CONTROL]) + chunk))
+        self.phone.pump(now_us)
+        self.chip.pump(now_us)
+
+    def run(self, start_us: int, end_us: int, step_us: int = 1000) -> None:
+        """Pump both ends every `step_us` from `start_us` up to (not including) `end_us`."""
+        for t in range(start_us, end_us, step_us):
+            self.pump(t)
+
+    def close(self) -> None:
+        for end in self.ends:
+            end.close()
+
+
+__all__ = ["FaultyStream", "IrdaPair", "Mcp2150Link", "PhoneLink", "WireFaults", "read_wire"]

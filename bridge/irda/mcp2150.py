@@ -15,6 +15,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from bridge.irda.pacing import Pacer
+
 DATA_SIZE = 64  # the chip's IR data packet size (bytes)
 UART_BAUDS = (9600, 19200, 57600, 115200)  # selected by the BAUD0/BAUD1 pins
 IR_BAUDS = (9600, 19200, 38400, 57600, 115200)
@@ -39,8 +41,12 @@ class HostUart:
     chip is powered and initialised. `on_cd_change(cd: bool)` is called when the link comes up or goes down.
     """
 
-    def __init__(self, tx_capacity: int = TX_BUFFER) -> None:
+    def __init__(self, tx_capacity: int = TX_BUFFER, uart_baud: int = 115200, paced: bool = False) -> None:
+        if uart_baud not in UART_BAUDS:
+            raise ValueError(f"MCP2150 UART runs at one of {UART_BAUDS} baud (BAUD0/BAUD1 pins), not {uart_baud}")
         self.tx_capacity = tx_capacity
+        self.uart_baud = uart_baud
+        self._pacer = Pacer(uart_baud) if paced else None
         self.counters = HostCounters()
         self.cd = False
         self.dsr = True
@@ -106,8 +112,20 @@ class HostUart:
     def pending_for_ir(self) -> int:
         return len(self._to_ir)
 
-    def deliver(self, data: bytes) -> None:
-        """Hand received IR data to the controller in bursts of at most one packet."""
+    def deliver(self, data: bytes, now_us: int = 0) -> None:
+        """Hand received IR data to the controller in bursts of at most one packet (paced at the UART baud rate
+        when pacing is on: the bytes become readable as the chip's UART shifts them out)."""
+        if self._pacer is not None:
+            self._pacer.push(data, now_us)
+            return
+        self._queue_bursts(data)
+
+    def advance(self, now_us: int) -> None:
+        """Move paced bytes that have left the chip's UART by `now_us` to the controller's side."""
+        if self._pacer is not None:
+            self._queue_bursts(self._pacer.release(now_us))
+
+    def _queue_bursts(self, data: bytes) -> None:
         for i in range(0, len(data), DATA_SIZE):
             self._to_host.append(bytes(data[i : i + DATA_SIZE]))
             self.counters.bursts_out += 1
