@@ -1,0 +1,786 @@
+"""An emulated Bluetooth phone radio: L2CAP channels between devices, carried by real Zenoh sessions.
+
+Each device owns three Zenoh entities: a liveliness token (its presence, like being discoverable), a liveliness
+subscriber (who else is around) and a subscriber on its own inbox key. Every radio frame is a real L2CAP frame in an
+envelope put on the destination's inbox key. The device owns no thread: Zenoh callbacks only file what arrived, and
+everything else happens on the caller's thread, from the virtual clock's events or from `poll()`.
+
+Time. With a `VirtualClock` all devices of a run must share that clock (one process): the sender computes the
+shaped delivery time, puts the frame on Zenoh at once, and schedules the receiver's release at the delivery time;
+at that instant the receiver takes the frame with that sequence number from its inbox, waiting (bounded) if the
+physical message is still in flight. Presence changes are released the same way. So the outcome depends only on
+the seed, never on thread timing. Without a clock, timestamps are wall time and the receiver releases a frame at
+arrival + the sender's shaped delay, when the application polls.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import re
+import threading
+import time
+import weakref
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import zenoh
+
+from . import constants as c
+from . import frames as f
+from .link_model import LinkModel
+from .timeline import Timeline, VirtualTimeline, WallTimeline
+
+log = logging.getLogger(__name__)
+
+DistanceFn = Callable[[str, str], float]
+RELEASE_TIMEOUT_S = 2.0
+VIRTUAL_PRESENCE_LOSS_US = 50_000  # virtual-time delay between a device closing and peers noticing (liveliness)
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+_REALM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+# clock -> {(realm, bdaddr): device}: how a sender in virtual time finds the receiver to schedule a release on.
+_VIRTUAL_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+class L2capError(Exception):
+    """A Symbian-style failure: `code` is the KErr value an S60 application would get."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(f"{message} ({c.error_name(code)} {code})")
+        self.code = code
+
+
+class VirtualSyncError(RuntimeError):
+    """In virtual time, a message due for delivery never physically arrived through Zenoh (sessions not linked?)."""
+
+
+def validate_psm(psm: int) -> int:
+    """User PSMs: 0x1001..0xFFFF, least significant octet odd and most significant octet even (Core Vol 3 A §4.2)."""
+    if not isinstance(psm, int) or isinstance(psm, bool):
+        raise L2capError(c.KErrArgument, f"PSM {psm!r}: expected an integer")
+    if not c.FIRST_USER_PSM <= psm <= c.LAST_PSM:
+        raise L2capError(c.KErrArgument, f"PSM 0x{psm:X}: user PSMs are 0x{c.FIRST_USER_PSM:04X}..0xFFFF")
+    if psm & 0x0001 == 0 or psm & 0x0100:
+        raise L2capError(c.KErrArgument, f"PSM 0x{psm:04X}: low octet must be odd and high octet even")
+    return psm
+
+
+def validate_mtu(mtu: int) -> int:
+    if not isinstance(mtu, int) or isinstance(mtu, bool) or not c.MIN_MTU <= mtu <= c.MAX_MTU:
+        raise L2capError(c.KErrArgument, f"MTU {mtu!r}: must be an integer {c.MIN_MTU}..{c.MAX_MTU}")
+    return mtu
+
+
+# --- events
+
+
+@dataclass(frozen=True)
+class PeerFound:
+    t_us: int
+    addr: str
+    name: str
+
+
+@dataclass(frozen=True)
+class PeerLost:
+    t_us: int
+    addr: str
+
+
+@dataclass(frozen=True)
+class Connected:
+    t_us: int
+    channel: Channel
+
+
+@dataclass(frozen=True)
+class ConnectFailed:
+    t_us: int
+    channel: Channel
+    error: int
+
+
+@dataclass(frozen=True)
+class SduReceived:
+    t_us: int
+    channel: Channel
+    data: bytes
+
+
+@dataclass(frozen=True)
+class Disconnected:
+    t_us: int
+    channel: Channel
+    reason: int
+
+
+Event = PeerFound | PeerLost | Connected | ConnectFailed | SduReceived | Disconnected
+
+
+@dataclass
+class L2capCounters:
+    """What went wrong (or had to wait), per device."""
+
+    malformed_envelopes: int = 0
+    wrong_destination: int = 0
+    from_unknown_peer: int = 0
+    malformed_frames: int = 0
+    unknown_cid: int = 0
+    oversize_sdus_dropped: int = 0
+    sdus_held_out_of_range: int = 0
+    sent_to_absent_peer: int = 0
+    signalling_timeouts: int = 0
+    sdus_sent: int = 0
+    sdus_received: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {fl.name: getattr(self, fl.name) for fl in fields(self)}
+
+
+# --- channels and links
+
+
+class Channel:
+    """One L2CAP connection-oriented channel, seen from one end."""
+
+    def __init__(self, device: BluetoothDevice, peer: str, psm: int, local_cid: int, mtu: int, incoming: bool):
+        self.device = device
+        self.peer = peer
+        self.psm = psm
+        self.local_cid = local_cid
+        self.remote_cid: int | None = None
+        self.incoming_mtu = mtu  # the largest SDU we accept (announced to the peer)
+        self.outgoing_mtu: int | None = None  # the largest SDU the peer accepts (learned from its ConfigureReq)
+        self.incoming = incoming
+        self.state = "paging"  # paging -> connecting -> config -> open -> closed
+        self.error: int | None = None
+        self._local_configured = False
+        self._peer_configured = False
+
+    @property
+    def is_open(self) -> bool:
+        return self.state == "open"
+
+    def send(self, data: bytes) -> None:
+        """Send one SDU (boundaries are preserved); raises L2capError(KErrTooBig) over the peer's MTU."""
+        self.device._send_sdu(self, data)
+
+    def close(self) -> None:
+        self.device._close_channel(self)
+
+    def __repr__(self) -> str:
+        return (
+            f"Channel({self.device.addr}->{self.peer} psm=0x{self.psm:04X} cid=0x{self.local_cid:04X} "
+            f"rcid={self.remote_cid} {self.state} in_mtu={self.incoming_mtu} out_mtu={self.outgoing_mtu})"
+        )
+
+
+@dataclass
+class Listener:
+    device: BluetoothDevice
+    psm: int
+    mtu: int
+
+    def close(self) -> None:
+        self.device._listeners.pop(self.psm, None)
+
+
+@dataclass
+class _AclLink:
+    peer: str
+    state: str  # "paging" | "up"
+    started_us: int
+    last_heard_us: int = 0
+    last_delivery_us: int = 0
+    timer: object | None = None
+    waiting: list[Channel] = field(default_factory=list)  # channels waiting for the page to finish
+    held: deque = field(default_factory=deque)  # frames sent while out of range, in order
+
+
+# --- the device
+
+
+class BluetoothDevice:
+    """A phone's Bluetooth radio. Create one per phone; `close()` it (peers then see it leave)."""
+
+    def __init__(
+        self,
+        name: str,
+        bdaddr: str,
+        session: zenoh.Session,
+        clock=None,
+        link_model: LinkModel | None = None,
+        distance_m: DistanceFn | None = None,
+        seed: int = 0,
+        realm: str = "default",
+        release_timeout_s: float = RELEASE_TIMEOUT_S,
+    ) -> None:
+        if not isinstance(name, str) or not _NAME_RE.match(name):
+            raise L2capError(c.KErrArgument, f"device name {name!r}: use 1-64 of A-Z a-z 0-9 _ . -")
+        if not isinstance(realm, str) or not _REALM_RE.match(realm):
+            raise L2capError(c.KErrArgument, f"realm {realm!r}: use 1-64 of A-Z a-z 0-9 _ -")
+        try:
+            self.addr = f.normalize_bdaddr(bdaddr)
+        except ValueError as exc:
+            raise L2capError(c.KErrArgument, str(exc)) from None
+        self.name = name
+        self.realm = realm
+        self.session = session
+        self.model = link_model or LinkModel()
+        self.distance_m = distance_m
+        self.rng = np.random.default_rng(seed)
+        self.counters = L2capCounters()
+        self.release_timeout_s = release_timeout_s
+        self.timeline: Timeline = VirtualTimeline(clock) if clock is not None else WallTimeline()
+        self.closed = False
+        self._prefix = f"maslam/bt/{realm}"
+        self._events: list[Event] = []
+        self._listeners: dict[int, Listener] = {}
+        self._channels: dict[int, Channel] = {}  # local cid -> channel
+        self._acl: dict[str, _AclLink] = {}
+        self._peers: dict[str, str] = {}  # addr -> name, as released to this device
+        self._tx_seq: dict[str, int] = {}
+        self._last_release_us: dict[str, int] = {}
+        self._pending: dict[int, tuple[Channel, object]] = {}  # signalling identifier -> (channel, timer)
+        self._next_cid = c.FIRST_DYNAMIC_CID
+        self._idents = itertools.cycle(range(1, 256))
+        self._radio_busy_until = 0
+        # Shared with Zenoh callback threads:
+        self._cond = threading.Condition()
+        self._inbox: dict[tuple[str, int], f.Envelope] = {}
+        self._arrivals: deque[tuple[int, f.Envelope]] = deque()
+        self._physical_present: dict[str, str] = {}
+        self._presence_changes: deque[tuple[str, str, bool]] = deque()
+
+        self._network: dict | None = None
+        if clock is not None:
+            self._network = _VIRTUAL_NETWORKS.setdefault(clock, {})
+            if (realm, self.addr) in self._network:
+                raise L2capError(c.KErrInUse, f"Bluetooth address {self.addr} already exists in this run")
+        hexaddr = self.addr.replace(":", "")
+        self._rx_sub = session.declare_subscriber(f"{self._prefix}/rx/{hexaddr}", self._on_sample)
+        self._live_sub = session.liveliness().declare_subscriber(
+            f"{self._prefix}/dev/**", self._on_liveliness, history=True
+        )
+        self._token = session.liveliness().declare_token(f"{self._prefix}/dev/{hexaddr}/{name}")
+        if self._network is not None:
+            now = self.timeline.now_us()
+            for other in self._network.values():
+                if other.realm == realm:
+                    self.timeline.call_at(now, lambda o=other: o._release_presence(self.addr, self.name, True))
+                    self.timeline.call_at(now, lambda o=other: self._release_presence(o.addr, o.name, True))
+            self._network[(realm, self.addr)] = self
+        log.debug("device %s %s up (%s time)", name, self.addr, "virtual" if clock is not None else "wall")
+
+    # --- public API
+
+    def now_us(self) -> int:
+        return self.timeline.now_us()
+
+    @property
+    def peers(self) -> dict[str, str]:
+        """Devices this one currently knows to be present: address -> name."""
+        return dict(self._peers)
+
+    @property
+    def channels(self) -> list[Channel]:
+        return [ch for ch in self._channels.values() if ch.state != "closed"]
+
+    def listen(self, psm: int, mtu: int = c.DEFAULT_MTU) -> Listener:
+        """Accept incoming connections on `psm`; each appears as a `Connected` event with `channel.incoming`."""
+        self._check_open()
+        validate_psm(psm)
+        validate_mtu(mtu)
+        if psm in self._listeners:
+            raise L2capError(c.KErrInUse, f"PSM 0x{psm:04X} is already bound on {self.addr}")
+        listener = Listener(self, psm, mtu)
+        self._listeners[psm] = listener
+        return listener
+
+    def connect(self, bdaddr: str, psm: int, mtu: int = c.DEFAULT_MTU) -> Channel:
+        """Open a channel to (bdaddr, psm): pages first if there is no ACL link; completes with an event."""
+        self._check_open()
+        try:
+            peer = f.normalize_bdaddr(bdaddr)
+        except ValueError as exc:
+            raise L2capError(c.KErrArgument, str(exc)) from None
+        if peer == self.addr:
+            raise L2capError(c.KErrArgument, f"{self.addr} cannot connect to itself")
+        validate_psm(psm)
+        validate_mtu(mtu)
+        ch = Channel(self, peer, psm, self._alloc_cid(), mtu, incoming=False)
+        self._channels[ch.local_cid] = ch
+        acl = self._acl.get(peer)
+        if acl is not None and acl.state == "up":
+            self._start_connection(ch)
+        elif acl is not None:
+            acl.waiting.append(ch)
+        else:
+            now = self.now_us()
+            acl = _AclLink(peer, "paging", started_us=now)
+            acl.waiting.append(ch)
+            self._acl[peer] = acl
+            delay = self.model.paging_delay_us(self.rng)
+            acl.timer = self.timeline.call_at(now + delay, lambda: self._page_attempt(acl))
+        return ch
+
+    def poll(self) -> list[Event]:
+        """Everything that happened since the last poll, in time order. In wall time this also runs the timers."""
+        if not self.timeline.virtual and not self.closed:
+            self._pump_wall()
+        events, self._events = self._events, []
+        return events
+
+    def close(self) -> None:
+        """Switch the radio off: close channels (peers get KErrL2PeerDisconnected), withdraw presence."""
+        if self.closed:
+            return
+        for ch in list(self._channels.values()):
+            if ch.state != "closed":
+                self._close_channel(ch)
+        for acl in self._acl.values():
+            if acl.timer is not None:
+                acl.timer.cancel()
+        for _ch, timer in self._pending.values():
+            timer.cancel()
+        self._pending.clear()
+        self.closed = True
+        for entity in (self._token, self._live_sub, self._rx_sub):
+            try:
+                entity.undeclare()
+            except zenoh.ZError as exc:  # the session was closed first: nothing left to undeclare
+                log.debug("undeclare on %s: %s", self.addr, exc)
+        if self._network is not None:
+            self._network.pop((self.realm, self.addr), None)
+            at = self.now_us() + VIRTUAL_PRESENCE_LOSS_US
+            for other in list(self._network.values()):
+                if other.realm == self.realm:
+                    self.timeline.call_at(at, lambda o=other: o._release_presence(self.addr, self.name, False))
+
+    def __enter__(self) -> BluetoothDevice:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- Zenoh callbacks (Zenoh threads: file and return, never call Zenoh)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        arrived_ns = time.monotonic_ns()
+        data = sample.payload.to_bytes()
+        try:
+            env = f.Envelope.decode(data)
+        except f.FrameError as exc:
+            with self._cond:
+                self.counters.malformed_envelopes += 1
+            log.warning("%s: dropped a malformed envelope: %s", self.addr, exc)
+            return
+        with self._cond:
+            if env.dst != self.addr:
+                self.counters.wrong_destination += 1
+                return
+            if self.timeline.virtual:
+                self._inbox[(env.src, env.seq)] = env
+                self._cond.notify_all()
+            else:
+                self._arrivals.append((arrived_ns, env))
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) < 6:
+            return
+        try:
+            addr = f.normalize_bdaddr(parts[4])
+        except ValueError:
+            return
+        name = parts[5]
+        if addr == self.addr:
+            return
+        present = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            if present:
+                self._physical_present[addr] = name
+            else:
+                self._physical_present.pop(addr, None)
+            self._presence_changes.append((addr, name, present))
+            self._cond.notify_all()
+
+    # --- releases: where physical arrivals become events
+
+    def _wait_for(self, predicate: Callable[[], bool], what: str) -> None:
+        with self._cond:
+            if not self._cond.wait_for(predicate, timeout=self.release_timeout_s):
+                raise VirtualSyncError(
+                    f"{self.name} {self.addr}: {what} did not arrive through Zenoh within {self.release_timeout_s} s "
+                    f"(are all sessions of this run connected to each other?)"
+                )
+
+    def _release_presence(self, addr: str, name: str, present: bool) -> None:
+        """Virtual time: a presence change due now; wait until the liveliness sample physically arrived."""
+        if self.closed:
+            return
+        self._wait_for(lambda: (addr in self._physical_present) == present,
+                       f"liveliness {'appearance' if present else 'loss'} of {addr}")
+        self._apply_presence(addr, name, present)
+
+    def _release(self, src: str, seq: int) -> None:
+        """Virtual time: frame `seq` from `src` is due now; take it from the inbox (waiting if still in flight)."""
+        if self.closed:
+            return
+        key = (src, seq)
+        self._wait_for(lambda: key in self._inbox, f"frame {seq} from {src}")
+        with self._cond:
+            env = self._inbox.pop(key)
+        self._handle_envelope(env)
+
+    def _pump_wall(self) -> None:
+        assert isinstance(self.timeline, WallTimeline)
+        with self._cond:
+            changes = list(self._presence_changes)
+            self._presence_changes.clear()
+            arrivals = list(self._arrivals)
+            self._arrivals.clear()
+        for addr, name, present in changes:
+            self._apply_presence(addr, name, present)
+        for arrived_ns, env in arrivals:
+            at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
+            at = max(at, self._last_release_us.get(env.src, 0))  # a link delivers in order
+            self._last_release_us[env.src] = at
+            self.timeline.call_at(at, lambda env=env: self._handle_envelope(env))
+        self.timeline.run_due()
+
+    def _apply_presence(self, addr: str, name: str, present: bool) -> None:
+        if present:
+            if addr not in self._peers:
+                self._peers[addr] = name
+                self._emit(PeerFound(self.now_us(), addr, name))
+        elif addr in self._peers:
+            del self._peers[addr]
+            acl = self._acl.get(addr)
+            if acl is not None and acl.state == "up":
+                self._link_lost(addr, c.KErrHCILinkDisconnection, notify=False)
+            self._emit(PeerLost(self.now_us(), addr))
+
+    def _emit(self, event: Event) -> None:
+        self._events.append(event)
+
+    # --- transmit path
+
+    def _distance(self, peer: str) -> float:
+        return 0.0 if self.distance_m is None else float(self.distance_m(self.addr, peer))
+
+    def _put(self, peer: str, kind: int, body: bytes, delay_us: int) -> None:
+        if self.closed and kind != f.KIND_RADIO:
+            return
+        seq = self._tx_seq.get(peer, 0)
+        self._tx_seq[peer] = seq + 1
+        env = f.Envelope(kind, self.addr, peer, seq, delay_us, body)
+        self.session.put(
+            f"{self._prefix}/rx/{peer.replace(':', '')}", env.encode(), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        if self._network is not None:
+            target = self._network.get((self.realm, peer))
+            if target is not None:
+                self.timeline.call_at(self.now_us() + delay_us, lambda: target._release(self.addr, seq))
+
+    def _transmit(self, peer: str, frame: bytes) -> None:
+        """Send one L2CAP frame over the ACL link: air time, retransmissions, latency; held if out of range."""
+        acl = self._acl.get(peer)
+        if acl is None or acl.state != "up" or peer not in self._peers:
+            self.counters.sent_to_absent_peer += 1
+            return
+        distance = self._distance(peer)
+        if not self.model.in_range(distance) or acl.held:
+            acl.held.append(frame)
+            self.counters.sdus_held_out_of_range += 1
+            return
+        now = self.now_us()
+        acl.last_heard_us = now
+        start = max(now, self._radio_busy_until)
+        end = start + self.model.air_time_us(len(frame), self.model.packet_loss(distance), self.rng)
+        self._radio_busy_until = end
+        deliver = end + self.model.host_latency_us + self.model.extra_latency_us(distance) + self.model.jitter(self.rng)
+        deliver = max(deliver, acl.last_delivery_us)
+        acl.last_delivery_us = deliver
+        self._put(peer, f.KIND_RADIO, frame, deliver - now)
+
+    def _signal(self, peer: str, cmd: f.SignalCommand) -> None:
+        self._transmit(peer, f.basic_frame(c.SIGNALLING_CID, f.encode_command(cmd)))
+
+    def _request(self, ch: Channel, make: Callable[[int], f.SignalCommand]) -> None:
+        """Send a signalling request with a fresh identifier and an RTX timer."""
+        ident = next(self._idents)
+        while ident in self._pending:
+            ident = next(self._idents)
+        timer = self.timeline.call_at(self.now_us() + self.model.signalling_timeout_us,
+                                      lambda: self._request_timeout(ident))
+        self._pending[ident] = (ch, timer)
+        self._signal(ch.peer, make(ident))
+
+    def _request_timeout(self, ident: int) -> None:
+        entry = self._pending.pop(ident, None)
+        if entry is None:
+            return
+        self.counters.signalling_timeouts += 1
+        self._fail(entry[0], c.KErrL2CAPRequestTimeout)
+
+    def _answered(self, ident: int, peer: str) -> Channel | None:
+        entry = self._pending.get(ident)
+        if entry is None or entry[0].peer != peer:
+            return None
+        del self._pending[ident]
+        entry[1].cancel()
+        return entry[0]
+
+    def _send_sdu(self, ch: Channel, data: bytes) -> None:
+        data = bytes(data)
+        if ch.state == "closed":
+            raise L2capError(c.KErrDisconnected, f"{ch!r}: channel is closed")
+        if ch.state != "open" or ch.outgoing_mtu is None or ch.remote_cid is None:
+            raise L2capError(c.KErrNotReady, f"{ch!r}: channel is not open yet")
+        if len(data) > ch.outgoing_mtu:
+            raise L2capError(c.KErrTooBig, f"SDU of {len(data)} bytes exceeds the peer's MTU {ch.outgoing_mtu}")
+        self.counters.sdus_sent += 1
+        self._transmit(ch.peer, f.basic_frame(ch.remote_cid, data))
+
+    # --- link management
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise L2capError(c.KErrNotReady, f"device {self.addr} is closed")
+
+    def _alloc_cid(self) -> int:
+        for _ in range(c.LAST_DYNAMIC_CID - c.FIRST_DYNAMIC_CID + 1):
+            cid = self._next_cid
+            self._next_cid = cid + 1 if cid < c.LAST_DYNAMIC_CID else c.FIRST_DYNAMIC_CID
+            existing = self._channels.get(cid)
+            if existing is None or existing.state == "closed":
+                self._channels.pop(cid, None)
+                return cid
+        raise L2capError(c.KErrInUse, f"{self.addr}: no free channel id")
+
+    def _page_attempt(self, acl: _AclLink) -> None:
+        if self._acl.get(acl.peer) is not acl or self.closed:
+            return
+        now = self.now_us()
+        if acl.peer in self._peers and self.model.in_range(self._distance(acl.peer)):
+            self._link_up(acl)
+            for ch in acl.waiting:
+                if ch.state == "paging":
+                    self._start_connection(ch)
+            acl.waiting.clear()
+        elif now < acl.started_us + self.model.page_timeout_us:
+            retry = min(now + self.model.supervision_check_us, acl.started_us + self.model.page_timeout_us)
+            acl.timer = self.timeline.call_at(retry, lambda: self._page_attempt(acl))
+        else:
+            del self._acl[acl.peer]
+            for ch in acl.waiting:
+                if ch.state == "paging":
+                    self._fail(ch, c.KErrHCIPageTimeout)
+
+    def _link_up(self, acl: _AclLink) -> None:
+        acl.state = "up"
+        acl.last_heard_us = self.now_us()
+        acl.last_delivery_us = max(acl.last_delivery_us, self.now_us())
+        self._schedule_supervision(acl)
+
+    def _schedule_supervision(self, acl: _AclLink) -> None:
+        acl.timer = self.timeline.call_at(self.now_us() + self.model.supervision_check_us,
+                                          lambda: self._supervise(acl))
+
+    def _supervise(self, acl: _AclLink) -> None:
+        """The baseband keeps polling a link: in range it is heard (held frames go out); silent too long, it drops."""
+        if self._acl.get(acl.peer) is not acl or self.closed:
+            return
+        now = self.now_us()
+        if self.model.in_range(self._distance(acl.peer)):
+            acl.last_heard_us = now
+            held = list(acl.held)
+            acl.held.clear()
+            for frame in held:
+                self._transmit(acl.peer, frame)
+        elif now - acl.last_heard_us >= self.model.supervision_timeout_us:
+            log.info("%s: link to %s lost after %d us of silence", self.addr, acl.peer, now - acl.last_heard_us)
+            self._link_lost(acl.peer, c.KErrHCILinkDisconnection, notify=True)
+            return
+        self._schedule_supervision(acl)
+
+    def _link_lost(self, peer: str, reason: int, notify: bool) -> None:
+        acl = self._acl.pop(peer, None)
+        if acl is None:
+            return
+        if acl.timer is not None:
+            acl.timer.cancel()
+        if notify and peer in self._peers:
+            self._put(peer, f.KIND_DETACH, f.detach_body(reason), 0)  # emulator control plane, not the radio
+        for ident, (ch, timer) in list(self._pending.items()):
+            if ch.peer == peer:
+                timer.cancel()
+                del self._pending[ident]
+        for ch in list(self._channels.values()):
+            if ch.peer == peer and ch.state != "closed":
+                self._fail(ch, reason)
+
+    def _fail(self, ch: Channel, reason: int) -> None:
+        """End a channel: an open one reports Disconnected, an outgoing one being set up ConnectFailed."""
+        if ch.state == "closed":
+            return
+        was_open = ch.state == "open"
+        ch.state = "closed"
+        ch.error = reason
+        if was_open:
+            self._emit(Disconnected(self.now_us(), ch, reason))
+        elif not ch.incoming:
+            self._emit(ConnectFailed(self.now_us(), ch, reason))
+
+    def _close_channel(self, ch: Channel) -> None:
+        if ch.state == "closed":
+            return
+        if ch.remote_cid is not None and ch.state in ("config", "open"):
+            local, remote = ch.local_cid, ch.remote_cid
+            self._request(ch, lambda ident: f.DisconnectionReq(ident, remote, local))
+        ch.state = "closed"
+        ch.error = c.KErrNone
+
+    def _start_connection(self, ch: Channel) -> None:
+        ch.state = "connecting"
+        self._request(ch, lambda ident: f.ConnectionReq(ident, ch.psm, ch.local_cid))
+
+    def _send_config(self, ch: Channel) -> None:
+        remote, mtu = ch.remote_cid, ch.incoming_mtu
+        self._request(ch, lambda ident: f.ConfigureReq(ident, remote, mtu))
+
+    def _maybe_open(self, ch: Channel) -> None:
+        if ch.state == "config" and ch._local_configured and ch._peer_configured:
+            ch.state = "open"
+            self._emit(Connected(self.now_us(), ch))
+
+    # --- receive path
+
+    def _handle_envelope(self, env: f.Envelope) -> None:
+        if self.closed:
+            return
+        if env.src not in self._peers:
+            self.counters.from_unknown_peer += 1
+            return
+        if env.kind == f.KIND_DETACH:
+            try:
+                reason = f.parse_detach(env.body)
+            except f.FrameError:
+                self.counters.malformed_frames += 1
+                return
+            self._link_lost(env.src, reason, notify=False)
+            return
+        try:
+            cid, payload = f.parse_basic_frame(env.body)
+        except f.FrameError as exc:
+            self.counters.malformed_frames += 1
+            log.warning("%s: bad frame from %s: %s", self.addr, env.src, exc)
+            return
+        acl = self._acl.get(env.src)
+        if acl is None or acl.state != "up":
+            # The peer paged us: the ACL link exists from its first frame on.
+            waiting = acl.waiting if acl is not None else []
+            if acl is not None and acl.timer is not None:
+                acl.timer.cancel()
+            acl = _AclLink(env.src, "up", started_us=self.now_us())
+            self._acl[env.src] = acl
+            self._link_up(acl)
+            for ch in waiting:
+                if ch.state == "paging":
+                    self._start_connection(ch)
+        acl.last_heard_us = self.now_us()
+        if cid == c.SIGNALLING_CID:
+            try:
+                commands = f.decode_commands(payload)
+            except f.FrameError as exc:
+                self.counters.malformed_frames += 1
+                log.warning("%s: bad signalling from %s: %s", self.addr, env.src, exc)
+                return
+            for cmd in commands:
+                self._on_command(env.src, cmd)
+            return
+        ch = self._channels.get(cid)
+        if ch is None or ch.peer != env.src or ch.state != "open":
+            self.counters.unknown_cid += 1
+            return
+        if len(payload) > ch.incoming_mtu:
+            self.counters.oversize_sdus_dropped += 1
+            return
+        self.counters.sdus_received += 1
+        self._emit(SduReceived(self.now_us(), ch, payload))
+
+    def _channel_for(self, peer: str, local_cid: int) -> Channel | None:
+        ch = self._channels.get(local_cid)
+        return ch if ch is not None and ch.peer == peer and ch.state != "closed" else None
+
+    def _on_command(self, peer: str, cmd: f.SignalCommand) -> None:
+        if isinstance(cmd, f.ConnectionReq):
+            listener = self._listeners.get(cmd.psm)
+            if listener is None:
+                self._signal(peer, f.ConnectionRsp(cmd.ident, 0, cmd.scid, c.CONN_REFUSED_PSM))
+                return
+            ch = Channel(self, peer, cmd.psm, self._alloc_cid(), listener.mtu, incoming=True)
+            ch.remote_cid = cmd.scid
+            ch.state = "config"
+            self._channels[ch.local_cid] = ch
+            self._signal(peer, f.ConnectionRsp(cmd.ident, ch.local_cid, cmd.scid, c.CONN_SUCCESS))
+            self._send_config(ch)
+        elif isinstance(cmd, f.ConnectionRsp):
+            if cmd.result == c.CONN_PENDING:
+                return
+            ch = self._answered(cmd.ident, peer)
+            if ch is None or ch.local_cid != cmd.scid or ch.state != "connecting":
+                return
+            if cmd.result != c.CONN_SUCCESS:
+                self._fail(ch, c.KErrCouldNotConnect if cmd.result == c.CONN_REFUSED_PSM
+                           else c.KErrL2CAPAccessRequestDenied)
+                return
+            ch.remote_cid = cmd.dcid
+            ch.state = "config"
+            self._send_config(ch)
+        elif isinstance(cmd, f.ConfigureReq):
+            ch = self._channel_for(peer, cmd.dcid)
+            if ch is None:
+                self._signal(peer, f.CommandReject(cmd.ident, c.REJECT_INVALID_CID))
+                return
+            mtu = c.DEFAULT_MTU if cmd.mtu is None else cmd.mtu
+            if mtu < c.MIN_MTU:
+                self._signal(peer, f.ConfigureRsp(cmd.ident, ch.remote_cid or 0, c.CONF_UNACCEPTABLE, c.MIN_MTU))
+                return
+            ch.outgoing_mtu = mtu
+            ch._peer_configured = True
+            self._signal(peer, f.ConfigureRsp(cmd.ident, ch.remote_cid or 0, c.CONF_SUCCESS))
+            self._maybe_open(ch)
+        elif isinstance(cmd, f.ConfigureRsp):
+            ch = self._answered(cmd.ident, peer)
+            if ch is None or ch.state != "config":
+                return
+            if cmd.result == c.CONF_SUCCESS:
+                ch._local_configured = True
+                self._maybe_open(ch)
+            elif cmd.result == c.CONF_UNACCEPTABLE and cmd.mtu is not None and c.MIN_MTU <= cmd.mtu <= c.MAX_MTU:
+                ch.incoming_mtu = cmd.mtu
+                self._send_config(ch)
+            else:
+                self._fail(ch, c.KErrL2CAPBadResponse)
+        elif isinstance(cmd, f.DisconnectionReq):
+            ch = self._channel_for(peer, cmd.dcid)
+            if ch is None or ch.remote_cid != cmd.scid:
+                self._signal(peer, f.CommandReject(cmd.ident, c.REJECT_INVALID_CID))
+                return
+            self._signal(peer, f.DisconnectionRsp(cmd.ident, cmd.dcid, cmd.scid))
+            for ident, (pch, timer) in list(self._pending.items()):
+                if pch is ch:
+                    timer.cancel()
+                    del self._pending[ident]
+            self._fail(ch, c.KErrL2PeerDisconnected)
+        elif isinstance(cmd, f.DisconnectionRsp):
+            self._answered(cmd.ident, peer)
+        elif isinstance(cmd, f.CommandReject):
+            ch = self._answered(cmd.ident, peer)
+            if ch is not None:
+                self._fail(ch, c.KErrL2CAPBadResponse)

@@ -1,0 +1,70 @@
+"""A stand-alone emulated phone radio that echoes every SDU back: the far end for multi-process tests and demos.
+
+    python -m bridge.l2cap.echo_peer --connect tcp/127.0.0.1:7447 --addr 00:00:00:00:00:02 --psm 0x1001
+
+Runs in wall time (its own process, its own clock) until killed, SIGTERM/SIGINT, or stdin closing. Prints one
+line `READY <addr>` on stdout once its presence is declared, then one `EVENT ...` line per event.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+
+from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
+
+from .device import BluetoothDevice, Connected, Disconnected, L2capError, PeerFound, PeerLost, SduReceived
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bridge.l2cap.echo_peer", description=__doc__.split("\n")[0])
+    parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
+    parser.add_argument("--name", default="echo")
+    parser.add_argument("--addr", default="00:00:00:00:EC:01")
+    parser.add_argument("--psm", type=lambda s: int(s, 0), default=0x1001)
+    parser.add_argument("--mtu", type=int, default=672)
+    parser.add_argument("--realm", default="default")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    try:
+        for endpoint in args.connect:
+            check_endpoint(endpoint)
+    except EndpointError as exc:
+        parser.error(str(exc))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+    with open_session(listen=[], connect=args.connect) as session:
+        try:
+            device = BluetoothDevice(args.name, args.addr, session, seed=args.seed, realm=args.realm)
+            device.listen(args.psm, mtu=args.mtu)
+        except L2capError as exc:
+            print(f"ERROR {exc}", flush=True)
+            return 2
+        print(f"READY {device.addr}", flush=True)
+        try:
+            while not stop.is_set():
+                for event in device.poll():
+                    if isinstance(event, SduReceived):
+                        try:
+                            event.channel.send(event.data)
+                        except L2capError as exc:
+                            print(f"EVENT send-failed {exc.code}", flush=True)
+                    elif isinstance(event, Connected):
+                        print(f"EVENT connected {event.channel.peer} out_mtu={event.channel.outgoing_mtu}", flush=True)
+                    elif isinstance(event, Disconnected):
+                        print(f"EVENT disconnected {event.channel.peer} {event.reason}", flush=True)
+                    elif isinstance(event, PeerFound | PeerLost):
+                        print(f"EVENT {type(event).__name__} {event.addr}", flush=True)
+                time.sleep(0.0005)
+        finally:
+            device.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

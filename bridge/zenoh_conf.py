@@ -1,0 +1,185 @@
+"""Zenoh session configuration for maslam: loopback, explicit endpoints, no multicast.
+
+Zenoh's default configuration scouts by multicast on every interface and waits 500 ms at open, which would let two
+unrelated test runs (or two users on one network) hear each other's robots. Every maslam session is therefore built
+here: peer (or router) mode, multicast scouting off, scouting delay 0, explicit listen/connect endpoints, loopback
+unless the caller explicitly allows other hosts. Port 0 is the default listener because pre-picking a free port is
+racy; the real port is read back through the session's own adminspace.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import json
+import logging
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+MODES = ("peer", "router", "client")
+# Protocols whose address part is host:port (checked for loopback) and protocols that are local by construction.
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_LOCAL_PROTOCOLS = ("unixsock-stream",)
+
+
+class EndpointError(ValueError):
+    """An endpoint string that is malformed, of an unknown protocol, or not loopback when loopback is required."""
+
+
+def check_endpoint(endpoint: str, allow_remote: bool = False) -> str:
+    """Validate one Zenoh endpoint (`proto/address`), so a typo fails here and not as a silent non-connection."""
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise EndpointError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. {DEFAULT_LISTEN}")
+    proto, _, address = endpoint.partition("/")
+    address = address.split("#", 1)[0].split("?", 1)[0]  # endpoint metadata / config suffixes
+    if proto in _LOCAL_PROTOCOLS:
+        if not address:
+            raise EndpointError(f"endpoint {endpoint!r}: missing socket path")
+        return endpoint
+    if proto not in _HOST_PORT_PROTOCOLS:
+        known = ", ".join(_HOST_PORT_PROTOCOLS + _LOCAL_PROTOCOLS)
+        raise EndpointError(f"endpoint {endpoint!r}: unknown protocol {proto!r} (known: {known})")
+    host, sep, port = address.rpartition(":")
+    if not sep or not host:
+        raise EndpointError(f"endpoint {endpoint!r}: expected HOST:PORT after {proto}/")
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise EndpointError(f"endpoint {endpoint!r}: port {port!r} is not 0..65535")
+    if not allow_remote:
+        bare = host.strip("[]")
+        if bare != "localhost":
+            try:
+                loopback = ipaddress.ip_address(bare).is_loopback
+            except ValueError:
+                loopback = False
+            if not loopback:
+                raise EndpointError(
+                    f"endpoint {endpoint!r}: host {host!r} is not loopback (pass allow_remote to use other hosts)"
+                )
+    return endpoint
+
+
+def _endpoint_list(value: str | Sequence[str] | None, default: list[str], allow_remote: bool) -> list[str]:
+    if value is None:
+        return list(default)
+    items = [value] if isinstance(value, str) else list(value)
+    return [check_endpoint(e, allow_remote) for e in items]
+
+
+def loopback_config(
+    listen: str | Sequence[str] | None = None,
+    connect: str | Sequence[str] | None = None,
+    mode: str = "peer",
+    allow_remote: bool = False,
+) -> zenoh.Config:
+    """A Zenoh config with explicit endpoints and no scouting.
+
+    `listen=None` listens on `tcp/127.0.0.1:0` (an OS-chosen port, see `listening_locators`); `listen=[]` does not
+    listen at all (a pure connector). `connect` endpoints are dialled at open and retried by Zenoh if absent.
+    """
+    if mode not in MODES:
+        raise EndpointError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
+    listen_list = _endpoint_list(listen, [DEFAULT_LISTEN], allow_remote)
+    connect_list = _endpoint_list(connect, [], allow_remote)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("listen/endpoints", json.dumps(listen_list))
+    conf.insert_json5("connect/endpoints", json.dumps(connect_list))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "true")
+    conf.insert_json5("scouting/delay", "0")
+    conf.insert_json5("adminspace/enabled", "true")
+    return conf
+
+
+def listening_locators(session: zenoh.Session) -> list[str]:
+    """The endpoints this session really listens on (port 0 resolved), from its adminspace."""
+    zid = str(session.info.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=2.0):
+        if reply.ok is None:
+            continue
+        key = str(reply.ok.key_expr)
+        if key.rsplit("/", 1)[-1] not in MODES:
+            continue
+        try:
+            info = json.loads(reply.ok.payload.to_bytes())
+        except (ValueError, UnicodeDecodeError) as exc:  # pragma: no cover - zenoh's own output
+            raise RuntimeError(f"adminspace {key}: unreadable JSON ({exc})") from exc
+        return [str(x) for x in info.get("locators", [])]
+    raise RuntimeError(f"session {zid}: no adminspace entry (was it opened with loopback_config?)")
+
+
+def first_locator(session: zenoh.Session) -> str:
+    """The first listening locator: what another process passes as its `connect` endpoint."""
+    locators = listening_locators(session)
+    if not locators:
+        raise RuntimeError("session listens on no endpoint (opened with listen=[]?)")
+    return locators[0]
+
+
+@contextlib.contextmanager
+def unix_socket_dir() -> Iterator[Path]:
+    """A private temp directory for `unixsock-stream/...` endpoints, removed afterwards."""
+    path = Path(tempfile.mkdtemp(prefix="maslam-zenoh-"))
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def open_session(
+    listen: str | Sequence[str] | None = None,
+    connect: str | Sequence[str] | None = None,
+    mode: str = "peer",
+    allow_remote: bool = False,
+) -> Iterator[zenoh.Session]:
+    """Open a session with `loopback_config` and always close it: an unclosed session hangs interpreter exit."""
+    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote))
+    try:
+        yield session
+    finally:
+        session.close()
+        log.debug("zenoh session closed")
+
+
+def _neighbours(session: zenoh.Session) -> set[str]:
+    return {str(z) for z in session.info.peers_zid()} | {str(z) for z in session.info.routers_zid()}
+
+
+def wait_linked(sessions: Sequence[zenoh.Session], timeout_s: float = 5.0) -> None:
+    """Block until every session sees every other one directly: Zenoh peers connect in the background (gossip
+    completes the mesh), and a peer does not forward between two others, so a half-built mesh loses messages."""
+    zids = [str(s.info.zid()) for s in sessions]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        missing = [(zids[i], set(zids) - {zids[i]} - _neighbours(s)) for i, s in enumerate(sessions)]
+        missing = [(z, m) for z, m in missing if m]
+        if not missing:
+            return
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"zenoh sessions not linked after {timeout_s} s: {missing[0][0]} misses {missing[0][1]}")
+        time.sleep(0.005)
+
+
+@contextlib.contextmanager
+def linked_sessions(count: int, listen: str | None = None) -> Iterator[list[zenoh.Session]]:
+    """`count` loopback peer sessions in a star around the first one, linked before use, all closed afterwards.
+
+    This is how one process hosts several robots' radios on separate sessions (as separate processes would).
+    """
+    if count < 1:
+        raise ValueError(f"linked_sessions: count must be >= 1, got {count}")
+    with contextlib.ExitStack() as stack:
+        hub = stack.enter_context(open_session(listen=listen))
+        locator = first_locator(hub)
+        sessions = [hub] + [stack.enter_context(open_session(connect=locator)) for _ in range(count - 1)]
+        wait_linked(sessions)
+        yield sessions
