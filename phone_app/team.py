@@ -1,0 +1,659 @@
+"""Team messages between phones: a compact binary codec, the paper's recency merge, and the teammates table.
+
+The paper (section 5.3) sends pose, landmarks and target "encoded such that the size of each message is as small
+as possible", merges each received landmark through the recency rule and tracks the nearest other robot; nobody
+waits for anybody. One message is one L2CAP SDU, so it must never exceed the peer's MTU (default 672).
+
+Wire format, version 1, little endian (docs/team.md has the rationale and measured sizes):
+
+    magic 'T' | version | flags | sender | seq u16 | rows u8 | cols u8 | pose (x i16 mm, y i16 mm, theta u16 bau)
+    | [target pose, if flags.HAS_TARGET] | n_acks u8 | n_acks x (peer u8, seq u16, mask u16)
+    | encoding u8 | [count u16, landmark block] | CRC-16/X-25 of everything before, u16
+
+Landmarks are (cell index = row * cols + col, recency) pairs, only the cells that changed since what each live
+peer acknowledged, plus a periodic full snapshot. Two block encodings, the smaller is chosen per message:
+GAPS (a LEB128 varint gap before each index, then the values) wins for scattered changes, BITMAP (first index,
+bitmap length, bitmap, values) wins when changes are dense. A 16x16 map always fits in one message (worst case
+BITMAP: 290 bytes); bigger maps are split across messages by priority (landmarks appearing or vanishing first).
+
+Acks are selective: (highest seq heard from that peer, bitmask of the 16 before it). The sender keeps a log of
+what each recent message carried, so a lost message's cells become "not known by that peer" and are sent again.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge import crc
+
+log = logging.getLogger(__name__)
+
+MAGIC = 0x54  # 'T'
+VERSION = 1
+DEFAULT_MTU = 672  # L2CAP default SDU size (links.md)
+MIN_MTU = 48  # L2CAP minimum MTU
+
+FLAG_HAS_TARGET = 0x01
+FLAG_SNAPSHOT = 0x02  # the landmark block carries (part of) a periodic full snapshot
+_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT
+
+MAX_ACKS = 15
+ACK_WINDOW = 16  # bits in an ack mask
+NO_ID = 255  # reserved: never a sender
+
+_HEAD = struct.Struct("<BBBBHBB")  # magic, version, flags, sender, seq, rows, cols
+_POSE = struct.Struct("<hhH")  # x_mm, y_mm, theta_bau
+_ACK = struct.Struct("<BHH")  # peer, seq, mask
+_U16 = struct.Struct("<H")
+
+# Fixed part: head + pose + n_acks + encoding + CRC. Target, acks and landmarks come on top.
+FIXED_SIZE = _HEAD.size + _POSE.size + 1 + 1 + 2
+I16_MIN, I16_MAX = -32768, 32767
+
+
+class Encoding(enum.IntEnum):
+    NONE = 0
+    GAPS = 1
+    BITMAP = 2
+
+
+class TeamMessageError(ValueError):
+    """A team message that cannot be decoded; `reason` names the counter it is counted under."""
+
+    def __init__(self, reason: str, offset: int, detail: str) -> None:
+        super().__init__(f"team message rejected ({reason}) at byte {offset}: {detail}")
+        self.reason = reason
+        self.offset = offset
+
+
+@dataclass(frozen=True)
+class Ack:
+    """What we heard from `peer`: its seq `seq`, and bit i of `mask` set = seq - 1 - i heard too."""
+
+    peer: int
+    seq: int
+    mask: int = 0
+
+
+@dataclass(frozen=True)
+class TeamMessage:
+    sender: int
+    seq: int
+    rows: int
+    cols: int
+    pose: tuple[int, int, int]  # x_mm, y_mm, theta_bau
+    target: tuple[int, int, int] | None = None
+    acks: tuple[Ack, ...] = ()
+    cells: tuple[int, ...] = ()  # strictly increasing cell indices (row * cols + col)
+    values: tuple[int, ...] = ()  # recency 0..255 per cell (0 = the sender no longer has a landmark there)
+    snapshot: bool = False
+
+
+# Encoding ----------------------------------------------------------------------------------------------------
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def _varint_sizes(values: np.ndarray) -> np.ndarray:
+    sizes = np.ones(len(values), dtype=np.int64)
+    v = values.astype(np.int64) >> 7
+    while np.any(v):
+        sizes += v > 0
+        v >>= 7
+    return sizes
+
+
+def _gaps(cells: np.ndarray) -> np.ndarray:
+    prev = np.concatenate(([-1], cells[:-1].astype(np.int64)))
+    return cells.astype(np.int64) - prev - 1
+
+
+def block_sizes(cells: np.ndarray) -> tuple[int, int]:
+    """(GAPS, BITMAP) byte sizes of a landmark block for sorted `cells`, count and values included."""
+    n = len(cells)
+    if n == 0:
+        return 2, 2
+    gaps = 2 + int(_varint_sizes(_gaps(cells)).sum()) + n
+    first, last = int(cells[0]), int(cells[-1])
+    nbytes = (last - first) // 8 + 1
+    bitmap = 2 + len(_varint(first)) + len(_varint(nbytes)) + nbytes + n
+    return gaps, bitmap
+
+
+def header_size(n_acks: int, has_target: bool) -> int:
+    return FIXED_SIZE + (_POSE.size if has_target else 0) + _ACK.size * n_acks
+
+
+def encoded_size(msg: TeamMessage) -> int:
+    size = header_size(len(msg.acks), msg.target is not None)
+    if msg.cells:
+        size += min(block_sizes(np.asarray(msg.cells, dtype=np.int64)))
+    return size
+
+
+def _check_pose(name: str, pose: Sequence[int]) -> tuple[int, int, int]:
+    if len(pose) != 3:
+        raise ValueError(f"{name} must be (x_mm, y_mm, theta_bau), got {pose!r}")
+    x, y, theta = (int(v) for v in pose)
+    if not (I16_MIN <= x <= I16_MAX and I16_MIN <= y <= I16_MAX):
+        raise ValueError(f"{name} ({x}, {y}) mm outside the int16 range the wire carries")
+    return x, y, theta & 0xFFFF
+
+
+def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
+    """Encode `msg`; ValueError if a field is out of range or the result would exceed `mtu`."""
+    if not 0 <= msg.sender < NO_ID:
+        raise ValueError(f"sender id {msg.sender} outside 0..{NO_ID - 1}")
+    if not (1 <= msg.rows <= 255 and 1 <= msg.cols <= 255):
+        raise ValueError(f"map {msg.rows}x{msg.cols} outside 1..255 per side")
+    if len(msg.acks) > MAX_ACKS:
+        raise ValueError(f"{len(msg.acks)} acks, at most {MAX_ACKS}")
+    if len(msg.cells) != len(msg.values):
+        raise ValueError(f"{len(msg.cells)} cells but {len(msg.values)} values")
+    ncells = msg.rows * msg.cols
+    cells = np.asarray(msg.cells, dtype=np.int64)
+    values = np.asarray(msg.values, dtype=np.int64)
+    if len(cells):
+        if cells[0] < 0 or cells[-1] >= ncells or np.any(np.diff(cells) <= 0):
+            raise ValueError(f"cells must be strictly increasing within 0..{ncells - 1}")
+        if values.min() < 0 or values.max() > 255:
+            raise ValueError("recency values must be 0..255")
+    flags = (FLAG_HAS_TARGET if msg.target is not None else 0) | (FLAG_SNAPSHOT if msg.snapshot else 0)
+    out = bytearray(_HEAD.pack(MAGIC, VERSION, flags, msg.sender, msg.seq & 0xFFFF, msg.rows & 0xFF, msg.cols))
+    out += _POSE.pack(*_check_pose("pose", msg.pose))
+    if msg.target is not None:
+        out += _POSE.pack(*_check_pose("target", msg.target))
+    out.append(len(msg.acks))
+    for ack in msg.acks:
+        if not 0 <= ack.peer < NO_ID:
+            raise ValueError(f"ack peer id {ack.peer} outside 0..{NO_ID - 1}")
+        out += _ACK.pack(ack.peer, ack.seq & 0xFFFF, ack.mask & 0xFFFF)
+    if len(cells) == 0:
+        out.append(Encoding.NONE)
+    else:
+        gaps_size, bitmap_size = block_sizes(cells)
+        if gaps_size <= bitmap_size:
+            out.append(Encoding.GAPS)
+            out += _U16.pack(len(cells))
+            for gap in _gaps(cells).tolist():
+                out += _varint(gap)
+        else:
+            out.append(Encoding.BITMAP)
+            out += _U16.pack(len(cells))
+            first = int(cells[0])
+            rel = cells - first
+            bitmap = np.zeros(int(rel[-1]) // 8 + 1, dtype=np.uint8)
+            np.bitwise_or.at(bitmap, rel >> 3, (1 << (rel & 7)).astype(np.uint8))
+            out += _varint(first) + _varint(len(bitmap)) + bitmap.tobytes()
+        out += values.astype(np.uint8).tobytes()
+    out += _U16.pack(crc.x25(bytes(out)))
+    if len(out) > mtu:
+        raise ValueError(f"team message of {len(out)} bytes exceeds the MTU of {mtu}")
+    return bytes(out)
+
+
+# Decoding ----------------------------------------------------------------------------------------------------
+
+class _Reader:
+    def __init__(self, data: bytes, end: int) -> None:
+        self.data = data
+        self.pos = 0
+        self.end = end
+
+    def take(self, n: int, what: str) -> bytes:
+        if self.pos + n > self.end:
+            raise TeamMessageError("truncated", self.pos, f"{what} needs {n} bytes, {self.end - self.pos} left")
+        chunk = self.data[self.pos : self.pos + n]
+        self.pos += n
+        return chunk
+
+    def varint(self, what: str) -> int:
+        value = shift = 0
+        start = self.pos
+        while True:
+            (byte,) = self.take(1, what)
+            value |= (byte & 0x7F) << shift
+            if not byte & 0x80:
+                return value
+            shift += 7
+            if shift > 21:
+                raise TeamMessageError("bad_field", start, f"{what} varint longer than 4 bytes")
+
+
+def decode(
+    data: bytes,
+    *,
+    rows: int | None = None,
+    cols: int | None = None,
+    bounds_mm: tuple[int, int, int, int] | None = None,
+) -> TeamMessage:
+    """Decode one SDU. Checks the map size against `rows`/`cols` and poses against `bounds_mm`
+    (x_min, y_min, x_max, y_max) when given. Raises TeamMessageError, never anything else."""
+    if len(data) < FIXED_SIZE:
+        raise TeamMessageError("truncated", len(data), f"{len(data)} bytes, a message has at least {FIXED_SIZE}")
+    if data[0] != MAGIC:
+        raise TeamMessageError("bad_magic", 0, f"0x{data[0]:02X}, expected 0x{MAGIC:02X}")
+    if data[1] != VERSION:
+        raise TeamMessageError("bad_version", 1, f"version {data[1]}, this decoder speaks {VERSION}")
+    (fcs,) = _U16.unpack_from(data, len(data) - 2)
+    if crc.x25(bytes(data[:-2])) != fcs:
+        raise TeamMessageError("bad_crc", len(data) - 2, "CRC-16/X-25 mismatch")
+    r = _Reader(bytes(data), len(data) - 2)
+    _magic, _version, flags, sender, seq, mrows, mcols = _HEAD.unpack(r.take(_HEAD.size, "header"))
+    if flags & ~_KNOWN_FLAGS:
+        raise TeamMessageError("bad_field", 2, f"unknown flag bits 0x{flags & ~_KNOWN_FLAGS:02X}")
+    if sender == NO_ID:
+        raise TeamMessageError("bad_field", 3, f"sender id {NO_ID} is reserved")
+    if mrows == 0 or mcols == 0:
+        raise TeamMessageError("bad_field", 6, f"map size {mrows}x{mcols}")
+    if (rows is not None and mrows != rows) or (cols is not None and mcols != cols):
+        raise TeamMessageError("geometry_mismatch", 6, f"map {mrows}x{mcols}, ours is {rows}x{cols}")
+
+    def pose(what: str) -> tuple[int, int, int]:
+        at = r.pos
+        x, y, theta = _POSE.unpack(r.take(_POSE.size, what))
+        if bounds_mm is not None and not (bounds_mm[0] <= x <= bounds_mm[2] and bounds_mm[1] <= y <= bounds_mm[3]):
+            raise TeamMessageError("bad_field", at, f"{what} ({x}, {y}) mm outside the arena {bounds_mm}")
+        return x, y, theta
+
+    own = pose("pose")
+    target = pose("target") if flags & FLAG_HAS_TARGET else None
+    n_acks = r.take(1, "ack count")[0]
+    if n_acks > MAX_ACKS:
+        raise TeamMessageError("bad_field", r.pos - 1, f"{n_acks} acks, at most {MAX_ACKS}")
+    acks = []
+    for _ in range(n_acks):
+        at = r.pos
+        peer, aseq, mask = _ACK.unpack(r.take(_ACK.size, "ack"))
+        if peer == NO_ID:
+            raise TeamMessageError("bad_field", at, f"ack for reserved id {NO_ID}")
+        acks.append(Ack(peer, aseq, mask))
+    enc_at = r.pos
+    enc = r.take(1, "landmark encoding")[0]
+    ncells = mrows * mcols
+    cells: tuple[int, ...] = ()
+    values: tuple[int, ...] = ()
+    if enc == Encoding.NONE:
+        pass
+    elif enc in (Encoding.GAPS, Encoding.BITMAP):
+        (count,) = _U16.unpack(r.take(2, "landmark count"))
+        if not 1 <= count <= ncells:
+            raise TeamMessageError("bad_field", r.pos - 2, f"{count} landmarks in a {ncells}-cell map")
+        if enc == Encoding.GAPS:
+            idx = -1
+            out = []
+            for _ in range(count):
+                at = r.pos
+                idx += r.varint("landmark gap") + 1
+                if idx >= ncells:
+                    raise TeamMessageError("bad_field", at, f"cell index {idx} outside the {ncells}-cell map")
+                out.append(idx)
+            cells = tuple(out)
+        else:
+            at = r.pos
+            first = r.varint("bitmap start")
+            nbytes = r.varint("bitmap length")
+            if first >= ncells or nbytes == 0 or first + 8 * (nbytes - 1) >= ncells:
+                raise TeamMessageError("bad_field", at, f"bitmap of {nbytes} bytes from cell {first} leaves the map")
+            bits = np.unpackbits(np.frombuffer(r.take(nbytes, "bitmap"), dtype=np.uint8), bitorder="little")
+            found = np.flatnonzero(bits) + first
+            if len(found) != count:
+                raise TeamMessageError("bad_field", at, f"bitmap has {len(found)} cells, count says {count}")
+            if len(found) and found[-1] >= ncells:
+                raise TeamMessageError("bad_field", at, f"bitmap names cell {found[-1]} outside the map")
+            cells = tuple(found.tolist())
+        values = tuple(r.take(count, "landmark values"))
+    else:
+        raise TeamMessageError("bad_field", enc_at, f"unknown landmark encoding {enc}")
+    if r.pos != r.end:
+        raise TeamMessageError("trailing_bytes", r.pos, f"{r.end - r.pos} bytes after the landmark block")
+    return TeamMessage(sender, seq, mrows, mcols, own, target, tuple(acks), cells, values,
+                       bool(flags & FLAG_SNAPSHOT))
+
+
+# Merge -------------------------------------------------------------------------------------------------------
+
+def merge_landmarks(grid: np.ndarray, cells: Sequence[int], values: Sequence[int]) -> int:
+    """The paper's recency rule, applied in place: for each received landmark (recency > 0), keep the larger
+    recency if the cell already holds a landmark, else take the received one -- together, a cell-wise max.
+    Received zeros (the sender lost a landmark) change nothing. Returns how many cells changed."""
+    if len(cells) == 0:
+        return 0
+    idx = np.asarray(cells, dtype=np.int64)
+    val = np.asarray(values, dtype=np.int64)
+    keep = val > 0
+    idx, val = idx[keep], val[keep]
+    if grid.ndim != 2 or (len(idx) and (idx.min() < 0 or idx.max() >= grid.size)):
+        raise ValueError(f"cell indices outside a grid of shape {grid.shape}")
+    rows, cols = np.divmod(idx, grid.shape[1])
+    old = grid[rows, cols].astype(np.int64)
+    new = np.maximum(old, val)
+    changed = new != old
+    grid[rows[changed], cols[changed]] = new[changed]
+    return int(changed.sum())
+
+
+def _clamp_pose(pose: Sequence[int]) -> tuple[int, int, int]:
+    # A wild estimate must not stop the robot from talking: clamp to what the wire carries.
+    x, y, theta = (int(v) for v in pose)
+    return min(max(x, I16_MIN), I16_MAX), min(max(y, I16_MIN), I16_MAX), theta & 0xFFFF
+
+
+# Team node: teammates, acks, deltas ---------------------------------------------------------------------------
+
+@dataclass
+class TeamCounters:
+    """Counters named after what went wrong (decode reasons) plus traffic totals."""
+
+    sent: int = 0
+    bytes_sent: int = 0
+    received: int = 0
+    bytes_received: int = 0
+    landmarks_sent: int = 0
+    landmarks_merged: int = 0
+    truncated: int = 0
+    bad_magic: int = 0
+    bad_version: int = 0
+    bad_crc: int = 0
+    bad_field: int = 0
+    geometry_mismatch: int = 0
+    trailing_bytes: int = 0
+    own_id: int = 0
+    duplicate: int = 0
+    expired: int = 0
+
+    @property
+    def rejected(self) -> int:
+        return (self.truncated + self.bad_magic + self.bad_version + self.bad_crc + self.bad_field
+                + self.geometry_mismatch + self.trailing_bytes + self.own_id)
+
+
+@dataclass
+class Teammate:
+    """What we last heard from one other robot."""
+
+    robot_id: int
+    pose: tuple[int, int, int]
+    target: tuple[int, int, int] | None
+    last_heard_us: int
+    messages: int = 0
+
+
+@dataclass
+class _RxState:
+    """Selective-ack state for messages we receive from one peer."""
+
+    highest: int  # unwrapped seq
+    mask: int = 0
+
+    def see(self, seq16: int) -> bool:
+        """Record seq16; False if it is a duplicate (or too old to tell)."""
+        d = (seq16 - self.highest) & 0xFFFF
+        if d == 0:
+            return False
+        if d < 0x8000:
+            self.mask = ((self.mask << d) | (1 << (d - 1))) & 0xFFFF if d <= ACK_WINDOW else 0
+            self.highest += d
+            return True
+        behind = 0x10000 - d
+        if behind <= ACK_WINDOW:
+            bit = 1 << (behind - 1)
+            if self.mask & bit:
+                return False
+            self.mask |= bit
+            return True
+        # Far behind: the peer restarted its counter (rejoined); start over from here.
+        self.highest += -behind
+        self.mask = 0
+        return True
+
+
+@dataclass
+class _PeerView:
+    """Our model of what one peer holds of OUR landmarks, from its acks and from what it sent us."""
+
+    known: np.ndarray  # uint8 per cell
+    known_seq: np.ndarray  # int64 per cell: our seq that set `known` (-1 = never)
+    first_seq: int = 0  # our first message after we heard of it: earlier ones were not in flight to it
+    acked_highest: int = -1
+    applied: set[int] = field(default_factory=set)
+
+
+@dataclass
+class _Sent:
+    cells: np.ndarray
+    values: np.ndarray
+
+
+class TeamNode:
+    """One phone's side of the team protocol: builds its next message, digests received ones. Push-based: bytes in,
+    bytes out, time passed in; the radio pump is elsewhere. Nobody waits: a peer is whoever was heard lately."""
+
+    def __init__(
+        self,
+        robot_id: int,
+        rows: int,
+        cols: int,
+        *,
+        cell_mm: int = 250,
+        mtu: int = DEFAULT_MTU,
+        snapshot_every: int = 16,
+        min_change: int = 1,
+        inflight_window: int = 4,
+        expiry_us: int = 10_000_000,
+        log_window: int = 32,
+    ) -> None:
+        if not 0 <= robot_id < NO_ID:
+            raise ValueError(f"robot id {robot_id} outside 0..{NO_ID - 1}")
+        if not (1 <= rows <= 255 and 1 <= cols <= 255):
+            raise ValueError(f"map {rows}x{cols} outside 1..255 per side")
+        if mtu < MIN_MTU:
+            raise ValueError(f"MTU {mtu} below the L2CAP minimum {MIN_MTU}")
+        self.robot_id = robot_id
+        self.rows, self.cols, self.cell_mm = rows, cols, cell_mm
+        self.ncells = rows * cols
+        self.mtu = mtu
+        self.snapshot_every = snapshot_every
+        self.min_change = max(1, min_change)
+        self.inflight_window = inflight_window
+        self.expiry_us = expiry_us
+        self.log_window = log_window
+        margin = 4 * cell_mm
+        self.bounds_mm = (-margin, -margin, cols * cell_mm + margin, rows * cell_mm + margin)
+        self.counters = TeamCounters()
+        self.teammates: dict[int, Teammate] = {}
+        self._rx: dict[int, _RxState] = {}
+        self._peers: dict[int, _PeerView] = {}
+        self._seq = 0  # unwrapped seq of the next message
+        self._log: dict[int, _Sent] = {}
+        self._last_sent_seq = np.full(self.ncells, -(1 << 40), dtype=np.int64)
+        self._last_sent_val = np.zeros(self.ncells, dtype=np.int64)
+        self._pending = np.zeros(self.ncells, dtype=bool)  # snapshot cells still to send
+        self._cursor = 0
+        self.max_message_bytes = 0
+
+    # -- receiving --
+
+    def receive(self, data: bytes, now_us: int, grid: np.ndarray | None = None) -> TeamMessage | None:
+        """Decode, update the teammates table and acks, merge landmarks into `grid` (in place) if given.
+        Bad input is counted and logged, and None returned."""
+        self.counters.bytes_received += len(data)
+        try:
+            msg = decode(data, rows=self.rows, cols=self.cols, bounds_mm=self.bounds_mm)
+        except TeamMessageError as exc:
+            setattr(self.counters, exc.reason, getattr(self.counters, exc.reason) + 1)
+            log.info("%s", exc)
+            return None
+        if msg.sender == self.robot_id:
+            self.counters.own_id += 1
+            log.info("team message with our own id %d ignored", msg.sender)
+            return None
+        rx = self._rx.get(msg.sender)
+        if rx is None:
+            self._rx[msg.sender] = _RxState(msg.seq)
+        elif not rx.see(msg.seq):
+            self.counters.duplicate += 1
+            return None
+        self.counters.received += 1
+        mate = self.teammates.get(msg.sender)
+        if mate is None:
+            mate = self.teammates[msg.sender] = Teammate(msg.sender, msg.pose, msg.target, now_us)
+            log.info("robot %d joined the team", msg.sender)
+        mate.pose, mate.target, mate.last_heard_us = msg.pose, msg.target, now_us
+        mate.messages += 1
+        peer = self._peers.setdefault(msg.sender, self._new_peer())
+        for ack in msg.acks:
+            if ack.peer == self.robot_id:
+                self._apply_ack(peer, ack)
+        if msg.cells:
+            cells = np.asarray(msg.cells, dtype=np.int64)
+            values = np.asarray(msg.values, dtype=np.uint8)
+            # The sender obviously holds what it just told us: no need to send it back unchanged.
+            peer.known[cells] = values
+            peer.known_seq[cells] = self._seq - 1
+            if grid is not None:
+                self.counters.landmarks_merged += merge_landmarks(grid, msg.cells, msg.values)
+        return msg
+
+    def _new_peer(self) -> _PeerView:
+        return _PeerView(np.zeros(self.ncells, dtype=np.uint8), np.full(self.ncells, -1, dtype=np.int64),
+                         first_seq=self._seq)
+
+    def _apply_ack(self, peer: _PeerView, ack: Ack) -> None:
+        last = self._seq - 1
+        if last < 0:
+            return
+        full = last - ((last - ack.seq) & 0xFFFF)
+        seqs = [full] + [full - 1 - i for i in range(ACK_WINDOW) if ack.mask >> i & 1]
+        peer.acked_highest = max(peer.acked_highest, full)
+        for s in sorted(seqs):
+            sent = self._log.get(s)
+            if sent is None or s in peer.applied:
+                continue
+            peer.applied.add(s)
+            newer = peer.known_seq[sent.cells] < s
+            peer.known[sent.cells[newer]] = sent.values[newer]
+            peer.known_seq[sent.cells[newer]] = s
+        floor = self._seq - self.log_window
+        peer.applied = {s for s in peer.applied if s >= floor}
+
+    def expire(self, now_us: int) -> list[int]:
+        """Forget robots not heard for `expiry_us` (they left, or their link died). Returns their ids."""
+        gone = [rid for rid, mate in self.teammates.items() if now_us - mate.last_heard_us > self.expiry_us]
+        for rid in gone:
+            del self.teammates[rid]
+            self._peers.pop(rid, None)
+            self._rx.pop(rid, None)
+            self.counters.expired += 1
+            log.info("robot %d left the team (silent for more than %d us)", rid, self.expiry_us)
+        return gone
+
+    def nearest(self, x_mm: int, y_mm: int) -> Teammate | None:
+        """The nearest other robot (the paper tracks exactly this one); ties go to the lower id."""
+        best = None
+        best_d2 = 0
+        for rid in sorted(self.teammates):
+            mate = self.teammates[rid]
+            d2 = (mate.pose[0] - x_mm) ** 2 + (mate.pose[1] - y_mm) ** 2
+            if best is None or d2 < best_d2:
+                best, best_d2 = mate, d2
+        return best
+
+    # -- sending --
+
+    def _differs(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        a = a.astype(np.int64)
+        b = b.astype(np.int64)
+        return (a != b) & (((a > 0) != (b > 0)) | (np.abs(a - b) >= self.min_change))
+
+    def make_message(
+        self,
+        grid: np.ndarray,
+        pose: Sequence[int],
+        target: Sequence[int] | None = None,
+        now_us: int | None = None,
+    ) -> bytes:
+        """Our next message: pose, target, acks, and the landmark changes our peers lack, most important first,
+        as many as fit in the MTU. Never exceeds the MTU. `now_us` (if given) expires silent peers first."""
+        if grid.shape != (self.rows, self.cols):
+            raise ValueError(f"grid of shape {grid.shape}, the team map is {self.rows}x{self.cols}")
+        if now_us is not None:
+            self.expire(now_us)
+        seq = self._seq
+        current = grid.reshape(-1).astype(np.int64)
+        if self.snapshot_every and seq % self.snapshot_every == 0:
+            self._pending |= current > 0
+        acks = []
+        for rid in sorted(self._rx):
+            rx = self._rx[rid]
+            acks.append(Ack(rid, rx.highest & 0xFFFF, rx.mask))
+        has_target = target is not None
+        base = header_size(0, has_target)
+        max_acks = max(0, min(MAX_ACKS, (self.mtu - base) // _ACK.size))
+        acks = acks[:max_acks]
+        budget = self.mtu - header_size(len(acks), has_target)
+
+        wanted = self._pending.copy()
+        urgent = self._pending & (current > 0)
+        if self._peers:
+            for peer in self._peers.values():
+                lacks = self._differs(current, peer.known)
+                inflight = ((self._last_sent_seq > peer.acked_highest) & (self._last_sent_seq >= peer.first_seq)
+                            & (seq - self._last_sent_seq <= self.inflight_window)
+                            & ~self._differs(current, self._last_sent_val))
+                lacks &= ~inflight
+                wanted |= lacks
+                urgent |= lacks & ((current > 0) != (peer.known > 0))
+        else:
+            changed = self._differs(current, self._last_sent_val)
+            wanted |= changed
+            urgent |= changed & ((current > 0) != (self._last_sent_val > 0))
+        candidates = np.flatnonzero(wanted)
+        chosen = candidates
+        if len(candidates):
+            order = (candidates - self._cursor) % self.ncells + np.where(urgent[candidates], 0, self.ncells)
+            ranked = candidates[np.argsort(order, kind="stable")]
+            lo, hi = 0, len(ranked)  # largest k whose block fits
+            while lo < hi:
+                mid = (lo + hi + 1) // 2
+                if min(block_sizes(np.sort(ranked[:mid]))) <= budget:
+                    lo = mid
+                else:
+                    hi = mid - 1
+            chosen = np.sort(ranked[:lo])
+            if lo < len(ranked):
+                self._cursor = (int(ranked[lo - 1]) + 1) % self.ncells if lo else self._cursor
+        values = current[chosen]
+        snapshot = bool(np.any(self._pending[chosen])) if len(chosen) else False
+        msg = TeamMessage(
+            self.robot_id, seq & 0xFFFF, self.rows, self.cols, _clamp_pose(pose),
+            None if target is None else _clamp_pose(target), tuple(acks),
+            tuple(chosen.tolist()), tuple(values.tolist()), snapshot,
+        )
+        data = encode(msg, self.mtu)
+        self._pending[chosen] = False
+        self._last_sent_seq[chosen] = seq
+        self._last_sent_val[chosen] = values
+        self._log[seq] = _Sent(chosen.astype(np.int64), values.astype(np.uint8))
+        self._log.pop(seq - self.log_window, None)
+        self._seq += 1
+        self.counters.sent += 1
+        self.counters.bytes_sent += len(data)
+        self.counters.landmarks_sent += len(chosen)
+        self.max_message_bytes = max(self.max_message_bytes, len(data))
+        return data

@@ -1,0 +1,250 @@
+"""Team message codec, merge rule and team node (acks, deltas, snapshots, joins and leaves)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from phone_app import team
+from phone_app.team import Ack, TeamMessage, TeamMessageError, TeamNode, decode, encode, merge_landmarks
+
+# -- codec --------------------------------------------------------------------------------------------------
+
+poses = st.tuples(st.integers(-32768, 32767), st.integers(-32768, 32767), st.integers(0, 65535))
+
+
+@st.composite
+def messages(draw):
+    rows = draw(st.integers(1, 64))
+    cols = draw(st.integers(1, 64))
+    ncells = rows * cols
+    cells = sorted(draw(st.sets(st.integers(0, ncells - 1), max_size=min(ncells, 200))))
+    values = draw(st.lists(st.integers(0, 255), min_size=len(cells), max_size=len(cells)))
+    acks = draw(st.lists(st.builds(Ack, st.integers(0, 254), st.integers(0, 65535), st.integers(0, 65535)),
+                         max_size=team.MAX_ACKS))
+    return TeamMessage(
+        sender=draw(st.integers(0, 254)), seq=draw(st.integers(0, 65535)), rows=rows, cols=cols,
+        pose=draw(poses), target=draw(st.none() | poses), acks=tuple(acks), cells=tuple(cells),
+        values=tuple(values), snapshot=draw(st.booleans()),
+    )
+
+
+@settings(max_examples=300, deadline=None)
+@given(messages())
+def test_codec_round_trip(msg):
+    data = encode(msg, mtu=100_000)
+    assert len(data) == team.encoded_size(msg)
+    assert decode(data, rows=msg.rows, cols=msg.cols) == msg
+
+
+@settings(max_examples=300, deadline=None)
+@given(messages(), st.data())
+def test_corrupted_messages_only_raise_team_errors(msg, data):
+    raw = bytearray(encode(msg, mtu=100_000))
+    how = data.draw(st.sampled_from(["flip", "truncate", "extend"]))
+    if how == "flip":
+        pos = data.draw(st.integers(0, len(raw) - 1))
+        raw[pos] ^= 1 << data.draw(st.integers(0, 7))
+    elif how == "truncate":
+        raw = raw[: data.draw(st.integers(0, len(raw) - 1))]
+    else:
+        raw += bytes(data.draw(st.binary(min_size=1, max_size=8)))
+    with pytest.raises(TeamMessageError):
+        decode(bytes(raw))
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=700))
+def test_random_bytes_never_crash_the_decoder(raw):
+    try:
+        msg = decode(raw)
+    except TeamMessageError as exc:
+        assert exc.reason in {f for f in team.TeamCounters.__dataclass_fields__}
+    else:  # astronomically unlikely, but then it must be a valid message
+        assert msg.sender != team.NO_ID
+
+
+def _with_crc(body: bytes) -> bytes:
+    from bridge import crc
+    return body + crc.x25(body).to_bytes(2, "little")
+
+
+def test_valid_crc_but_out_of_range_fields_are_rejected_with_reason():
+    small = encode(TeamMessage(1, 7, 8, 8, (100, 200, 0), cells=(3, 10), values=(128, 1)))
+    body = bytearray(small[:-2])
+    # cell index beyond the 64-cell map: GAPS block is two 1-byte gaps then two values; patch the second gap
+    body[len(body) - 3] = 0x7F
+    with pytest.raises(TeamMessageError) as err:
+        decode(_with_crc(bytes(body)))
+    good = encode(TeamMessage(1, 7, 16, 16, (100, 200, 0), cells=(3, 10), values=(128, 1)))
+    assert err.value.reason == "bad_field" and "outside" in str(err.value)
+    with pytest.raises(TeamMessageError) as err:
+        decode(good, rows=64, cols=64)
+    assert err.value.reason == "geometry_mismatch"
+    far = encode(TeamMessage(1, 7, 16, 16, (30000, 200, 0)))
+    with pytest.raises(TeamMessageError) as err:
+        decode(far, bounds_mm=(0, 0, 4000, 4000))
+    assert err.value.reason == "bad_field" and "pose" in str(err.value)
+    with pytest.raises(TeamMessageError) as err:
+        decode(b"X" + good[1:])
+    assert err.value.reason == "bad_magic"
+
+
+def test_encode_rejects_bad_fields_and_oversize():
+    with pytest.raises(ValueError, match="sender"):
+        encode(TeamMessage(255, 0, 16, 16, (0, 0, 0)))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        encode(TeamMessage(1, 0, 16, 16, (0, 0, 0), cells=(5, 5), values=(1, 1)))
+    with pytest.raises(ValueError, match="int16"):
+        encode(TeamMessage(1, 0, 16, 16, (40000, 0, 0)))
+    full = TeamMessage(1, 0, 64, 64, (0, 0, 0), cells=tuple(range(4096)), values=(200,) * 4096)
+    with pytest.raises(ValueError, match="MTU"):
+        encode(full, mtu=672)
+
+
+def test_size_bounds_16x16_worst_case_fits_one_sdu():
+    worst = TeamMessage(1, 0, 16, 16, (0, 0, 0), (1, 1, 1), tuple(Ack(i, 0, 0) for i in range(4)),
+                        tuple(range(256)), (255,) * 256)
+    data = encode(worst, mtu=team.DEFAULT_MTU)
+    assert len(data) <= 672
+    assert len(data) == team.header_size(4, True) + 2 + 1 + 1 + 32 + 256  # BITMAP block
+    sparse = TeamMessage(1, 0, 16, 16, (0, 0, 0), cells=(0, 40, 160), values=(128, 129, 130))
+    assert len(encode(sparse)) == team.header_size(0, False) + 2 + 3 + 3  # GAPS: 1-byte gaps
+
+
+def test_gaps_chosen_for_sparse_bitmap_for_dense():
+    sparse = np.array([0, 1000, 4000])
+    dense = np.arange(0, 600, 2)
+    g, b = team.block_sizes(sparse)
+    assert g < b
+    g, b = team.block_sizes(dense)
+    assert b < g
+
+
+# -- merge --------------------------------------------------------------------------------------------------
+
+def test_merge_rule_keeps_larger_recency_takes_new_ignores_zero():
+    grid = np.zeros((4, 4), dtype=np.uint8)
+    grid[0, 0] = 200  # existing, larger than received -> kept
+    grid[0, 1] = 50  # existing, smaller than received -> raised
+    changed = merge_landmarks(grid, [0, 1, 2, 3], [100, 90, 128, 0])
+    assert grid[0, 0] == 200 and grid[0, 1] == 90 and grid[0, 2] == 128 and grid[0, 3] == 0
+    assert changed == 2
+    grid[1, 1] = 77
+    merge_landmarks(grid, [5], [0])  # the sender lost it; we keep ours
+    assert grid[1, 1] == 77
+
+
+def test_merge_rejects_indices_outside_grid():
+    with pytest.raises(ValueError, match="outside"):
+        merge_landmarks(np.zeros((2, 2), np.uint8), [4], [1])
+
+
+# -- node ---------------------------------------------------------------------------------------------------
+
+def _random_map(rng, rows, cols, n):
+    grid = np.zeros((rows, cols), dtype=np.uint8)
+    idx = rng.choice(rows * cols, size=n, replace=False)
+    grid.reshape(-1)[idx] = rng.integers(1, 256, size=n)
+    return grid
+
+
+def test_two_nodes_converge_to_cellwise_max_and_deltas_shrink():
+    rng = np.random.default_rng(1)
+    a, b = TeamNode(1, 16, 16), TeamNode(2, 16, 16)
+    ga, gb = _random_map(rng, 16, 16, 30), _random_map(rng, 16, 16, 25)
+    expected = np.maximum(ga, gb)
+    sizes = []
+    for t in range(6):
+        da = a.make_message(ga, (500, 500, 0), (1000, 1000, 0), now_us=t)
+        b.receive(da, t, gb)
+        db = b.make_message(gb, (900, 900, 0), None, now_us=t)
+        a.receive(db, t, ga)
+        sizes.append(len(da))
+    assert np.array_equal(ga, expected) and np.array_equal(gb, expected)
+    # once acked and echoed, nothing but header + acks is sent
+    assert sizes[-1] == team.header_size(1, True)
+    assert b.teammates[1].pose == (500, 500, 0) and b.teammates[1].target == (1000, 1000, 0)
+    assert a.teammates[2].target is None
+
+
+def test_lost_message_is_resent_after_ack_shows_the_hole():
+    a, b = TeamNode(1, 16, 16, snapshot_every=0), TeamNode(2, 16, 16, snapshot_every=0)
+    ga, gb = np.zeros((16, 16), np.uint8), np.zeros((16, 16), np.uint8)
+    b.receive(a.make_message(ga, (0, 0, 0)), 0, gb)  # a knows nothing of b yet
+    a.receive(b.make_message(gb, (0, 0, 0)), 0, ga)
+    ga[3, 4] = 128
+    lost = a.make_message(ga, (0, 0, 0))  # dropped by the radio
+    assert decode(lost).cells == (3 * 16 + 4,)
+    ga[5, 5] = 140
+    b.receive(a.make_message(ga, (0, 0, 0)), 1, gb)  # carries only the newer change (first one in flight)
+    assert gb[3, 4] == 0 and gb[5, 5] == 140
+    a.receive(b.make_message(gb, (0, 0, 0)), 2, ga)  # ack: highest = 2, bit for seq 1 clear
+    again = decode(a.make_message(ga, (0, 0, 0)))
+    assert again.cells == (3 * 16 + 4,)
+    b.receive(team.encode(again), 3, gb)
+    assert gb[3, 4] == 128
+
+
+def test_64x64_full_map_split_within_mtu_and_all_landmarks_arrive():
+    rng = np.random.default_rng(2)
+    a, b = TeamNode(1, 64, 64, mtu=300), TeamNode(2, 64, 64, mtu=300)
+    ga = _random_map(rng, 64, 64, 900)
+    gb = np.zeros((64, 64), np.uint8)
+    for t in range(40):
+        data = a.make_message(ga, (0, 0, 0), now_us=t)
+        assert len(data) <= 300
+        b.receive(data, t, gb)
+        a.receive(b.make_message(gb, (0, 0, 0), now_us=t), t, ga)
+        if np.array_equal(gb, ga):
+            break
+    assert np.array_equal(gb, ga)
+    assert a.max_message_bytes <= 300
+
+
+def test_late_joiner_gets_existing_landmarks_and_silent_robot_expires():
+    rng = np.random.default_rng(3)
+    a = TeamNode(1, 16, 16, expiry_us=5_000_000)
+    ga = _random_map(rng, 16, 16, 20)
+    for t in range(3):  # nobody listening yet; a keeps talking, nobody waits
+        a.make_message(ga, (0, 0, 0), now_us=t * 1_000_000)
+    c = TeamNode(3, 16, 16)
+    gc = np.zeros((16, 16), np.uint8)
+    c.receive(c.make_message(gc, (0, 0, 0)), 0, gc)  # own echo is rejected and counted
+    assert c.counters.own_id == 1
+    a.receive(c.make_message(gc, (10, 10, 0)), 3_000_000, ga)
+    c.receive(a.make_message(ga, (0, 0, 0), now_us=3_000_000), 3_000_000, gc)
+    assert np.array_equal(gc, ga)
+    assert set(a.teammates) == {3}
+    a.make_message(ga, (0, 0, 0), now_us=9_000_000)  # c silent for 6 s > expiry
+    assert a.teammates == {} and a.counters.expired == 1
+
+
+def test_nearest_teammate_and_duplicate_counting():
+    me = TeamNode(1, 16, 16)
+    g = np.zeros((16, 16), np.uint8)
+    far, near = TeamNode(2, 16, 16), TeamNode(3, 16, 16)
+    me.receive(far.make_message(g, (3000, 3000, 0)), 0)
+    data = near.make_message(g, (600, 500, 0), (2000, 100, 0))
+    me.receive(data, 0)
+    me.receive(data, 1)
+    assert me.counters.duplicate == 1
+    mate = me.nearest(500, 500)
+    assert mate.robot_id == 3 and mate.target == (2000, 100, 0)
+
+
+def test_node_counts_rejects_and_never_raises():
+    me = TeamNode(1, 16, 16)
+    assert me.receive(b"\x00" * 3, 0) is None
+    assert me.receive(b"T\x09" + b"\x00" * 30, 0) is None
+    other = TeamNode(2, 8, 8)
+    assert me.receive(other.make_message(np.zeros((8, 8), np.uint8), (0, 0, 0)), 0) is None
+    assert me.counters.truncated == 1 and me.counters.bad_version == 1 and me.counters.geometry_mismatch == 1
+    assert me.counters.rejected == 3 and me.teammates == {}
+
+
+def test_mtu_below_minimum_refused():
+    with pytest.raises(ValueError, match="MTU"):
+        TeamNode(1, 16, 16, mtu=20)
