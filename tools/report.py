@@ -74,7 +74,8 @@ def _to_px(arena: Arena, x_m: float, y_m: float) -> tuple[int, int]:
     return (int(round(x_m / arena.cell_m * CELL_PX)), 22 + int(round((arena.height_m - y_m) / arena.cell_m * CELL_PX)))
 
 
-def _fill_cells(img: np.ndarray, grid: np.ndarray, colour: tuple[int, int, int], mask: np.ndarray | None = None) -> None:
+def _fill_cells(img: np.ndarray, grid: np.ndarray, colour: tuple[int, int, int],
+                mask: np.ndarray | None = None) -> None:
     rows, cols = grid.shape
     for r in range(rows):
         for c in range(cols):
