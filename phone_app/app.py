@@ -1,0 +1,232 @@
+"""The phone's main loop: what the Nokia 5500 app does between camera frames, controller events and radio.
+
+One `PhoneApp` per robot. It never reaches into the world or the controller: frames come from its camera, motion
+results and alarms come as phonelink messages over the IrDA link, team messages come over L2CAP. Its work per frame
+costs modelled ARM9 cycles; the result is applied only after cycles / clock has passed in virtual time, and frames
+offered while it is still busy are dropped — so a slower phone really sees less.
+
+The cycle of one robot: stand still and look (a sharp frame), update the particle filter and the recency map,
+pick a target and the next motion, send PLAY, wait for MOTION_DONE (frames while stepping are blurred: the
+accelerometer tells, and they are skipped), predict the particles by the steps done, repeat.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge import phonelink
+from bridge.l2cap import Connected, Disconnected, PeerFound, SduReceived
+from bridge.phonelink import Message, MsgType
+from phone_app import budget as budget_mod
+from phone_app.behaviour import Behaviour, Command, fall_side_from_accel
+from phone_app.explore import Explorer, OtherRobot
+from phone_app.localization import ParticleFilter
+from phone_app.recency_map import RecencyMap
+from phone_app.team import TeamNode
+from phone_app.vision import Vision
+
+log = logging.getLogger(__name__)
+
+TEAM_PSM = 0x1001
+ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
+
+
+@dataclass
+class PhoneConfig:
+    robot_id: int
+    name: str
+    rows: int
+    cols: int
+    cell_mm: int
+    start_pose: tuple[int, int, int]  # mm, mm, bau — the shared origin of sequential deployment
+    commands: dict[str, int]  # motion kind -> controller page
+    seed: int = 0
+    mhz: float = 235.0
+    particles: int = 100
+    policy: str = "paper"
+    team_period_us: int = 1_000_000
+    frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
+
+
+@dataclass
+class PhoneStats:
+    frames_offered: int = 0
+    frames_processed: int = 0
+    frames_dropped_busy: int = 0
+    frames_skipped_stepping: int = 0
+    commands_sent: int = 0
+    motions_done: int = 0
+    alarms: int = 0
+    falls_detected: int = 0
+    team_bytes_sent: int = 0
+    team_messages_sent: int = 0
+    team_max_message: int = 0
+    cycles: dict[str, int] = field(default_factory=dict)
+
+
+class PhoneApp:
+    def __init__(self, cfg: PhoneConfig, link, radio, vision: Vision) -> None:
+        self.cfg = cfg
+        self.link = link  # bridge.irda.link.PhoneLink
+        self.radio = radio  # bridge.l2cap.BluetoothDevice or None
+        self.vision = vision
+        self.stats = PhoneStats()
+        self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm)
+        self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed)
+        self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm)
+        self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
+        self.behaviour = Behaviour(cfg.rows, cfg.cols, cfg.cell_mm)
+        self.budget = budget_mod.Budget(cfg.mhz)
+        self.busy_until_us = 0
+        self._pending: tuple[int, object] | None = None  # (apply at, vision result)
+        self._seq = 0
+        self._in_flight: Command | None = None
+        self._fresh_frames = 0
+        self._bumped = False
+        self._fallen = False
+        self._fall_side = "front"
+        self._accel: list[tuple[int, int, int]] = []
+        self._next_team_us = 0
+        self._channels: dict[str, object] = {}
+        self.target: tuple[int, int, int] | None = None
+        if radio is not None:
+            radio.listen(TEAM_PSM)
+
+    # -- inputs -------------------------------------------------------------------------------------------------
+
+    def on_accel(self, sample: tuple[int, int, int]) -> None:
+        """One LIS302DL sample (8-bit counts, 18 mg/digit)."""
+        self._accel.append(sample)
+        if len(self._accel) > ACCEL_WINDOW:
+            del self._accel[0]
+
+    def stepping(self) -> bool:
+        """Body moving: the spread of the vertical axis over the window (integer, in counts)."""
+        if len(self._accel) < 4:
+            return False
+        zs = [s[2] for s in self._accel]
+        return max(zs) - min(zs) > 4
+
+    def ready_for_frame(self, now_us: int) -> bool:
+        """Would the next offered frame be processed? (Lets the world skip rendering frames nobody looks at.)"""
+        return now_us >= self.busy_until_us and self._pending is None and self._in_flight is None \
+            and not self.stepping()
+
+    def frame_not_taken(self, now_us: int) -> None:
+        """A frame was offered while busy (dropped) or while stepping (skipped: motion blur)."""
+        self.stats.frames_offered += 1
+        if now_us < self.busy_until_us or self._pending is not None:
+            self.stats.frames_dropped_busy += 1
+        else:
+            self.stats.frames_skipped_stepping += 1
+
+    def on_frame(self, now_us: int, frame: np.ndarray) -> None:
+        if not self.ready_for_frame(now_us):
+            self.frame_not_taken(now_us)
+            return
+        self.stats.frames_offered += 1
+        result = self.vision.process(frame)
+        cycles = self.budget.frame_cycles(result, self.pf, self.map)
+        self.busy_until_us = now_us + self.budget.us_for(cycles)
+        self._pending = (self.busy_until_us, result)
+
+    # -- the loop -----------------------------------------------------------------------------------------------
+
+    def tick(self, now_us: int) -> None:
+        for msg in self.link.messages():
+            self._on_controller(now_us, msg)
+        self._poll_radio(now_us)
+        if self._pending is not None and now_us >= self._pending[0]:
+            _, result = self._pending
+            self._pending = None
+            self.pf.update(result, self.map)
+            self.map.observe(self.pf.estimate(), result)
+            self.stats.frames_processed += 1
+            self._fresh_frames += 1
+        if now_us >= self._next_team_us:
+            self._next_team_us = now_us + self.cfg.team_period_us
+            self._send_team(now_us)
+        if self._in_flight is None and self._fresh_frames > 0 and self._pending is None:
+            self._decide(now_us)
+
+    def _decide(self, now_us: int) -> None:
+        pose = self.pf.estimate()
+        others = [OtherRobot(m.pose, m.target) for m in self.team.teammates.values()]
+        nearest = self.team.nearest(pose[0], pose[1])
+        if nearest is not None:
+            others = [OtherRobot(nearest.pose, nearest.target)] + [o for o in others if o.pose != nearest.pose]
+        self._check_fall()
+        plan = self.explorer.update(now_us, self.map.grid, self.map.seen, pose, others)
+        self.target = plan.target_pose
+        cmd = self.behaviour.next_command(now_us, pose, plan.path, fallen=self._fallen, fall_side=self._fall_side,
+                                          bumped=self._bumped, target_pose=plan.target_pose)
+        self._bumped = False
+        self._send_command(cmd)
+
+    def _check_fall(self) -> None:
+        if not self._accel:
+            return
+        ax, ay, az = self._accel[-1]
+        fallen, side = fall_side_from_accel(ax, ay, az)
+        if fallen and not self._fallen:
+            self.stats.falls_detected += 1
+        self._fallen, self._fall_side = fallen, side
+
+    def _send_command(self, cmd: Command) -> None:
+        page = self.cfg.commands[cmd.kind]
+        self._seq = (self._seq + 1) & 0xFF
+        self.link.send(phonelink.play(self._seq, page, cmd.count).encode())
+        self._in_flight = cmd
+        self._fresh_frames = 0
+        self.stats.commands_sent += 1
+
+    def _on_controller(self, now_us: int, msg: Message) -> None:
+        if msg.type == MsgType.MOTION_DONE:
+            page, result, steps = phonelink.struct.unpack("<HBH", msg.payload[:5])
+            cmd = self._in_flight
+            self._in_flight = None
+            self.stats.motions_done += 1
+            if cmd is not None and steps:
+                self.pf.predict(cmd.kind, steps)
+        elif msg.type == MsgType.ALARM:
+            self.stats.alarms += 1
+            self._bumped = True
+            self.explorer.report_bump(now_us, self.pf.estimate())
+            self._seq = (self._seq + 1) & 0xFF
+            self.link.send(Message(MsgType.RECOVER, self._seq).encode())
+        elif msg.type == MsgType.ERROR:
+            log.warning("%s: controller error reply %s", self.cfg.name, msg.payload.hex())
+            self._in_flight = None
+
+    # -- team ---------------------------------------------------------------------------------------------------
+
+    def _poll_radio(self, now_us: int) -> None:
+        if self.radio is None:
+            return
+        for ev in self.radio.poll():
+            if isinstance(ev, PeerFound):
+                if ev.addr > self.radio.addr and ev.addr not in self._channels:
+                    self._channels[ev.addr] = self.radio.connect(ev.addr, TEAM_PSM)
+            elif isinstance(ev, Connected):
+                self._channels[ev.channel.peer] = ev.channel
+            elif isinstance(ev, SduReceived):
+                self.team.receive(ev.data, now_us, grid=self.map.grid)
+            elif isinstance(ev, Disconnected):
+                if self._channels.get(ev.channel.peer) is ev.channel:
+                    del self._channels[ev.channel.peer]
+
+    def _send_team(self, now_us: int) -> None:
+        open_channels = [ch for ch in self._channels.values() if ch.is_open]
+        if not open_channels:
+            return
+        mtu = min(ch.outgoing_mtu or 672 for ch in open_channels)
+        self.team.mtu = min(self.team.mtu, mtu)
+        data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us)
+        for ch in open_channels:
+            ch.send(data)
+            self.stats.team_bytes_sent += len(data)
+        self.stats.team_messages_sent += 1
+        self.stats.team_max_message = max(self.stats.team_max_message, len(data))
