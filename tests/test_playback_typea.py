@@ -127,3 +127,23 @@ def test_looping_page_runs_until_stop_then_plays_exit(typea):
     events = engine.pop_events()
     assert [e.page for e in events if e.kind == "page_end"][-2:] == [14, 15]
     assert events[-1].result == MotionResult.STOPPED and events[-1].steps >= 5
+
+
+def test_replaying_a_walk_on_one_engine_matches_a_fresh_engine(typea):
+    """Planned steps are memoised; a second walk (cache warm) must send exactly what a fresh engine sends."""
+    start = typea.page_by_name("F_S_L").number
+
+    def walk(engine: PlaybackEngine) -> list[dict[int, int]]:
+        engine.sync_positions({j: 512 for j in typea.joints})
+        engine.play(start, count=6)
+        out = []
+        while (goal := engine.tick()) is not None:
+            out.append(goal)
+        return out
+
+    warm = PlaybackEngine(typea)
+    first = walk(warm)
+    second = walk(warm)
+    fresh = walk(PlaybackEngine(typea))
+    assert first == second == fresh
+    assert len(first) > 100

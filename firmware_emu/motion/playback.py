@@ -25,6 +25,7 @@ from .model import MotionPage, MotionSet
 log = logging.getLogger(__name__)
 
 DEFAULT_TICK_US = 8000
+_PLAN_CACHE_SIZE = 1024
 
 
 class UnknownPageError(ValueError):
@@ -134,6 +135,7 @@ class PlaybackEngine:
         self._pause_left = 0
         self._hold: dict[int, int] = {}
         self._step_start: np.ndarray | None = None
+        self._plans: dict[tuple, tuple[list[list[int]], np.ndarray, dict[int, int], int]] = {}
 
     # ---- public interface -------------------------------------------------------------------------------------
 
@@ -167,7 +169,7 @@ class PlaybackEngine:
             elif joint < len(positions):
                 target[i] = positions[joint] - self._offsets[i]
         self._target = target
-        self._velocity[:] = 0
+        self._velocity = np.zeros(len(self._ids))
 
     def play(self, page: int, count: int = 0) -> None:
         """Start the chain at `page`; a looping chain stops (→ exit) after `count` looping-page passes (0 = never)."""
@@ -204,7 +206,7 @@ class PlaybackEngine:
             self._target = np.array(self._rows[self._row_i - 1], dtype=float) - self._offsets
         elif self._step_start is not None:
             self._target = self._step_start
-        self._velocity[:] = 0
+        self._velocity = np.zeros(len(self._ids))
         self._finish(MotionResult.HALTED)
 
     def tick(self) -> dict[int, int] | None:
@@ -312,27 +314,41 @@ class PlaybackEngine:
         prev = self._target
         row = compiled.targets[i]
         cur = np.where(np.isnan(row), prev, row)
-        move_ticks, pause_ticks = compiled.schedule[i]
+        disp = cur - prev
+        v_in = np.where(np.sign(self._velocity) == np.sign(disp), self._velocity, 0.0)
         if i + 1 < len(compiled.targets):
-            next_row = compiled.targets[i + 1]
+            nxt = -1
         else:
             nxt, _repeat = self._choose_next(self._completions + (compiled.page.number in self.looping_pages))
+        # Walking pages repeat the same steps from the same state, so planned steps are memoised.
+        key = (compiled.page.number, i, nxt, prev.tobytes(), v_in.tobytes())
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plan_step(compiled, i, nxt, prev, cur, disp, v_in)
+            if len(self._plans) >= _PLAN_CACHE_SIZE:
+                self._plans.pop(next(iter(self._plans)))
+            self._plans[key] = plan
+        self._rows, self._velocity, self._hold, self._pause_left = plan
+        self._row_i = 0
+        self._step_start = prev
+        self._target = cur
+
+    def _plan_step(self, compiled: _CompiledPage, i: int, nxt: int, prev: np.ndarray, cur: np.ndarray,
+                   disp: np.ndarray, v_in: np.ndarray) -> tuple[list[list[int]], np.ndarray, dict[int, int], int]:
+        move_ticks, pause_ticks = compiled.schedule[i]
+        if nxt < 0:
+            next_row = compiled.targets[i + 1]
+        else:
             next_row = self._compile(nxt).targets[0] if nxt else None
-        disp = cur - prev
         if next_row is None:
             zero_finish = np.ones(len(cur), dtype=bool)
         else:
             following = np.where(np.isnan(next_row), cur, next_row)
             continues = ((prev < cur) & (cur < following)) | ((prev > cur) & (cur > following))
             zero_finish = ~continues | (pause_ticks > 0)
-        v_in = np.where(np.sign(self._velocity) == np.sign(disp), self._velocity, 0.0)
-        x, self._velocity = trapezoid_offsets(disp, v_in, zero_finish, move_ticks, compiled.page.accel)
+        x, v_out = trapezoid_offsets(disp, v_in, zero_finish, move_ticks, compiled.page.accel)
         positions = prev + x
         positions[-1] = cur
-        out = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.int64)
-        self._rows = out.tolist()
-        self._row_i = 0
-        self._pause_left = pause_ticks
-        self._hold = dict(zip(self._ids, self._rows[-1], strict=True))
-        self._step_start = prev
-        self._target = cur
+        rows = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.int64).tolist()
+        v_out.flags.writeable = False
+        return rows, v_out, dict(zip(self._ids, rows[-1], strict=True)), pause_ticks
