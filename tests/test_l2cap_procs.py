@@ -1,0 +1,121 @@
+"""L2CAP between OS processes through Zenoh, in wall time: a late joiner, an exchange, a killed peer detected.
+
+The far end is `python -m bridge.l2cap.echo_peer` started with subprocess (never fork after zenoh.open).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from bridge.l2cap import BluetoothDevice, Connected, Disconnected, PeerFound, PeerLost, SduReceived
+from bridge.l2cap import constants as c
+from bridge.zenoh_conf import first_locator, open_session
+
+REPO = Path(__file__).resolve().parents[1]
+HOST, ECHO = "00:00:00:00:00:01", "00:00:00:00:EC:01"
+PSM = 0x1001
+GUARD_S = 20.0  # a hang guard, not a timing assertion
+
+
+def spawn_echo(locator: str, realm: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen(
+        [sys.executable, "-m", "bridge.l2cap.echo_peer", "--connect", locator, "--addr", ECHO, "--psm", hex(PSM),
+         "--realm", realm, "--mtu", "200"],
+        cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def poll_until(dev: BluetoothDevice, want, seen: list) -> object:
+    deadline = time.monotonic() + GUARD_S
+    while time.monotonic() < deadline:
+        for e in dev.poll():
+            seen.append(e)
+        hits = [e for e in seen if want(e)]
+        if hits:
+            return hits[0]
+        time.sleep(0.0005)
+    raise AssertionError(f"not seen within the {GUARD_S} s guard; events so far: {seen}")
+
+
+@pytest.fixture
+def host(request):
+    before = set(threading.enumerate())
+    realm = "procs" + str(os.getpid())
+    procs: list[subprocess.Popen] = []
+    with open_session() as session:
+        dev = BluetoothDevice("host", HOST, session, seed=3, realm=realm)
+
+        def start() -> subprocess.Popen:
+            p = spawn_echo(first_locator(session), realm)
+            procs.append(p)
+            return p
+
+        try:
+            yield dev, start
+        finally:
+            dev.close()
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                p.wait(timeout=10)
+                p.stdin.close()
+                p.stdout.close()
+                p.stderr.close()
+    assert session.is_closed()
+    deadline = time.monotonic() + 5
+    while [t for t in threading.enumerate() if t not in before] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [t for t in threading.enumerate() if t not in before] == []
+
+
+def test_late_joiner_in_another_process_exchanges_sdus(host):
+    dev, start = host
+    assert dev.poll() == []  # alone so far
+    proc = start()
+    seen: list = []
+    found = poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    assert (found.addr, found.name) == (ECHO, "echo")
+    ch = dev.connect(ECHO, PSM, mtu=300)
+    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen)
+    assert connected.channel is ch and ch.outgoing_mtu == 200 and ch.incoming_mtu == 300
+    sent = [bytes([i % 256]) * n for i, n in enumerate([0, 1, 48, 199, 200, 77, 5, 150, 3, 200])]
+    t0 = time.monotonic()
+    for sdu in sent:
+        ch.send(sdu)
+    echoes: list[SduReceived] = []
+    deadline = time.monotonic() + GUARD_S
+    while len(echoes) < len(sent) and time.monotonic() < deadline:
+        echoes.extend(e for e in dev.poll() if isinstance(e, SduReceived))
+        time.sleep(0.0005)
+    assert [e.data for e in echoes] == sent  # boundaries and order survive two processes and the shaper
+    round_trip_s = time.monotonic() - t0
+    # Shaped both ways: at least two host latencies.
+    assert round_trip_s >= 2 * dev.model.host_latency_us / 1e6
+    assert proc.poll() is None
+
+
+def test_killed_peer_detected_through_liveliness(host, record_property):
+    dev, start = host
+    proc = start()
+    seen: list = []
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    ch = dev.connect(ECHO, PSM)
+    poll_until(dev, lambda e: isinstance(e, Connected), seen)
+    proc.kill()
+    killed = time.monotonic()
+    lost = poll_until(dev, lambda e: isinstance(e, PeerLost), seen)
+    detection_s = time.monotonic() - killed
+    record_property("killed_peer_detection_s", round(detection_s, 4))
+    print(f"killed peer detected after {detection_s * 1000:.1f} ms")
+    assert lost.addr == ECHO
+    disc = [e for e in seen if isinstance(e, Disconnected)]
+    assert [(d.channel, d.reason) for d in disc] == [(ch, c.KErrHCILinkDisconnection)]
+    assert dev.peers == {}
