@@ -12,7 +12,11 @@ import importlib
 import logging
 import sys
 
+from tools.errors import UsageError
+
 # name -> (module, one-line help)
+__all__ = ["SUBCOMMANDS", "UsageError", "main"]
+
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("tools.run_cmd", "run an emulated robot team headless in a simulated arena (the main job)"),
     "experiment": ("tools.experiment_cmd", "agents x arenas x seeds, scored in the form of the paper's Table 1"),
@@ -28,8 +32,6 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UsageError(Exception):
-    """A bad command-line value; reported as `maslam: error: ...` with exit code 2."""
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:

@@ -18,24 +18,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from phone_app.vision import Vision
 from tqdm import tqdm
+from world.accelerometer import Accelerometer
+from world.body import Body
+from world.render import CameraModel, render
 
 from bridge import zenoh_conf
 from bridge.irda.link import IrdaPair
 from bridge.l2cap import BluetoothDevice
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
-from firmware_emu.motion.project_format import load_project_file
+from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.app import PhoneApp, PhoneConfig
-from phone_app.vision import Vision
 from tools import report
-from world.accelerometer import Accelerometer
 from world.arena import Arena
-from world.body import Body
 from world.clock import US_PER_S, VirtualClock
-from world.render import CameraModel, render
 from world.score import score_map, team_map
 
 log = logging.getLogger(__name__)
@@ -125,8 +125,8 @@ class Robot:
         self.bus.advance(TICK_US)
         self.body.update(now_us, self.bus.positions(), others)
         torques = self.body.joint_torques()
-        for servo in self.servos:
-            servo.external_torque_nm = torques.get(servo.id, 0.0)
+        for sid, servo in enumerate(self.servos, start=1):
+            servo.external_torque_nm = torques.get(sid, 0.0)
         self.phone.tick(now_us)
 
     def close(self) -> None:
@@ -143,7 +143,7 @@ class Mission:
             raise ValueError(f"agents must be >= 1, got {cfg.agents}")
         self.cfg = cfg
         self.clock = VirtualClock()
-        self.motion_set = load_project_file(default_motion_path())
+        self.motion_set, _warnings = load_project(default_motion_path())
         self.camera = CameraModel()
         self.vision = Vision(self.camera)
         self._sock_dir = contextlib.ExitStack()
