@@ -162,6 +162,58 @@ class PhoneCpu:
                 "busy_us": c.busy_us, "kernels": self.kernels.as_dict()}
 
 
+class Budget:
+    """What the phone app uses per frame: the modelled cycles of one frame's kernels and their duration.
+
+    `frame_cycles` is called when a frame is accepted, before the filter and map run (their result is applied
+    after the delay), so it charges them from the work the frame implies: particles x observations, rays x
+    landmarks. mhz may be fractional (`--phone-mhz 60.5`); it is held as integer kHz.
+    """
+
+    def __init__(self, mhz: float = PHONE_MHZ, os_share_permille: int = 250, cost: CostModel = DEFAULT_COST) -> None:
+        khz = int(round(float(mhz) * 1000))
+        if khz <= 0:
+            raise ValueError(f"Budget: phone clock must be > 0 MHz, got {mhz}")
+        if not 0 <= int(os_share_permille) < 1000:
+            raise ValueError(f"Budget: os_share_permille must be in 0..999, got {os_share_permille}")
+        self.khz = khz
+        self.os_share_permille = int(os_share_permille)
+        self.cost = cost
+        self.kernels = KernelCycles()
+
+    def frame_cycles(self, result, pf, recency_map) -> int:
+        """Cycles of vision + filter update (+ resample) + map observe for this frame; recorded per kernel."""
+        c = self.cost
+        n = int(pf.n)
+        landmarks = sum(1 for d in result.detections if d.cls in ("wall", "gate"))
+        border = len(getattr(result, "border_rays", ()))
+        free = len(result.free_rays)
+        cell = max(1, int(recency_map.cell_mm))
+        ray_cells = sum(int(length) for _, length in result.free_rays) // cell
+        mapped = int((recency_map.grid > 0).sum())
+        parts = {
+            "vision": int(result.cycles),
+            "filter_update": c.update(n, landmarks + border + free, ray_cells * 2),
+            "filter_resample": c.resample(n) if landmarks + border else 0,
+            "map_observe": c.map_observe(landmarks, ray_cells * 4 + landmarks * 4, free * mapped),
+        }
+        for k, v in parts.items():
+            self.kernels.add(k, v)
+        return sum(parts.values())
+
+    def charge(self, kernel: str, cycles: int) -> None:
+        """Record work outside frames (e.g. the filter's predict after MOTION_DONE)."""
+        self.kernels.add(kernel, cycles)
+
+    def us_for(self, cycles: int) -> int:
+        """Virtual microseconds the work takes on the app's share of the clock (rounded up)."""
+        cycles_per_s = self.khz * 1000 * (1000 - self.os_share_permille) // 1000
+        return (int(cycles) * US_PER_S + cycles_per_s - 1) // cycles_per_s
+
+    def totals(self) -> dict[str, int]:
+        return {k: self.kernels.cycles[k] for k in sorted(self.kernels.cycles)}
+
+
 class Degrader:
     """Keeps the per-frame work inside the frame interval: fewer particles first, then skipped vision.
 

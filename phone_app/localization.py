@@ -98,6 +98,7 @@ class ParticleFilter:
         self.recovered = 0
         self._ema_slow = 0
         self._ema_fast = 0
+        self.odometry = DeadReckoning((x, y, th), self.params.profile)
 
     # -- motion ---------------------------------------------------------------------------------------------------
     def predict(self, kind: str, steps: int = 1) -> int:
@@ -118,8 +119,13 @@ class ParticleFilter:
             self.x = self.x + ((fwd * c - left * s) >> 14)
             self.y = self.y + ((fwd * s + left * c) >> 14)
             self.th = wrap_bau(self.th + half_turn)
+        self.odometry.predict(kind, steps)
         self.last_cycles = self.cost.predict(n, steps)
         return self.last_cycles
+
+    def dead_reckoning(self) -> tuple[int, int, int]:
+        """The odometry-only pose (mean step motion, no camera): the metrics' baseline."""
+        return self.odometry.estimate()
 
     def resize(self, n: int) -> None:
         """Change the particle count (budget degradation): keep the heaviest, or duplicate by resampling."""

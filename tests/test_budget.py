@@ -54,3 +54,22 @@ def test_degrader_drops_particles_then_vision_and_recovers():
     for _ in range(12):
         d.after_frame(10_000, 66_000)
     assert d.particles == 100 and d.skip_vision_every == 0
+
+
+def test_budget_frame_cycles_and_duration():
+    from phone_app.budget import Budget
+    from phone_app.localization import ParticleFilter
+    from phone_app.recency_map import RecencyMap
+    from phone_app.vision import Detection, VisionResult
+
+    res = VisionResult(detections=[Detection(1000, 0, "wall", 200)] * 4, free_rays=[(0, 2000)] * 3, cycles=2_000_000)
+    m = RecencyMap(16, 16, 250)
+    b235, b60 = Budget(235), Budget(60.0)
+    small = b235.frame_cycles(res, ParticleFilter(25, (0, 0, 0), 1), m)
+    big = b235.frame_cycles(res, ParticleFilter(100, (0, 0, 0), 1), m)
+    assert 2_000_000 < small < big
+    assert b60.us_for(big) > b235.us_for(big) * 3
+    assert b235.us_for(1_762_500) == 10_000
+    assert b235.totals()["vision"] == 4_000_000
+    with pytest.raises(ValueError, match="MHz"):
+        Budget(0)

@@ -205,3 +205,15 @@ def test_resize_for_budget_degradation():
     pf.resize(120)
     pf.predict("forward", 1)
     assert pf.x.shape == (120,)
+
+
+def test_filter_keeps_a_dead_reckoning_track():
+    pf = ParticleFilter(20, (1000, 1000, 0), seed=1)
+    pf.predict("forward", 4)
+    pf.predict("turn_left", 6)
+    pf.predict("forward", 2)
+    dr = DeadReckoning((1000, 1000, 0))
+    dr.predict("forward", 4)
+    dr.predict("turn_left", 6)
+    dr.predict("forward", 2)
+    assert pf.dead_reckoning() == dr.estimate()

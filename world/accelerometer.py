@@ -37,6 +37,10 @@ class Accelerometer:
         q = np.clip(np.rint(digits), -128, 127).astype(int)
         return int(q[0]), int(q[1]), int(q[2])
 
+    def sample(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
+        """Alias of `quantise` for a caller that already ticks at 100 Hz."""
+        return self.quantise(accel_g)
+
     def read(self, t_us: int, accel_g: Sequence[float]) -> tuple[int, int, int]:
         """The register value at time t_us: a new sample only when a 10 ms output period has passed."""
         if self._last_sample_us is None or t_us - self._last_sample_us >= SAMPLE_PERIOD_US:
