@@ -4,13 +4,16 @@ State per particle: x, y in mm, heading in bau (65536/turn), weight as an intege
 - predict(kind, steps): per completed walking step, the mean motion of that step kind plus noise from IntRng
   (Irwin-Hall normals), including the humanoid's side step. Noise matches the body's documented default profile,
   slightly inflated for its per-robot systematic bias.
-- update(result, map): the paper's scheme, "a certainty factor in the camera data and a constant decay":
-  w <- w * (256 - decay_q8) / 256 + gain, gain = mean weight * sum over observations of (certainty x match) scaled
-  by gain_q8. Match of a wall/gate detection: 256 if its end point falls in a mapped landmark cell, 128 in a cell
-  next to one, 0 otherwise; of a border contact: how close its end point is to the known arena outline (the
-  vision never maps the border, but the arena is a known 4 m x 4 m field); free rays crossing mapped landmarks in
-  a particle's frame scale its weight down. The decay term is a floor that keeps a noisy camera from collapsing
-  the cloud.
+- update(result, map): the paper's "certainty factor in the camera data and a constant decay". Each observation
+  gets a match g in 0..256: for a wall/gate detection a Gaussian of the distance from its contact point to the
+  nearest mapped landmark cell (sd = sigma_mm + range * sigma_permille / 1024: contacts get worse with range); for
+  a border contact a Gaussian of the miss between its range and the particle's ray to the known arena outline
+  (the vision never maps the border, but the field is a known rectangle); free rays that cross mapped landmarks
+  in a particle's frame count against it. Two readings of the paper's sentence:
+  "paper" (default): w <- w * prod (decay + (1 - decay) g)^(certainty/255 * temper): the certainty is how much
+  an observation counts, the constant decay `floor_q8` is what an unmatched observation multiplies a weight by;
+  computed in the log2 domain with tables (integer). "additive": w <- w (1 - decay_q8) + gain * sum(certainty g),
+  a literal decay-plus-reward; measured much weaker (0.9 m vs 0.07 m error on a known map, see docs/perception.md).
 - resample: select-with-replacement after each update with observations (paper, after Rekleitis) by default;
   option "systematic" gated by N_eff < N/2; option random-particle recovery (augmented MCL style, integer EMAs).
 - estimate(): weighted average (paper) or "cluster" (best heading/position bin, as AMCL does).
@@ -23,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phone_app import budget
-from phone_app.fixedpoint import IntRng, atan2_bau, bau_from_deg, cos_q14, sin_q14, wrap_bau
+from phone_app.fixedpoint import IntRng, atan2_bau, bau_from_deg, cos_q14, isqrt_array, sin_q14, wrap_bau
 
 WEIGHT_TOTAL = 1 << 20
 
@@ -61,10 +64,13 @@ def default_motion_profile() -> dict[str, StepModel]:
 
 @dataclass(frozen=True)
 class FilterParams:
-    decay_q8: int = 64  # constant decay: 1/4 of the old weight is dropped each update
-    gain_q8: int = 64
-    near_match_q8: int = 128  # match value for a detection in a cell next to a landmark
-    border_tolerance_mm: int = 100  # border match falls linearly to 0 at this miss (+ range/16)
+    decay_q8: int = 64  # additive weighting: 1/4 of the old weight is dropped each update
+    gain_q8: int = 64  # additive weighting: gain per unit of certainty-weighted match
+    sigma_mm: int = 50  # match sd of a contact point: sigma_mm + range * sigma_permille / 1024
+    sigma_permille: int = 60
+    weighting: str = "paper"  # "paper" (multiplicative reading) | "additive" (decay + gain reading); see docstring
+    temper_q8: int = 64  # paper weighting: log-likelihood x 64/256 (a tempered likelihood)
+    floor_q8: int = 24  # paper weighting: the constant decay factor of an unmatched observation, 24/256
     free_ray_penalty_q8: int = 32  # weight x (256 - 32 k)/256 when free rays cross mapped landmarks k times
     free_ray_floor_q8: int = 32
     free_ray_step_mm: int = 125
@@ -72,6 +78,8 @@ class FilterParams:
     recovery_permille: int = 0  # 0 = off; share of particles replaced by random ones when lost
     estimator: str = "mean"  # "mean" (paper) | "cluster"
     use_border: bool = True
+    border_weight_q8: int = 256  # border contacts' certainty x this / 256 (the outline is exact; landmarks are not)
+    match_min_recency: int = 1  # landmarks below this recency are not matched (1 = every landmark)
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
 
@@ -83,6 +91,8 @@ class ParticleFilter:
         self.params = params or FilterParams()
         if self.params.resampler not in ("select", "systematic"):
             raise ValueError(f"ParticleFilter: unknown resampler {self.params.resampler!r}")
+        if self.params.weighting not in ("paper", "additive"):
+            raise ValueError(f"ParticleFilter: unknown weighting {self.params.weighting!r}")
         if self.params.estimator not in ("mean", "cluster"):
             raise ValueError(f"ParticleFilter: unknown estimator {self.params.estimator!r}")
         self.n = int(n)
@@ -147,35 +157,29 @@ class ParticleFilter:
         p = self.params
         n = self.n
         rows, cols, cell = recency_map.rows, recency_map.cols, recency_map.cell_mm
-        occ = recency_map.grid > 0
-        score_grid = _match_grid(occ, p.near_match_q8)
-        score = np.zeros(n, dtype=np.int64)
-        n_obs = 0
+        occ = recency_map.grid >= p.match_min_recency
+        scores = []  # (n, k) match values 0..256 per observation
+        certs = []  # (k,) certainties 1..255
         ray_cells = 0
-        keep_q8 = np.full(n, 256, dtype=np.int64)
+        crossings = np.zeros(n, dtype=np.int64)
         marks = [d for d in result.detections if d.cls in ("wall", "gate")]
-        depth = recency_map.depth_mm
         if marks and occ.any():
-            rng = np.array([d.range_mm for d in marks], dtype=np.int64) + depth
+            rng = np.array([d.range_mm for d in marks], dtype=np.int64)
             bear = np.array([d.bearing_bau for d in marks], dtype=np.int64)
-            cert = np.array([d.certainty for d in marks], dtype=np.int64)
             ang = self.th[:, None] + bear[None, :]
             ex = self.x[:, None] + ((rng[None, :] * cos_q14(ang)) >> 14)
             ey = self.y[:, None] + ((rng[None, :] * sin_q14(ang)) >> 14)
-            r = (rows - 1) - ey // cell
-            c = ex // cell
-            inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-            m = np.where(inside, score_grid[np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)], 0)
-            score += (m * cert[None, :]).sum(axis=1) >> 8
-            n_obs += len(marks)
+            d2 = _box_distance2(ex, ey, occ, cell)
+            sigma = p.sigma_mm + ((rng * p.sigma_permille) >> 10)
+            scores.append(_gauss_q8(d2, (sigma * sigma)[None, :]))
+            certs.append(np.array([d.certainty for d in marks], dtype=np.int64))
         if p.use_border and result.border_rays:
             br = np.array(result.border_rays, dtype=np.int64)
             expected = _border_distance(self.x, self.y, self.th[:, None] + br[None, :, 0], cols * cell, rows * cell)
-            miss = np.abs(expected - br[None, :, 1])
-            tol = p.border_tolerance_mm + (br[None, :, 1] >> 4)  # range error grows with range (~3 % at 2 m)
-            m = (np.maximum(0, tol - miss) << 8) // tol
-            score += (m * br[None, :, 2]).sum(axis=1) >> 8
-            n_obs += len(result.border_rays)
+            miss = expected - br[None, :, 1]
+            sigma = p.sigma_mm + ((br[:, 1] * p.sigma_permille) >> 10)
+            scores.append(_gauss_q8(miss * miss, (sigma * sigma)[None, :]))
+            certs.append(np.minimum(255, (br[:, 2] * p.border_weight_q8) >> 8))
         if result.free_rays and occ.any():
             fr = np.array(result.free_rays, dtype=np.int64)
             step = p.free_ray_step_mm
@@ -191,16 +195,23 @@ class ParticleFilter:
                 inside = valid & (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
                 crossed = inside & occ[np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
                 crossings = crossed.sum(axis=(1, 2)).astype(np.int64)
-                keep_q8 = np.maximum(p.free_ray_floor_q8, 256 - crossings * p.free_ray_penalty_q8)
                 ray_cells += int(valid.sum())
-                n_obs += len(result.free_rays)
-        cycles = self.cost.update(n, n_obs, ray_cells // max(1, n) if ray_cells else 0)
-        if n_obs:
-            mean_w = WEIGHT_TOTAL // n
-            gain = (score * mean_w * p.gain_q8) >> 16
-            w = ((((self.w * (256 - p.decay_q8)) >> 8) + gain) * keep_q8) >> 8
+        n_obs = sum(len(c) for c in certs)
+        cycles = self.cost.update(n, n_obs + len(result.free_rays), ray_cells // max(1, n) if ray_cells else 0)
+        if n_obs or int(crossings.max(initial=0)):
+            score = np.concatenate(scores, axis=1) if scores else np.zeros((n, 0), dtype=np.int64)
+            cert = np.concatenate(certs) if certs else np.zeros(0, dtype=np.int64)
+            if p.weighting == "paper":
+                w = _product_update(self.w, score, cert, crossings, p)
+            else:
+                mean_w = WEIGHT_TOTAL // n
+                evidence = (score * cert[None, :]).sum(axis=1) >> 8
+                gain = (evidence * mean_w * p.gain_q8) >> 16
+                keep_q8 = np.maximum(p.free_ray_floor_q8, 256 - crossings * p.free_ray_penalty_q8)
+                w = ((((self.w * (256 - p.decay_q8)) >> 8) + gain) * keep_q8) >> 8
             self.w = _normalise(w)
-            self._track_health(int(score.max()))
+            best = int(((score * cert[None, :]).sum(axis=1) >> 8).max()) if n_obs else 0
+            self._track_health(best * 256 // max(1, n_obs))
             cycles += self._resample_if_needed()
             if p.recovery_permille:
                 self._recover(rows * cell, cols * cell)
@@ -225,6 +236,14 @@ class ParticleFilter:
         self.th[idx] = self.rng.below(k, 65536)
         self.recovered += k
         self._ema_fast = self._ema_slow
+
+    def spread_mm(self) -> int:
+        """Weighted position spread of the cloud (mm, ~ the larger sd): how sure the filter is."""
+        x, y, _ = _weighted_pose(self.x, self.y, self.th, self.w)
+        total = max(1, int(self.w.sum()))
+        vx = int((((self.x - x) ** 2) * self.w).sum()) // total
+        vy = int((((self.y - y) ** 2) * self.w).sum()) // total
+        return int(isqrt_array([max(vx, vy)])[0])
 
     def neff(self) -> int:
         """Effective sample size 1 / sum(w^2) with weights as shares of WEIGHT_TOTAL (integer)."""
@@ -273,17 +292,53 @@ class ParticleFilter:
         return near if near.any() else inv == best
 
 
-def _match_grid(occ: np.ndarray, near_q8: int) -> np.ndarray:
-    """256 on landmark cells, near_q8 on their 8-neighbours, 0 elsewhere (int64)."""
-    o = occ.astype(np.int64)
-    pad = np.pad(o, 1)
-    neigh = np.zeros_like(o)
-    rows, cols = o.shape
+# exp(-x / 512) in Q8 for x = (d / sigma)^2 * 256, x in 0..4095: the Gaussian match, built once at import.
+_GAUSS_Q8 = np.round(256 * np.exp(-np.arange(4096) / 512.0)).astype(np.int64)
+# -log2 of (floor + (1 - floor) * g) in Q8 is computed through this table of log2(v / 256) * 256, v = 1..256.
+_LOG2_Q8 = np.round(np.log2(np.maximum(np.arange(257), 1) / 256.0) * 256).astype(np.int64)
+# 2^(-k / 256) in Q16 for k = 0..255.
+_EXP2_NEG_Q16 = np.round(65536 * 2.0 ** (-np.arange(256) / 256.0)).astype(np.int64)
+
+
+def _gauss_q8(d2, sigma2):
+    """256 * exp(-d^2 / (2 sigma^2)) by table; d2, sigma2 int arrays (broadcast)."""
+    x = np.minimum((d2 << 8) // np.maximum(sigma2, 1), 4095)
+    return _GAUSS_Q8[x]
+
+
+def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
+    """Squared distance (mm^2) from each point to the nearest landmark cell in its 3x3 cell neighbourhood.
+
+    The contact point lies on a landmark's face, so the distance to the cell's box (0 inside) is what matters.
+    No landmark nearby gives cell^2 (one cell away: the Gaussian is then ~0 at the default sigma).
+    """
+    rows, cols = occ.shape
+    r0 = (rows - 1) - ey // cell
+    c0 = ex // cell
+    best = np.full(ex.shape, cell * cell, dtype=np.int64)
     for dr in (-1, 0, 1):
         for dc in (-1, 0, 1):
-            if dr or dc:
-                neigh = np.maximum(neigh, pad[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols])
-    return np.where(o > 0, 256, neigh * near_q8)
+            r = r0 + dr
+            c = c0 + dc
+            inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+            hit = inside & occ[np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
+            x0 = c * cell
+            y0 = (rows - 1 - r) * cell
+            dx = np.maximum(0, np.maximum(x0 - ex, ex - (x0 + cell)))
+            dy = np.maximum(0, np.maximum(y0 - ey, ey - (y0 + cell)))
+            best = np.where(hit, np.minimum(best, dx * dx + dy * dy), best)
+    return best
+
+
+def _product_update(w, score, cert, crossings, p) -> np.ndarray:
+    """w * prod_k (floor + (1 - floor) g_k)^(temper * cert_k) in the log2 domain, integers only."""
+    lik = p.floor_q8 + ((score * (256 - p.floor_q8)) >> 8)  # 1..256
+    logl = (_LOG2_Q8[np.clip(lik, 1, 256)] * cert[None, :]) >> 8  # <= 0, Q8 log2 units
+    total = logl.sum(axis=1) - crossings * p.free_ray_penalty_q8 * 2
+    total = (total * p.temper_q8) >> 8
+    e = np.minimum(total.max() - total, 32 * 256 - 1)
+    factor = _EXP2_NEG_Q16[e & 255] >> (e >> 8)
+    return (w * factor) >> 16
 
 
 def _border_distance(x, y, ang, width_mm: int, height_mm: int) -> np.ndarray:

@@ -2,13 +2,20 @@
 
 Rules, exactly as the paper states them, with the free choices as documented parameters:
 - the camera sees an object whose cell (relative to the pose estimate) already holds a landmark: recency +=
-  `increment` (default 1, the paper says "incremented"); otherwise the cell is set to `new_value` (128);
+  `increment` (default 4; the paper only says "incremented"); otherwise the cell is set to `new_value` (128);
 - the camera sees nothing along a view ray of length l (the maximum sensor range, or shorter when a robot or the
   border blocks it): every landmark whose circle of radius `circle_radius_mm` (default 100 mm, inside the cell) the
-  ray segment crosses is decremented by `decrement` (default 1);
+  ray segment crosses is decremented by `decrement` (default 4);
 - values saturate at 0 and 255; a landmark decremented to 0 is gone.
-Where the detection lands: vision reports the ground contact on the obstacle's near face, so the point is pushed
-`depth_offset_mm` (default 2/5 of a cell) further along the ray, into the obstacle's cell.
+- detections beyond `max_range_mm` (default 1500 mm) are not mapped: a 0.7 deg pitch sway is a 6 % range error
+  there, enough to land a contact in the wrong cell (they still count for the filter and free rays keep 2 m).
+- `clear_before_hits` (off = the paper) also treats the ray up to each detection, less a margin, as empty.
+Step sizes 4/4 and the 1.5 m mapping range were chosen on arena1-3 with the true pose (docs/perception.md).
+Where the detection lands: vision reports the ground contact on the obstacle's near face. By default
+(`depth_offset_mm=None`) the point is snapped to the cell edge line it is fewest mm of ray travel away from (a
+range error moves it along the ray) and the cell on the far side of that edge (in the ray's direction) gets the
+landmark: pushing along an oblique ray instead would slide points near a
+corner into the neighbouring cell. A number pushes the point that far along the ray instead.
 
 `seen` marks cells swept by any view ray (for frontier exploration). Integer-only: positions in mm, angles in bau,
 Q14 trigonometry; the ray/circle test uses exact integer arithmetic; ray traversal samples every quarter cell.
@@ -30,10 +37,13 @@ _CLASS_CODE = {"wall": WALL, "gate": GATE}
 @dataclass(frozen=True)
 class RecencyParams:
     new_value: int = 128
-    increment: int = 1
-    decrement: int = 1
+    increment: int = 4
+    decrement: int = 4
     circle_radius_mm: int | None = None  # None = 2/5 of a cell (100 mm at 25 cm)
-    depth_offset_mm: int | None = None  # None = 2/5 of a cell
+    depth_offset_mm: int | None = None  # None = snap to the face (see module docstring)
+    max_range_mm: int | None = 1500  # ignore detections beyond this (None = all the vision reports)
+    clear_before_hits: bool = False  # extension: the ray up to a detection (less a margin) is an empty ray too
+    clear_margin_mm: int = 80  # ... ending clear_margin_mm + range/16 before the contact
 
 
 class RecencyMap:
@@ -46,7 +56,7 @@ class RecencyMap:
         if not (1 <= p.new_value <= 255 and 0 <= p.increment <= 255 and 0 <= p.decrement <= 255):
             raise ValueError(f"RecencyMap: bad parameters {p}")
         self.radius_mm = self.cell_mm * 2 // 5 if p.circle_radius_mm is None else int(p.circle_radius_mm)
-        self.depth_mm = self.cell_mm * 2 // 5 if p.depth_offset_mm is None else int(p.depth_offset_mm)
+        self.depth_mm = None if p.depth_offset_mm is None else int(p.depth_offset_mm)
         self.grid = np.zeros((self.rows, self.cols), dtype=np.uint8)
         self.kind = np.zeros((self.rows, self.cols), dtype=np.uint8)  # WALL or GATE where grid > 0
         self.seen = np.zeros((self.rows, self.cols), dtype=np.uint8)
@@ -62,6 +72,22 @@ class RecencyMap:
 
     def _inside(self, row, col):
         return (row >= 0) & (row < self.rows) & (col >= 0) & (col < self.cols)
+
+    def face_cell(self, ex, ey, dir_x, dir_y):
+        """Cell behind the face a contact point lies on: snap to the nearest grid line, step into the far side."""
+        cell = self.cell_mm
+        half = cell >> 1
+        fx = ex % cell
+        fy = ey % cell
+        dist_x = np.minimum(fx, cell - fx)  # to the nearest vertical edge line
+        dist_y = np.minimum(fy, cell - fy)
+        line_x = ((ex + half) // cell) * cell
+        line_y = ((ey + half) // cell) * cell
+        # the line the point is fewer ray-travel mm from (range error moves the point along the ray)
+        vertical = (dist_x * np.abs(dir_y) <= dist_y * np.abs(dir_x)) & (dir_x != 0) | (dir_y == 0)
+        px = np.where(vertical, line_x + np.where(dir_x > 0, half, -half), ex)
+        py = np.where(vertical, ey, line_y + np.where(dir_y > 0, half, -half))
+        return self.cell_of_mm(px, py)
 
     def cell_centre_mm(self, row, col):
         half = self.cell_mm >> 1
@@ -92,13 +118,19 @@ class RecencyMap:
         p = self.params
         ray_samples = 0
         circle_tests = 0
-        marks = [d for d in result.detections if d.cls in _CLASS_CODE]
+        marks = [d for d in result.detections if d.cls in _CLASS_CODE
+                 and (p.max_range_mm is None or d.range_mm <= p.max_range_mm)]
         if marks:
             ang = np.array([th + d.bearing_bau for d in marks], dtype=np.int64)
-            rng = np.array([d.range_mm for d in marks], dtype=np.int64) + self.depth_mm
+            rng = np.array([d.range_mm for d in marks], dtype=np.int64)
+            if self.depth_mm is not None:
+                rng = rng + self.depth_mm
             ex = x0 + ((rng * cos_q14(ang)) >> 14)
             ey = y0 + ((rng * sin_q14(ang)) >> 14)
-            rows, cols = self.cell_of_mm(ex, ey)
+            if self.depth_mm is None:
+                rows, cols = self.face_cell(ex, ey, cos_q14(ang), sin_q14(ang))
+            else:
+                rows, cols = self.cell_of_mm(ex, ey)
             codes = [_CLASS_CODE[d.cls] for d in marks]
             for r, c, code in zip(rows.tolist(), cols.tolist(), codes, strict=True):
                 if not (0 <= r < self.rows and 0 <= c < self.cols):
@@ -107,9 +139,14 @@ class RecencyMap:
                 self.grid[r, c] = min(255, v + p.increment) if v > 0 else p.new_value
                 self.kind[r, c] = code
             ray_samples += self._mark_seen(x0, y0, ang, rng)
-        if result.free_rays:
-            ang = np.array([th + b for b, _ in result.free_rays], dtype=np.int64)
-            length = np.array([max(0, int(ln)) for _, ln in result.free_rays], dtype=np.int64)
+        empty = list(result.free_rays)
+        if p.clear_before_hits:
+            for d in result.detections:
+                if d.cls in _CLASS_CODE:
+                    empty.append((d.bearing_bau, d.range_mm - p.clear_margin_mm - (d.range_mm >> 4)))
+        if empty:
+            ang = np.array([th + b for b, _ in empty], dtype=np.int64)
+            length = np.array([max(0, int(ln)) for _, ln in empty], dtype=np.int64)
             lr, lc = np.nonzero(self.grid)
             if lr.size:
                 cx, cy = self.cell_centre_mm(lr.astype(np.int64), lc.astype(np.int64))

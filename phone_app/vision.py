@@ -59,6 +59,7 @@ class VisionParams:
     max_range_mm: int = DEFAULT_MAX_RANGE_MM
     band_px: int = 11
     min_band_cols: int = 3
+    edge_px: int = 2
     min_blob_px: int = 8
     min_robot_px: int = 20
     wall_v_max: int = 72
@@ -181,11 +182,19 @@ class Vision:
         landmark_band = np.zeros(nb, dtype=bool)
         blocked_mm = np.full(nb, p.max_range_mm, dtype=np.int64)
         for cls in ("wall", "gate"):
-            ok = in_range[cls].reshape(nb, bw)
+            present = in_range[cls]
+            ok = present.reshape(nb, bw)
             count = ok.sum(axis=1)
             landmark_band |= count > 0
-            for b in np.nonzero(count >= p.min_band_cols)[0]:
-                cols = np.nonzero(ok[b])[0] + b * bw
+            # contact columns at least `edge_px` inside the blob's run: its lateral edges are the obstacle's
+            # corners, where a small error lands the point in the neighbouring cell
+            core = present.copy()
+            for k in range(1, p.edge_px + 1):
+                core[k:] &= present[:-k]
+                core[:-k] &= present[k:]
+            core_b = core.reshape(nb, bw)
+            for b in np.nonzero((count >= p.min_band_cols) & core_b.any(axis=1))[0]:
+                cols = np.nonzero(core_b[b])[0] + b * bw
                 col = int(cols[np.argmin(np.abs(cols - centre[b]))])
                 row = int(bottoms[cls][col])
                 rng_mm = int(ranges[cls][col])

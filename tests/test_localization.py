@@ -87,29 +87,51 @@ def test_update_favours_particles_consistent_with_the_map():
     assert int(pf.w.sum()) <= WEIGHT_TOTAL
 
 
-def float_weights(w, scores, decay_q8, gain_q8):
-    mean = WEIGHT_TOTAL / len(w)
-    new = w * (256 - decay_q8) / 256 + scores * mean * gain_q8 / 65536
-    return new / new.sum() * WEIGHT_TOTAL
+def float_match(d_mm, range_mm, p):
+    sigma = p.sigma_mm + range_mm * p.sigma_permille / 1024
+    return 256 * math.exp(-(d_mm ** 2) / (2 * sigma ** 2))
 
 
-def test_weight_update_matches_float_reference_within_0_1_percent():
-    m = wall_map()
+def five_particles(weighting):
     pf = ParticleFilter(5, (0, 0, 0), seed=2, start_sd_mm=0, start_sd_bau=0,
-                        params=FilterParams(resampler="systematic", use_border=False))
-    pf.x[:] = [1000, 1000, 1100, 1500, 700]
+                        params=FilterParams(resampler="systematic", use_border=False, weighting=weighting))
+    pf.x[:] = [1000, 1040, 960, 1100, 700]
     pf.y[:] = 2000
     pf.th[:] = 0
     pf.w[:] = [100000, 300000, 200000, 250000, 198576]
+    return pf
+
+
+# contact points at x + 1000: 2000 (on the wall face), 2040 (inside: 0), 1960 (40 mm short), 2100 (inside),
+# 1700 (300 mm short: beyond the 3x3 search, counted as one cell = 250 mm)
+CONTACT_MISS_MM = [0, 0, 40, 0, 250]
+
+
+def test_paper_weight_update_matches_float_reference_within_1_percent():
+    pf = five_particles("paper")
+    p = pf.params
     w0 = pf.w.astype(float)
     cert = 180
-    res = VisionResult(detections=[Detection(1000, 0, "wall", cert)])
-    pf.update(res, m)
-    # end points at x + 1100 (range + depth offset): 2100 (in the wall), 2100, 2200 (in), 2600 (cell 10: no
-    # landmark next to it), 1800 (cell 7: next to the wall)
-    match = np.array([256, 256, 256, 0, 128])
-    ref = float_weights(w0, (match * cert) // 256, 64, 64)
-    assert np.allclose(pf.w, ref, rtol=1e-3)
+    pf.update(VisionResult(detections=[Detection(1000, 0, "wall", cert)] * 3), wall_map())
+    g = np.array([float_match(d, 1000, p) for d in CONTACT_MISS_MM])
+    lik = (p.floor_q8 + g * (256 - p.floor_q8) / 256) / 256
+    log_w = 3 * np.log2(lik) * cert / 256 * p.temper_q8 / 256
+    ref = w0 * 2 ** (log_w - log_w.max())
+    ref = ref / ref.sum() * WEIGHT_TOTAL
+    assert np.allclose(pf.w, ref, rtol=1e-2)
+
+
+def test_additive_weight_update_matches_float_reference_within_1_percent():
+    pf = five_particles("additive")
+    p = pf.params
+    w0 = pf.w.astype(float)
+    cert = 180
+    pf.update(VisionResult(detections=[Detection(1000, 0, "wall", cert)]), wall_map())
+    g = np.array([float_match(d, 1000, p) for d in CONTACT_MISS_MM])
+    mean = WEIGHT_TOTAL / 5
+    ref = w0 * (256 - p.decay_q8) / 256 + (g * cert / 256) * mean * p.gain_q8 / 65536
+    ref = ref / ref.sum() * WEIGHT_TOTAL
+    assert np.allclose(pf.w, ref, rtol=1e-2)
 
 
 def test_select_with_replacement_concentrates_on_heavy_particles():

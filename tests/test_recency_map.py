@@ -10,13 +10,14 @@ from phone_app.vision import Detection, VisionResult
 POSE = (1125, 1875, 0)
 
 
-def seen_wall(range_mm=1000, bearing=0, cls="wall"):
+def seen_wall(range_mm=875, bearing=0, cls="wall"):
+    """Default: a contact on the west face (x = 2000) of cell (8, 8)."""
     return VisionResult(detections=[Detection(range_mm, bearing, cls, 200)])
 
 
 def test_new_landmark_gets_128_in_the_cell_behind_the_contact():
     m = RecencyMap(16, 16, 250)
-    m.observe(POSE, seen_wall(1000 - 125 + 10))  # contact on the near face of cell (8, 8)
+    m.observe(POSE, seen_wall(875 + 30))  # contact 30 mm past the west face of cell (8, 8)
     assert m.grid[8, 8] == 128 and m.kind[8, 8] == WALL
     assert int(m.occupied().sum()) == 1
 
@@ -31,11 +32,40 @@ def test_reseen_landmark_is_incremented_and_saturates_at_255():
     assert m.grid[8, 8] == 255
 
 
-def test_default_increment_is_one():
-    m = RecencyMap(16, 16, 250)
+def test_paper_increment_of_one_and_default_of_four():
+    m = RecencyMap(16, 16, 250, RecencyParams(increment=1))
     m.observe(POSE, seen_wall())
     m.observe(POSE, seen_wall())
     assert m.grid[8, 8] == 129
+    m = RecencyMap(16, 16, 250)
+    m.observe(POSE, seen_wall())
+    m.observe(POSE, seen_wall())
+    assert m.grid[8, 8] == 132
+
+
+def test_contact_near_a_corner_goes_behind_the_face_nearest_along_the_ray():
+    # contact at (1994, 2254): 6 mm before the line x = 2000, 4 mm past the line y = 2250; along the 30 deg ray
+    # those are 6.9 mm and 8 mm of travel, so the west face of cell (6, 8) is the likelier one
+    m = RecencyMap(16, 16, 250)
+    m.observe((1128, 1755, 0), VisionResult(detections=[Detection(1000, bau_from_deg(30), "wall", 200)]))
+    assert m.occupied().sum() == 1 and m.grid[6, 8] == 128
+
+
+def test_far_detections_are_not_mapped():
+    m = RecencyMap(16, 16, 250)
+    m.observe(POSE, seen_wall(1625))
+    assert not m.occupied().any()
+    m = RecencyMap(16, 16, 250, RecencyParams(max_range_mm=None))
+    m.observe(POSE, seen_wall(1625))
+    assert m.grid[8, 11] == 128
+
+
+def test_clear_before_hits_option_decrements_landmarks_in_front_of_a_detection():
+    for clear, expected in ((False, 10), (True, 6)):
+        m = RecencyMap(16, 16, 250, RecencyParams(clear_before_hits=clear))
+        m.grid[8, 6] = 10
+        m.observe(POSE, seen_wall())
+        assert m.grid[8, 6] == expected
 
 
 def test_gate_class_is_kept():
@@ -56,7 +86,7 @@ def test_empty_ray_crossing_landmark_circle_decrements():
     m.grid[8, 14] = 10  # beyond the ray's length (2 m reaches x = 3125 mm; cell 14 centre is 3625)
     m.grid[5, 8] = 10  # 750 mm north of the ray: not crossed
     m.observe(POSE, VisionResult(free_rays=[(0, 2000)]))
-    assert m.grid[8, 8] == 9
+    assert m.grid[8, 8] == 10 - 4
     assert m.grid[8, 14] == 10 and m.grid[5, 8] == 10
 
 
@@ -74,7 +104,7 @@ def test_ray_grazing_outside_the_circle_does_not_decrement():
     m.observe(POSE, VisionResult(free_rays=[(0, 2000)]))
     assert m.grid[7, 8] == 10
     m.observe(POSE, VisionResult(free_rays=[(bau_from_deg(14), 2000)]))  # passes ~ 8 mm from the centre
-    assert m.grid[7, 8] == 9
+    assert m.grid[7, 8] == 6
 
 
 def test_seen_marks_swept_cells_only():
