@@ -43,9 +43,11 @@ class StepModel:
     sd_turn_bau: int = 0
 
 
-def default_motion_profile() -> dict[str, StepModel]:
+def default_motion_profile(turn_xy_sd_mm: int = 15) -> dict[str, StepModel]:
     """The body's default noise profile (issue 5): forward 5 cm sd 30 %, drift sd 3 deg/step, side 3 cm sd 1 cm,
-    turn 15 deg sd 4 deg, crawl 2 cm sd 1 cm; forward/back sd inflated to 18 mm for the +-10 % per-robot bias."""
+    turn 15 deg sd 4 deg, crawl 2 cm sd 1 cm; forward/back sd inflated to 18 mm for the +-10 % per-robot bias.
+    A turn in place also shuffles the feet: turn_xy_sd_mm of position noise keeps the cloud able to correct a
+    position error while the robot only turns (with 5 mm the cloud froze on a corner and lost its heading)."""
     drift = bau_from_deg(3.0)
     turn = bau_from_deg(15.0)
     return {
@@ -53,8 +55,8 @@ def default_motion_profile() -> dict[str, StepModel]:
         "back": StepModel(-50, 0, 0, 18, 0, drift),
         "side_left": StepModel(0, 30, 0, 4, 11, drift),
         "side_right": StepModel(0, -30, 0, 4, 11, drift),
-        "turn_left": StepModel(0, 0, turn, 5, 5, bau_from_deg(4.0)),
-        "turn_right": StepModel(0, 0, -turn, 5, 5, bau_from_deg(4.0)),
+        "turn_left": StepModel(0, 0, turn, turn_xy_sd_mm, turn_xy_sd_mm, bau_from_deg(4.0)),
+        "turn_right": StepModel(0, 0, -turn, turn_xy_sd_mm, turn_xy_sd_mm, bau_from_deg(4.0)),
         "crawl": StepModel(20, 0, 0, 10, 0, drift),
         "stand": StepModel(),
         "getup_front": StepModel(0, 0, 0, 40, 40, bau_from_deg(10.0)),
@@ -244,6 +246,22 @@ class ParticleFilter:
         vx = int((((self.x - x) ** 2) * self.w).sum()) // total
         vy = int((((self.y - y) ** 2) * self.w).sum()) // total
         return int(isqrt_array([max(vx, vy)])[0])
+
+    def heading_spread_bau(self) -> int:
+        """Weighted heading spread (~ sd, bau) from the mean resultant length R: sd ~ sqrt(2 (1 - R))."""
+        ws = self.w >> 6
+        total = max(1, int(ws.sum()))
+        sx = int((cos_q14(self.th) * ws).sum()) // total  # Q14
+        sy = int((sin_q14(self.th) * ws).sum()) // total
+        r_q14 = int(isqrt_array([sx * sx + sy * sy])[0])
+        one_minus_r = max(0, (1 << 14) - r_q14)  # Q14
+        sd_q14 = int(isqrt_array([2 * one_minus_r << 14])[0])  # Q14 radians
+        return sd_q14 * 10430 >> 14  # 65536 / (2 pi) = 10430.4 bau per radian
+
+    def confident(self, max_spread_mm: int = 80, max_heading_bau: int = 1092) -> bool:
+        """Is the cloud tight enough (default 80 mm, 6 deg) to map from its estimate? Mapping from a lost pose
+        writes wrong landmarks the filter then locks onto; on arena1 gating halves the mean pose error."""
+        return self.spread_mm() <= max_spread_mm and self.heading_spread_bau() <= max_heading_bau
 
     def neff(self) -> int:
         """Effective sample size 1 / sum(w^2) with weights as shares of WEIGHT_TOTAL (integer)."""

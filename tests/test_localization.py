@@ -239,3 +239,14 @@ def test_filter_keeps_a_dead_reckoning_track():
     dr.predict("turn_left", 6)
     dr.predict("forward", 2)
     assert pf.dead_reckoning() == dr.estimate()
+
+
+def test_spread_and_confidence_for_map_gating():
+    pf = ParticleFilter(400, (2000, 2000, 0), seed=3, start_sd_mm=0, start_sd_bau=0)
+    assert pf.spread_mm() == 0 and pf.heading_spread_bau() < 40 and pf.confident()
+    pf.predict("forward", 6)  # heading drift sd 3 deg/step -> ~7 deg after 6 steps
+    assert 20 < pf.spread_mm() < 120
+    spread_deg = pf.heading_spread_bau() * 360 / 65536
+    th = np.array([rad_from_bau(int(t)) for t in pf.th])
+    assert abs(spread_deg - np.degrees(th.std())) < 1.0
+    assert not pf.confident(max_heading_bau=bau_from_deg(3))
