@@ -218,9 +218,7 @@ def render(
 
     v = np.arange(H, dtype=np.float64)[:, None]
     dep_rows = pitch + np.arctan((v - camera.cy) / f)  # (H, 1) actual pitch
-    img = np.empty((H, W, 3), dtype=np.float64)
     horizon = dep_rows > 0
-    img[:] = np.where(horizon[..., None], np.array(FLOOR_BGR, np.float64), np.array(BACKGROUND_BGR, np.float64))
 
     def rows_span(d_near, d_far, z_bot, z_top):
         # top row: the far top edge if the camera is above the top, else the near top edge
@@ -239,31 +237,35 @@ def render(
         valid = np.isfinite(near)
         layers.append((np.where(valid, np.maximum(near, 1e-3), np.inf), np.maximum(far, 1e-3), 0.0, ROBOT_HEIGHT_M,
                        np.broadcast_to(col, (W, 3)), valid))
-    # Painter's algorithm per column: far first. Sort layers by their near distance, column by column.
+    # Painter's algorithm per column, far first, painting layer numbers; colours are gathered once at the end.
+    base = np.where(horizon[..., None], np.array(FLOOR_BGR, np.float32), np.array(BACKGROUND_BGR, np.float32))
+    img = np.broadcast_to(base, (H, W, 3)).copy()
     if layers:
         nears = np.stack([lay[0] for lay in layers])  # (L, W)
         rank = np.argsort(-nears, axis=0, kind="stable")
-        tops, bots = [], []
-        for near, far, zb, zt, _col, _valid in layers:
-            t, b = rows_span(np.where(np.isfinite(near), near, 1.0), far, zb, zt)
-            tops.append(t)
-            bots.append(b)
-        tops_a = np.stack(tops)
-        bots_a = np.stack(bots)
+        spans = [rows_span(np.where(np.isfinite(lay[0]), lay[0], 1.0), lay[1], lay[2], lay[3]) for lay in layers]
+        tops_a = np.stack([t for t, _ in spans])
+        bots_a = np.stack([b for _, b in spans])
         valid_a = np.stack([lay[5] for lay in layers])
-        cols_a = np.stack([lay[4] for lay in layers])  # (L, W, 3)
+        cols_a = np.stack([lay[4] for lay in layers]).astype(np.float32)  # (L, W, 3)
+        lid = np.full((H, W), -1, dtype=np.int16)
         for j in range(len(layers)):
             idx = rank[j]  # layer index per column at this depth rank
+            ok = np.take_along_axis(valid_a, idx[None], 0)[0]
+            if not ok.any():
+                continue
             t = np.take_along_axis(tops_a, idx[None], 0)[0]
             b = np.take_along_axis(bots_a, idx[None], 0)[0]
-            ok = np.take_along_axis(valid_a, idx[None], 0)[0]
-            col = cols_a[idx, np.arange(W)]
             mask = ok[None, :] & (v >= t[None, :]) & (v <= b[None, :])
-            img = np.where(mask[..., None], col[None, :, :], img)
+            lid = np.where(mask, idx[None, :].astype(np.int16), lid)
+        painted = lid >= 0
+        cols_idx = np.broadcast_to(np.arange(W), (H, W))
+        img[painted] = cols_a[lid[painted], cols_idx[painted]]
 
     if rng is not None:
         # Floor texture: low-contrast speckle so a real blob extractor has something to ignore.
-        img += rng.normal(0.0, 4.0, size=(H, W, 1)) * horizon[..., None]
+        speckle = rng.standard_normal((H, W, 1), dtype=np.float32) * np.float32(4.0)
+        img += speckle * (horizon[..., None] & ~painted[..., None] if layers else horizon[..., None])
     out = np.clip(img, 0, 255).astype(np.uint8)
     if abs(roll) > 1e-6:
         rot = cv2.getRotationMatrix2D((camera.cx, camera.cy), -math.degrees(roll), 1.0)
@@ -280,6 +282,7 @@ def render(
             out = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REPLICATE)
     if rng is not None:
         gain = 1.0 + rng.uniform(-exposure_range, exposure_range)
-        noisy = out.astype(np.float32) * gain + rng.normal(0.0, noise_sigma, size=out.shape).astype(np.float32)
+        noise = rng.standard_normal(out.shape, dtype=np.float32) * np.float32(noise_sigma)
+        noisy = out.astype(np.float32) * np.float32(gain) + noise
         out = np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
     return out
