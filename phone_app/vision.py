@@ -176,6 +176,16 @@ class Vision:
             "border": (self._forward(bottoms["border"], "ground") * sec) >> 14,
         }
         in_range = {k: (bottoms[k] >= 0) & (r <= p.max_range_mm) for k, r in ranges.items()}
+        # A contact is real only if floor shows just below it: a wall whose foot hides behind a gate's lintel or
+        # a robot would otherwise give a range that is too short. (Below a gate's lintel anything may show.)
+        for cls, others in (("wall", ("gate", "robot", "border")), ("border", ("wall", "gate", "robot"))):
+            below = np.zeros(self.width, dtype=bool)
+            cols_idx = np.arange(self.width)
+            for k in (1, 2):
+                rows = np.minimum(bottoms[cls] + k, self.height - 1)
+                for o in others:
+                    below |= m[o][rows, cols_idx] > 0
+            in_range[cls] &= ~below | (bottoms[cls] >= self.height - 2)
         result = VisionResult(max_range_mm=p.max_range_mm)
         nb, bw = self.n_bands, p.band_px
         centre = self.band_centre_col

@@ -138,3 +138,13 @@ def test_accelerometer_motion_classes():
     assert classify_motion(lying) == "fallen"
     with pytest.raises(ValueError):
         classify_motion([[1, 2]])
+
+
+def test_wall_whose_foot_hides_behind_a_gate_gives_no_false_short_range():
+    g = np.zeros((16, 16), np.uint8)
+    g[2:14, 8] = R.GATE  # lintel face 0.5 m ahead
+    g[2:14, 10] = R.WALL  # 1.0 m: its foot is behind the lintel, its upper part shows above it
+    arena = types.SimpleNamespace(grid=g, cell_m=0.25)
+    res = VISION.process(R.render(arena, (1.5, 2.0, 0.32, 0.0, PITCH, 0.0), [], np.random.default_rng(4)))
+    assert [d for d in res.detections if d.cls == "gate"]
+    assert [d for d in res.detections if d.cls == "wall"] == []
