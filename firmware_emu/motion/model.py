@@ -168,18 +168,18 @@ class MotionSet:
         file = self.source or None
         if not self.joints:
             raise MotionFormatError("no joints", file=file)
+        for joint in self.joints:
+            if not _is_int(joint) or not 0 <= joint <= 253:
+                raise MotionFormatError(f"joint ID {joint!r} is not an integer 0..253", file=file)
         if len(set(self.joints)) != len(self.joints):
             raise MotionFormatError(f"duplicate joint IDs in {self.joints}", file=file)
-        for joint in self.joints:
-            if not isinstance(joint, int) or isinstance(joint, bool) or not 0 <= joint <= 253:
-                raise MotionFormatError(f"joint ID {joint!r} is not an integer 0..253", file=file)
         joints = set(self.joints)
         for number, page in self.pages.items():
             _validate_page(number, page, joints, self.position_max, file)
         for kind, number in self.commands.items():
             if not isinstance(kind, str) or not kind:
                 raise MotionFormatError(f"command name {kind!r} is not a non-empty string", file=file)
-            if number not in self.pages:
+            if not _is_int(number) or number not in self.pages:
                 raise MotionFormatError(f"command {kind!r} starts at page {number}, which is empty or missing",
                                         file=file)
 

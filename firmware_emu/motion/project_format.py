@@ -39,6 +39,8 @@ def parse_project(text: str, source: str = "<string>") -> tuple[MotionSet, list[
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MotionFormatError(f"invalid JSON: {exc.msg}", file=source, line=exc.lineno) from None
+    except RecursionError:
+        raise MotionFormatError("invalid JSON: nested too deeply", file=source) from None
     return from_document(doc, source)
 
 
