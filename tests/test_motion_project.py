@@ -104,3 +104,16 @@ def test_dangling_next_is_a_warning_not_an_error():
     motion_set, warnings = parse_project(json.dumps(doc), "x.json")
     assert warnings == ["page 3: next = 77 is empty or missing (playback ends there)"]
     assert motion_set.pages[3].next == 77
+
+
+def test_cli_info_on_a_project_file_lists_commands_and_pages(tmp_path, capsys):
+    from tools.cli import main as cli_main
+
+    path = tmp_path / "set.json"
+    save_project(sample_set(), path)
+    assert cli_main(["motion", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "commands: forward -> 2, stand -> 1" in out
+    # page 2: (10 + 12 + 2) ticks / 1.5 = 16 ticks = 0.128 s
+    assert any(line.split()[:3] == ["2", "F_M", "2"] and "0.128" in line for line in out.splitlines())
+    assert cli_main(["motion"]) == 2

@@ -281,3 +281,20 @@ def test_compliance_slopes_exposed_per_page():
     while engine.tick() is not None:
         seen.append(engine.pop_slopes())
     assert [s for s in seen if s] == [{1: 128, 2: 16}]
+
+
+def test_stop_during_last_step_still_goes_to_exit_after_the_page():
+    engine = engine_for(walking_set())
+    engine.play(10, count=0)
+    # page 10 ends at tick 10; page 11's last step runs over ticks 21..30, after the look-ahead chose page 12
+    pages, done, ticks = page_sequence(engine, stop_after_ticks=25)
+    assert pages == [10, 11, 13]
+    assert ticks == 10 + 20 + 10
+    assert done[0].result == MotionResult.STOPPED and done[0].steps == 1
+
+
+def test_stop_and_halt_when_idle_do_nothing():
+    engine = engine_for(walking_set())
+    engine.stop()
+    engine.halt()
+    assert engine.pop_events() == [] and engine.tick() is None and engine.current_page is None

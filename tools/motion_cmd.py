@@ -55,6 +55,8 @@ def _info(args: argparse.Namespace) -> int:
         return 0
     print(f"{args.file}: {len(rows)} pages with steps of {motion_set.page_blocks} blocks, "
           f"{motion_set.step_count()} steps, joints {motion_set.joints}")
+    if motion_set.commands:
+        print("commands: " + ", ".join(f"{kind} -> {page}" for kind, page in motion_set.commands.items()))
     width = max([4] + [len(r["name"]) for r in rows])
     print(f"{'page':>4}  {'name':<{width}}  {'steps':>5}  {'rep':>3}  {'rate':>5}  {'dur s':>6}  "
           f"{'next':>4}  {'exit':>4}")
