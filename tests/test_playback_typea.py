@@ -51,7 +51,7 @@ def ticks_to_page_ends(engine: PlaybackEngine, page: int, passes: int) -> list[i
     while len(ends) < passes:
         goal = engine.tick()
         assert goal is not None
-        assert all(0 <= v <= 1023 for v in goal.values())
+        assert all(0 <= v <= engine.motion_set.position_max for v in goal.values())
         ticks += 1
         ends += [ticks for e in engine.pop_events() if e.kind == "page_end"]
     engine.halt()
@@ -147,3 +147,16 @@ def test_replaying_a_walk_on_one_engine_matches_a_fresh_engine(typea):
     fresh = walk(PlaybackEngine(typea))
     assert first == second == fresh
     assert len(first) > 100
+
+
+@pytest.mark.parametrize("number", [1, 23, 29, 55, 237])
+def test_motion512_pages_take_their_time_at_the_speed_byte_rate(number):
+    motion_set, _ = load_motion_file(DATA / "darwin_motion_4096.bin")
+    page = motion_set.pages[number]
+    stored = sum(step.time + step.pause for step in page.steps)
+    speed_byte = round(page.speed_rate * 32)
+    expected_pass = (2 * stored * 32 + speed_byte) // (2 * speed_byte)  # stored ticks / (speed / 32), rounded
+    engine = PlaybackEngine(motion_set)
+    ends = ticks_to_page_ends(engine, number, page.repeat)
+    assert ends == [expected_pass * (k + 1) for k in range(page.repeat)]
+    assert engine.motion_set.position_max == 4095
