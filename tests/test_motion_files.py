@@ -255,3 +255,14 @@ def test_cli_convert_writes_a_loadable_project_file(tmp_path, capsys):
     assert motion_set.joints == [1, 2, 3] and len(motion_set.pages) == 225
     assert cli_main(["motion", "convert", str(DATA / DARWIN), str(tmp_path / "d.json")]) == 2
     assert "0..1023" in capsys.readouterr().err
+
+
+def test_blank_lines_or_no_newline_at_the_end_mean_no_trailer():
+    data = raw(STAIRS)
+    for ending in (b"\n\n", b"\n\n\n", b"\r\n"):
+        _, warnings = parse_mtn(data + ending, "t.mtn")
+        assert warnings == ["no checksum trailer after the last page_end (RoboPlus would refuse this file)"]
+    motion_set, warnings = parse_mtn(data.rstrip(b"\n"), "t.mtn")
+    assert motion_set.page_blocks == 255 and "no checksum trailer" in warnings[0]
+    with pytest.raises(MotionFormatError, match="not followed by a line break"):
+        parse_mtn(data.rstrip(b"\n") + b"xy", "t.mtn")

@@ -67,19 +67,22 @@ def read_envelope(data: bytes, source: str = "<bytes>") -> Envelope:
         end += 2
     elif data.startswith(b"\n", end):
         end += 1
-    else:
+    elif end != len(data):
         raise MotionFormatError("the last page_end is not followed by a line break", file=source,
                                 line=_line_of(data, end))
     tail = data[end:]
+    body = data[:end]
     trailer, newline_after = None, False
-    if len(tail) == 2:
+    sums = {checksum(body), checksum(BOM + body)}
+    if not tail.strip(b" \t\r\n") and not (len(tail) == 2 and int.from_bytes(tail, "big") in sums):
+        pass  # only blank lines after the last page: no trailer (a 2-byte blank tail counts only if it checks)
+    elif len(tail) == 2:
         trailer = int.from_bytes(tail, "big")
     elif len(tail) in (3, 4) and tail[2:] in (b"\n", b"\r\n"):
         trailer, newline_after = int.from_bytes(tail[:2], "big"), True
-    elif tail.strip(b" \t\r\n"):
+    else:
         raise MotionFormatError(f"{len(tail)} unexpected bytes after the last page_end (a trailer is 2 bytes)",
                                 file=source, line=_line_of(data, end))
-    body = data[:end]
     if bom:
         return Envelope(True, end, trailer, newline_after, checksum(body), None)
     return Envelope(False, end, trailer, newline_after, checksum(BOM + body), checksum(body))
