@@ -9,7 +9,7 @@ import sys
 from firmware_emu.motion.loader import load_motion_file
 from firmware_emu.motion.model import TICK_S, MotionFormatError, MotionSet
 from firmware_emu.motion.project_format import save_project
-from tools.cli import UsageError
+from tools.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
