@@ -117,3 +117,10 @@ def test_cli_info_on_a_project_file_lists_commands_and_pages(tmp_path, capsys):
     # page 2: (10 + 12 + 2) ticks / 1.5 = 16 ticks = 0.128 s
     assert any(line.split()[:3] == ["2", "F_M", "2"] and "0.128" in line for line in out.splitlines())
     assert cli_main(["motion"]) == 2
+
+
+def test_unknown_command_kind_is_a_warning():
+    doc = json.loads(dumps_project(sample_set()))
+    doc["commands"]["moonwalk"] = 1
+    _, warnings = parse_project(json.dumps(doc), "x.json")
+    assert len(warnings) == 1 and "'moonwalk' is not one of the phone's motion kinds" in warnings[0]

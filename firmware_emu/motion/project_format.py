@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .model import DEFAULT_ACCEL_TICKS, MotionFormatError, MotionPage, MotionSet, MotionStep
+from .model import COMMAND_KINDS, DEFAULT_ACCEL_TICKS, MotionFormatError, MotionPage, MotionSet, MotionStep
 
 FORMAT_NAME = "maslam-motion"
 FORMAT_VERSION = 1
@@ -92,7 +92,9 @@ def from_document(doc: Any, source: str = "<document>") -> tuple[MotionSet, list
     motion_set = MotionSet(name=name, joints=joints, pages=pages, commands=dict(commands), source=source,
                            page_blocks=len(pages))
     motion_set.validate()
-    return motion_set, motion_set.dangling_links()
+    warnings = [f"command {kind!r} is not one of the phone's motion kinds {list(COMMAND_KINDS)}"
+                for kind in motion_set.commands if kind not in COMMAND_KINDS]
+    return motion_set, warnings + motion_set.dangling_links()
 
 
 def _page_from(raw: Any, index: int, source: str) -> MotionPage:
