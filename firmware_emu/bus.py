@@ -191,10 +191,11 @@ class ServoBus:
         reindex = False
         for s in targets:
             old_id = s.id
+            answers = self._answers(s, inst)  # the level in force when the instruction arrived
             error, data = self._execute(s, inst, params)
             if inst in (dx.WRITE, dx.FACTORY_RESET, dx.ACTION) or s.id != old_id:
                 reindex = True
-            if self._answers(s, inst):
+            if answers:
                 out.append(self._status(s, error, data, reply_id=old_id))
         if reindex:
             self._index()

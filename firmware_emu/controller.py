@@ -6,7 +6,9 @@ straight back, so any Dynamixel client can talk to the servos through the contro
 phonelink messages (`A5 5A`, bridge/phonelink.py) are the phone's and the deploy tools' commands.
 
 Each `tick(now_us)` (every `tick_us`): serve the host, advance playback and send its goal positions as ONE SYNC
-WRITE, poll one servo for the load guard (one READ), and report MOTION_DONE / ALARM events. The bus must be a
+WRITE, poll one servo for the load guard (one READ), and report MOTION_DONE / ALARM events. Until the host has
+sent a phonelink message the controller is a transparent bus (no guard polls, no events): a plain Dynamixel
+client on the port never sees a byte it did not ask for. The bus must be a
 stream that answers synchronously (firmware_emu.bus.LocalBusPort without timing), as the controller reads a
 reply right after writing its instruction.
 """
@@ -167,6 +169,7 @@ class Controller:
         self._staging = bytearray()
         self._play_seq = 0
         self._torque_on = False
+        self.phone_session = False  # set by the first phonelink message since boot
 
     # ------------------------------------------------------------------------------------------------- loop
     def tick(self, now_us: int) -> None:
@@ -176,7 +179,8 @@ class Controller:
         goals = self.engine.tick()
         if goals is not None:
             self._send_goals(goals)
-        self._poll_guard()
+        if self.phone_session:
+            self._poll_guard()
         for event in self.engine.pop_events():
             if event.kind == "done":
                 self._event(pl.motion_done(self._next_event_seq(), event.page, event.result, event.steps))
@@ -196,6 +200,7 @@ class Controller:
                     self.host.write(reply)
             else:
                 self.counters.messages += 1
+                self.phone_session = True
                 self._handle(item)  # type: ignore[arg-type]
 
     # --------------------------------------------------------------------------------------------- bus I/O
@@ -266,6 +271,8 @@ class Controller:
         return self._event_seq
 
     def _event(self, msg: Message) -> None:
+        if not self.phone_session:  # a plain Dynamixel client must never see an unsolicited byte
+            return
         self.counters.events_sent += 1
         self.host.write(msg.encode())
 

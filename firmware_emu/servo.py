@@ -244,6 +244,8 @@ class AX12:
             self._overload_us = 0
             self._errors &= ~ERR_OVERLOAD
         self._refresh_cache()
+        if addr <= ct.MAX_VOLT and end > ct.TEMP_LIMIT:
+            self._update_conditions()  # new limits apply at once, not at the next slow update
         self._apply_shutdown()
         return self._errors
 
