@@ -229,6 +229,8 @@ class AX12:
 
     def write(self, addr: int, data: bytes) -> int:
         """Apply a WRITE; returns the status error byte."""
+        if addr == ct.GOAL_POSITION and len(data) == 2:
+            return self._write_goal(data[0] | (data[1] << 8))
         data = bytes(data)
         err = self._check_write(addr, data)
         if err:
@@ -247,6 +249,23 @@ class AX12:
         if addr <= ct.MAX_VOLT and end > ct.TEMP_LIMIT:
             self._update_conditions()  # new limits apply at once, not at the next slow update
         self._apply_shutdown()
+        return self._errors
+
+    def _write_goal(self, goal: int) -> int:
+        """Goal Position alone: the write every motion tick makes, so it skips the general table machinery."""
+        if goal > 1023:
+            return self._errors | ERR_RANGE
+        self.table[ct.GOAL_POSITION] = goal & 0xFF
+        self.table[ct.GOAL_POSITION + 1] = goal >> 8
+        lo, hi = (self.cw_limit, self.ccw_limit) if self.cw_limit <= self.ccw_limit else (self.ccw_limit,
+                                                                                          self.cw_limit)
+        if goal < lo or goal > hi:
+            self._target = float(lo if goal < lo else hi)
+            if not self.wheel_mode:
+                self._errors |= ERR_ANGLE
+        else:
+            self._target = float(goal)
+            self._errors &= ~ERR_ANGLE
         return self._errors
 
     def reg_write(self, addr: int, data: bytes) -> int:
