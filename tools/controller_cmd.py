@@ -45,6 +45,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "reply_to_broadcast", "stray_byte"), help="deliberately misbehave (conformance testing)")
 
 
+class SerialHost:
+    """A pyserial port as a ByteStream: `read()` returns what is there now (pyserial's read(-1) does not)."""
+
+    def __init__(self, port: object) -> None:
+        self.port = port
+
+    def write(self, data: bytes) -> int:
+        return self.port.write(data)
+
+    def read(self, size: int = -1) -> bytes:
+        waiting = self.port.in_waiting
+        if not waiting:
+            return b""
+        return self.port.read(waiting if size < 0 else min(size, waiting))
+
+    @property
+    def in_waiting(self) -> int:
+        return self.port.in_waiting
+
+    def close(self) -> None:
+        self.port.close()
+
+    def fileno(self) -> int | None:
+        try:
+            return self.port.fileno()
+        except Exception:  # URL handlers (loop://, socket://) may have none
+            return None
+
+
 class PacedHost:
     """Host stream wrapper for `--timing`: a Dynamixel reply leaves after Return Delay Time + its wire time."""
 
@@ -132,8 +161,8 @@ def run(args: argparse.Namespace) -> int:
             port = open_serial(args.port)
         except Exception as exc:  # pyserial raises SerialException/ValueError/OSError for a bad path or URL
             raise UsageError(f"--port {args.port}: {exc}") from exc
-        host = port
-        fd = None
+        host = SerialHost(port)
+        fd = host.fileno()
         path = args.port
     else:
         master, path = open_pty()
