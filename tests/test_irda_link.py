@@ -230,3 +230,22 @@ def test_bad_options_are_refused_with_a_reason():
     finally:
         a.close()
         b.close()
+
+
+def test_pumping_only_at_the_controller_tick_still_works(make_pair):
+    """The lead may pump the link with the 8 ms controller tick instead of every millisecond."""
+    pair = make_pair(seed=9, faults=WireFaults(seed=9, ber=5e-4))
+    t = 0
+    while not pair.phone.connected and t < 5_000_000:
+        pair.pump(t)
+        t += 8000
+    down = [phonelink.play(i, i, 1) for i in range(40)]
+    for m in down:
+        pair.phone.send(m.encode())
+    got = []
+    parser = phonelink.MessageParser()
+    while len(got) < len(down) and t < 60_000_000:
+        pair.pump(t)
+        t += 8000
+        got += parser.feed(pair.host.read())
+    assert got == down and pair.phone.counters.link_lost == 0
