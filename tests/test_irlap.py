@@ -369,3 +369,17 @@ def test_bad_device_address_is_refused():
         Primary(0, "x")
     with pytest.raises(ValueError, match="device address"):
         Secondary(irlap.BROADCAST_DEVICE, "x")
+
+
+def test_reset_secondary_answers_dm_and_primary_reconnects_without_waiting_out_the_link_timer():
+    pri, sec, air = connected()
+    pri.pop_events(), sec.pop_events()
+    sec.reset()
+    air.log.clear()
+    air.run(100_000, 700_000)
+    dm = [(t, f) for t, d, f in air.log if d == "s>p" and f.kind == "U" and f.utype == UType.DM]
+    assert dm and dm[0][1].conn == 0x01  # addressed to the dropped connection
+    assert [e.reason for e in sec.pop_events()][:1] == ["secondary reset"]
+    (down, up) = pri.pop_events()
+    assert down.reason == "secondary sent DM" and down.t_us < 500_000  # one F-timer, not the 3 s link timer
+    assert up.kind == "up" and pri.connected and sec.connected

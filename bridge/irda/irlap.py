@@ -808,7 +808,7 @@ class Primary(_Station):
             self.counters.disconnects += 1
             self._down(f"secondary sent {UType(frame.utype).name}")
             self.state = PrimaryState.NDM
-            self._deadline = self.now + self.timing.discovery_interval_us
+            self._deadline = self.now  # the secondary is there and listening: connect again at once
         else:
             self.counters.ignored += 1
 
@@ -889,6 +889,7 @@ class Secondary(_Station):
         self._answer: str = ""  # "xid" | "ua" | "dm" | "poll" | "disc"
         self._primary_qos: Qos | None = None
         self._xid_from = BROADCAST_DEVICE
+        self._dm_conn = BROADCAST_CONN  # the connection a DM answers (broadcast for a refused SNRM)
 
     def feed(self, raw: bytes, now_us: int) -> list[bytes]:
         self.now = now_us
@@ -901,6 +902,12 @@ class Secondary(_Station):
         self.now = now_us
         self._tick_handlers[self.state](self)
         return self._flush()
+
+    def reset(self) -> None:
+        """Power-cycle the chip: the connection is forgotten at once (the primary learns it from our DM)."""
+        self._answer_at = None
+        self._down("secondary reset")
+        self.state = SecondaryState.NDM
 
     def _schedule(self, what: str) -> None:
         if self._answer_at is None:
@@ -927,9 +934,16 @@ class Secondary(_Station):
             self._up(negotiate(self.qos, self._primary_qos))
             self.state = SecondaryState.NRM
         elif what == "dm":
-            self._emit(u_frame(BROADCAST_CONN, False, UType.DM, True))
+            self._emit(u_frame(self._dm_conn, False, UType.DM, True))
+            self._dm_conn = BROADCAST_CONN
 
     def _rx_ndm(self, frame: Frame) -> None:
+        if frame.kind != "U" and frame.command and frame.pf and frame.conn != BROADCAST_CONN:
+            # a primary still polling a connection we have dropped: DM tells it at once (§6.4.3)
+            self.counters.ignored += 1
+            self._dm_conn = frame.conn
+            self._schedule("dm")
+            return
         if frame.kind != "U" or not frame.command:
             self.counters.ignored += 1
             return
@@ -938,6 +952,7 @@ class Secondary(_Station):
         elif frame.utype == UType.SNRM:
             self._rx_snrm(frame)
         elif frame.utype == UType.DISC:
+            self._dm_conn = frame.conn
             self._schedule("dm")
         else:
             self.counters.ignored += 1
