@@ -23,6 +23,7 @@ from bridge.irda import sir
 from bridge.irda.faults import FaultyStream, WireFaults
 from bridge.irda.irlap import (
     DATA_SIZES,
+    IrlapCounters,
     LinkEvent,
     Primary,
     PrimaryTiming,
@@ -67,7 +68,7 @@ class _Endpoint:
         return self.station.connected
 
     @property
-    def counters(self):  # noqa: ANN201 - the station's IrlapCounters
+    def counters(self) -> IrlapCounters:
         return self.station.counters
 
     def _exchange(self, now_us: int) -> list[LinkEvent]:
@@ -110,6 +111,9 @@ class PhoneLink(_Endpoint):
     def send(self, data: bytes) -> None:
         """Queue application bytes (usually one encoded phonelink Message) for the controller."""
         self.station.send(bytes(data))
+
+    def send_message(self, msg: Message) -> None:
+        self.send(msg.encode())
 
     def recv(self) -> bytes:
         """All bytes that arrived from the controller since the last call, in order, each exactly once."""
