@@ -45,3 +45,9 @@ def test_baud_change_applies_to_later_writes():
 def test_bad_baud_is_refused():
     with pytest.raises(ValueError, match="baud"):
         Pacer().set_baud(0)
+
+
+def test_pacer_clear_drops_unsent_bytes():
+    pacer = Pacer(9600)
+    pacer.push(bytes(10), 0)
+    assert pacer.clear() == 10 and pacer.release(10**9) == b""

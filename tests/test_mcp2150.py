@@ -59,3 +59,20 @@ def test_paced_delivery_follows_the_uart_baud_rate():
 def test_uart_baud_must_be_one_the_pins_select():
     with pytest.raises(ValueError, match="9600, 19200, 57600, 115200"):
         HostUart(uart_baud=38400)
+
+
+def test_paced_controller_writes_reach_the_chip_at_the_uart_rate_and_count_against_cts():
+    uart = HostUart(tx_capacity=128, uart_baud=9600, paced=True)
+    uart.set_cd(True)
+    uart.advance(0)
+    uart.write(bytes(100))
+    assert uart.pending_for_ir == 0 and not uart.cts  # in the UART shift register, but already using the buffer
+    uart.advance(52_084)  # 50 bytes at 9600 baud
+    assert uart.pending_for_ir == 50
+    uart.advance(200_000)
+    assert uart.take_for_ir(64) == bytes(64) and uart.cts
+    uart.write(bytes(10))
+    uart.set_cd(False)
+    uart.advance(400_000)
+    assert uart.pending_for_ir == 0  # lost with the link
+

@@ -166,6 +166,7 @@ class Mcp2150Link(_Endpoint):
 
     def pump(self, now_us: int) -> None:
         station, host = self.station, self.host
+        host.advance(now_us)
         if self._turnaround[0] != self._turnaround[1]:
             station.timing.turnaround_us = int(self._rng.integers(self._turnaround[0], self._turnaround[1] + 1))
         if station.connected:

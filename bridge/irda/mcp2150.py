@@ -46,7 +46,9 @@ class HostUart:
             raise ValueError(f"MCP2150 UART runs at one of {UART_BAUDS} baud (BAUD0/BAUD1 pins), not {uart_baud}")
         self.tx_capacity = tx_capacity
         self.uart_baud = uart_baud
-        self._pacer = Pacer(uart_baud) if paced else None
+        self._pacer = Pacer(uart_baud) if paced else None  # chip -> controller
+        self._pacer_in = Pacer(uart_baud) if paced else None  # controller -> chip
+        self._now_us = 0  # the last `advance` time: when a paced write starts shifting in
         self.counters = HostCounters()
         self.cd = False
         self.dsr = True
@@ -62,9 +64,13 @@ class HostUart:
         if not self.cd:
             self.counters.host_dropped_link_down += len(data)
             return len(data)  # a UART accepts the bytes; the chip throws them away
-        room = self.tx_capacity - len(self._to_ir)
+        in_flight = self._pacer_in.queued if self._pacer_in is not None else 0
+        room = self.tx_capacity - len(self._to_ir) - in_flight
         take = max(0, min(room, len(data)))
-        self._to_ir += data[:take]
+        if self._pacer_in is not None:
+            self._pacer_in.push(data[:take], self._now_us)
+        else:
+            self._to_ir += data[:take]
         self.counters.host_bytes_in += take
         self.counters.host_overrun += len(data) - take
         return len(data)
@@ -90,15 +96,18 @@ class HostUart:
     @property
     def cts(self) -> bool:
         """Clear to send: the transmit buffer has room for a whole IR packet."""
-        return self.tx_capacity - len(self._to_ir) >= DATA_SIZE
+        in_flight = self._pacer_in.queued if self._pacer_in is not None else 0
+        return self.tx_capacity - len(self._to_ir) - in_flight >= DATA_SIZE
 
     # the chip's side ---------------------------------------------------------------------------------------------
 
     def set_cd(self, up: bool) -> None:
         if up != self.cd:
             self.cd = up
-            if not up:
-                self._to_ir.clear()  # nothing buffered survives a lost link
+            if not up:  # nothing buffered survives a lost link
+                self._to_ir.clear()
+                if self._pacer_in is not None:
+                    self._pacer_in.clear()
             if self.on_cd_change is not None:
                 self.on_cd_change(up)
 
@@ -121,9 +130,12 @@ class HostUart:
         self._queue_bursts(data)
 
     def advance(self, now_us: int) -> None:
-        """Move paced bytes that have left the chip's UART by `now_us` to the controller's side."""
+        """Paced mode: move the bytes each UART direction has shifted by `now_us` to the other side."""
+        self._now_us = now_us
         if self._pacer is not None:
             self._queue_bursts(self._pacer.release(now_us))
+        if self._pacer_in is not None:
+            self._to_ir += self._pacer_in.release(now_us)
 
     def _queue_bursts(self, data: bytes) -> None:
         for i in range(0, len(data), DATA_SIZE):

@@ -58,6 +58,12 @@ class Pacer:
         self.bytes_released += len(out)
         return bytes(out)
 
+    def clear(self) -> int:
+        """Forget everything not yet sent (the line was cut); returns how many bytes were dropped."""
+        dropped = self.queued
+        self._queue.clear()
+        return dropped
+
     def busy_until_us(self) -> int:
         """When the last queued byte will have been sent (the line is idle after this)."""
         return self._line_free_us
