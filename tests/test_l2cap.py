@@ -252,7 +252,7 @@ def test_out_of_range_holds_then_supervision_timeout(net):
     ev = run(clock, 9 * S, a, b)
     (got,) = only(ev["beta"], SduReceived)
     assert got.data == b"held" and 8 * S <= got.t_us < 8 * S + 200_000
-    assert a.counters.sdus_held_out_of_range == 1
+    assert a.counters.frames_held_out_of_range == 1
     # Out of range for good: both ends drop the link after the 20 s supervision timeout.
     where["d"] = 30.0
     lost_at = clock.now_us

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 DistanceFn = Callable[[str, str], float]
 RELEASE_TIMEOUT_S = 2.0
 VIRTUAL_PRESENCE_LOSS_US = 50_000  # virtual-time delay between a device closing and peers noticing (liveliness)
+WALL_PRESENCE_GRACE_US = 20_000  # wall time: how long a liveliness loss waits for the leaver's last frames
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _REALM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -130,7 +131,7 @@ class L2capCounters:
     malformed_frames: int = 0
     unknown_cid: int = 0
     oversize_sdus_dropped: int = 0
-    sdus_held_out_of_range: int = 0
+    frames_held_out_of_range: int = 0
     sent_to_absent_peer: int = 0
     signalling_timeouts: int = 0
     sdus_sent: int = 0
@@ -251,9 +252,10 @@ class BluetoothDevice:
         # Shared with Zenoh callback threads:
         self._cond = threading.Condition()
         self._inbox: dict[tuple[str, int], f.Envelope] = {}
-        self._arrivals: deque[tuple[int, f.Envelope]] = deque()
         self._physical_present: dict[str, str] = {}
-        self._presence_changes: deque[tuple[str, str, bool]] = deque()
+        # Wall time: arrivals in arrival order, ("frame", arrived_ns, envelope) or ("presence", addr, name, present).
+        self._arrivals: deque[tuple] = deque()
+        self._last_scheduled_us: dict[str, int] = {}  # virtual: latest release scheduled at each peer
 
         self._network: dict | None = None
         if clock is not None:
@@ -355,9 +357,9 @@ class BluetoothDevice:
                 log.debug("undeclare on %s: %s", self.addr, exc)
         if self._network is not None:
             self._network.pop((self.realm, self.addr), None)
-            at = self.now_us() + VIRTUAL_PRESENCE_LOSS_US
             for other in list(self._network.values()):
                 if other.realm == self.realm:
+                    at = max(self.now_us() + VIRTUAL_PRESENCE_LOSS_US, self._last_scheduled_us.get(other.addr, 0))
                     self.timeline.call_at(at, lambda o=other: o._release_presence(self.addr, self.name, False))
 
     def __enter__(self) -> BluetoothDevice:
@@ -386,7 +388,7 @@ class BluetoothDevice:
                 self._inbox[(env.src, env.seq)] = env
                 self._cond.notify_all()
             else:
-                self._arrivals.append((arrived_ns, env))
+                self._arrivals.append(("frame", arrived_ns, env))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
@@ -405,7 +407,8 @@ class BluetoothDevice:
                 self._physical_present[addr] = name
             else:
                 self._physical_present.pop(addr, None)
-            self._presence_changes.append((addr, name, present))
+            if not self.timeline.virtual:
+                self._arrivals.append(("presence", addr, name, present))
             self._cond.notify_all()
 
     # --- releases: where physical arrivals become events
@@ -439,18 +442,37 @@ class BluetoothDevice:
     def _pump_wall(self) -> None:
         assert isinstance(self.timeline, WallTimeline)
         with self._cond:
-            changes = list(self._presence_changes)
-            self._presence_changes.clear()
             arrivals = list(self._arrivals)
             self._arrivals.clear()
-        for addr, name, present in changes:
-            self._apply_presence(addr, name, present)
-        for arrived_ns, env in arrivals:
-            at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
-            at = max(at, self._last_release_us.get(env.src, 0))  # a link delivers in order
-            self._last_release_us[env.src] = at
-            self.timeline.call_at(at, lambda env=env: self._handle_envelope(env))
+        for item in arrivals:
+            if item[0] == "frame":
+                _kind, arrived_ns, env = item
+                at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
+                at = max(at, self._last_release_us.get(env.src, 0))  # a link delivers in order
+                self._last_release_us[env.src] = at
+                self.timeline.call_at(at, lambda env=env: self._handle_envelope(env))
+            else:
+                _kind, addr, name, present = item
+                if present:
+                    self._apply_presence(addr, name, True)
+                else:
+                    self._wall_loss(addr, name, self.now_us() + WALL_PRESENCE_GRACE_US)
         self.timeline.run_due()
+
+    def _wall_loss(self, addr: str, name: str, not_before_us: int) -> None:
+        """A leaver's last frames (its disconnection requests) may still be in flight or in the shaper when its
+        liveliness ends (Zenoh sends declarations ahead of data): report it gone only after they are delivered."""
+        at = max(not_before_us, self._last_release_us.get(addr, 0))
+
+        def fire() -> None:
+            if addr in self._physical_present:
+                return  # it came back
+            if self._last_release_us.get(addr, 0) > self.now_us():
+                self._wall_loss(addr, name, self.now_us())
+            else:
+                self._apply_presence(addr, name, False)
+
+        self.timeline.call_at(at, fire)
 
     def _apply_presence(self, addr: str, name: str, present: bool) -> None:
         if present:
@@ -484,7 +506,9 @@ class BluetoothDevice:
         if self._network is not None:
             target = self._network.get((self.realm, peer))
             if target is not None:
-                self.timeline.call_at(self.now_us() + delay_us, lambda: target._release(self.addr, seq))
+                at = self.now_us() + delay_us
+                self._last_scheduled_us[peer] = max(at, self._last_scheduled_us.get(peer, 0))
+                self.timeline.call_at(at, lambda: target._release(self.addr, seq))
 
     def _transmit(self, peer: str, frame: bytes) -> None:
         """Send one L2CAP frame over the ACL link: air time, retransmissions, latency; held if out of range."""
@@ -495,7 +519,7 @@ class BluetoothDevice:
         distance = self._distance(peer)
         if not self.model.in_range(distance) or acl.held:
             acl.held.append(frame)
-            self.counters.sdus_held_out_of_range += 1
+            self.counters.frames_held_out_of_range += 1
             return
         now = self.now_us()
         acl.last_heard_us = now
