@@ -366,3 +366,20 @@ def test_unlinked_sessions_fail_clearly_in_virtual_time():
         finally:
             a.close()
             b.close()
+
+
+def test_rebooted_device_with_same_address_reconnects(net):
+    clock, make, _ = net
+    a, b, ch, _cb, _ = open_pair(clock, make)
+    ch.send(b"last words")
+    a.close()
+    ev = run(clock, clock.now_us + S, b)
+    assert [type(e).__name__ for e in ev["beta"]] == ["SduReceived", "Disconnected", "PeerLost"]
+    a2 = make("alpha", A, 0, seed=11)
+    ch2 = a2.connect(B, PSM)
+    ev = run(clock, clock.now_us + 3 * S, a2, b)
+    assert [e.addr for e in only(ev["beta"], PeerFound)] == [A]
+    assert only(ev["beta"], Connected)[0].channel.peer == A
+    ch2.send(b"back again")
+    ev = run(clock, clock.now_us + S, a2, b)
+    assert [e.data for e in only(ev["beta"], SduReceived)] == [b"back again"]

@@ -44,6 +44,9 @@ _REALM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 # clock -> {(realm, bdaddr): device}: how a sender in virtual time finds the receiver to schedule a release on.
 _VIRTUAL_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# clock -> sequence counter: in virtual time a frame's number is unique in the run, so a device re-created with the
+# same address (a rebooted phone) can never have its frames taken for its predecessor's.
+_VIRTUAL_SEQUENCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class L2capError(Exception):
@@ -260,6 +263,7 @@ class BluetoothDevice:
         self._network: dict | None = None
         if clock is not None:
             self._network = _VIRTUAL_NETWORKS.setdefault(clock, {})
+            self._sequence = _VIRTUAL_SEQUENCES.setdefault(clock, itertools.count())
             if (realm, self.addr) in self._network:
                 raise L2capError(c.KErrInUse, f"Bluetooth address {self.addr} already exists in this run")
         hexaddr = self.addr.replace(":", "")
@@ -497,8 +501,11 @@ class BluetoothDevice:
     def _put(self, peer: str, kind: int, body: bytes, delay_us: int) -> None:
         if self.closed and kind != f.KIND_RADIO:
             return
-        seq = self._tx_seq.get(peer, 0)
-        self._tx_seq[peer] = seq + 1
+        if self._network is not None:
+            seq = next(self._sequence) & 0xFFFFFFFF
+        else:
+            seq = self._tx_seq.get(peer, 0)
+            self._tx_seq[peer] = (seq + 1) & 0xFFFFFFFF
         env = f.Envelope(kind, self.addr, peer, seq, delay_us, body)
         self.session.put(
             f"{self._prefix}/rx/{peer.replace(':', '')}", env.encode(), congestion_control=zenoh.CongestionControl.BLOCK
