@@ -84,7 +84,7 @@ class BehaviourConfig:
     side_step_mm: int = 40
     crawl_step_mm: int = 60
     backoff_steps: int = 2
-    look_every_us: int = 20_000_000
+    look_every_us: int = 60_000_000
     look_chunk_steps: int = 3  # 45 degrees per chunk, under the 52 degree field of view
     look_chunks: int = 8  # a full turn
 
@@ -155,6 +155,7 @@ class Behaviour:
                 turn = self._turn_toward(wrap_bau(int(target_pose[2]) - theta), cfg.heading_tolerance_bau)
                 if turn is not None:
                     return Command(turn[0], turn[1], "face_target")
+                return Command("stand", 1, "at_target")  # a still frame of what the target looks at
             self.start_look_around(now_us)
             self._look_left -= 1
             return Command("turn_left", cfg.look_chunk_steps, "at_target")

@@ -25,11 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from phone_app import planner
+from phone_app.behaviour import atan2_bau as _bearing
+from phone_app.behaviour import wrap_bau as _wrap
 from phone_app.planner import CostModel, Path, Terrain
 
 log = logging.getLogger(__name__)
 
 BAU_PER_TURN = 65536
+_TURN_STEP_BAU = 2731  # 15 degrees, one turn step of the gait
 
 # Heading (bau) of the unit vector (dx east, dy north) for each of the 8 neighbour directions.
 _HEADING = {(1, 0): 0, (1, 1): 8192, (0, 1): 16384, (-1, 1): 24576,
@@ -56,7 +59,7 @@ class Plan:
     target: tuple[int, int] | None
     target_pose: tuple[int, int, int] | None  # x_mm, y_mm, theta_bau (facing the unknown)
     path: Path | None
-    reason: str  # "frontier", "frontier (rule relaxed)", "revisit", "look_around", "reached"
+    reason: str  # "frontier", "frontier (rule relaxed)", "revisit", "look_around"
     replanned: bool
 
 
@@ -107,6 +110,7 @@ class Explorer:
         coord_target_cost: int = 200,
         coord_pose_cost: int = 100,
         cost_model: CostModel | None = None,
+        turn_cost: int = 3,
     ) -> None:
         self.rows, self.cols, self.cell_mm = rows, cols, cell_mm
         self.policy = Policy(policy)
@@ -117,6 +121,7 @@ class Explorer:
         self.coord_target_cost = coord_target_cost
         self.coord_pose_cost = coord_pose_cost
         self.cost_model = cost_model or CostModel()
+        self.turn_cost = turn_cost
         self.counters = ExploreCounters()
         self.visited = np.zeros((rows, cols), dtype=bool)
         self.obstacle_until_us = np.zeros((rows, cols), dtype=np.int64)  # bump evidence, expiring
@@ -127,6 +132,8 @@ class Explorer:
         self._last_progress_us = 0
         self._replan = True
         self._look_at: tuple[int, int] | None = None
+        self._arrived = False
+        self.exhausted = np.zeros((rows, cols), dtype=bool)  # frontier cells we stood on and still saw nothing
 
     # -- geometry --
 
@@ -194,14 +201,20 @@ class Explorer:
         here = self.cell_of(pose[0], pose[1])
         t = self.terrain(now_us, grid, seen, gates)
         dist, parent = planner.dijkstra(t, here)
-        frontiers = frontier_mask(grid, seen, self.visited) & ~t.blocked
+        frontiers = frontier_mask(grid, seen, self.visited) & ~t.blocked & ~self.exhausted
 
         replanned = self._replan
         reason = ""
         if self.target is not None:
             tr = self.target
             if tr == here:
-                reason = "reached"
+                if self._target_reason.startswith("frontier") and frontiers[tr] and not self._arrived:
+                    self._arrived = True  # stay one more decision: behaviour turns to face the unknown
+                    reason = "arriving"
+                else:
+                    if frontiers[tr]:
+                        self.exhausted[tr] = True  # looked from here and it is still unknown: not again
+                    reason = "reached"
             elif self._target_reason.startswith("frontier") and not frontiers[tr]:
                 reason = "reached"  # its unknown neighbours got mapped on the way
             if reason == "reached":
@@ -210,7 +223,7 @@ class Explorer:
                 self.target = None
             elif dist[tr] >= planner.UNREACHABLE:
                 self.target = None
-            else:
+            elif reason == "":
                 remaining = int(dist[tr])
                 if remaining < self._best_remaining:
                     self._best_remaining = remaining
@@ -226,7 +239,7 @@ class Explorer:
 
         if self.target is None:
             replanned = True
-            self._choose(now_us, grid, frontiers, dist, here, others)
+            self._choose(now_us, grid, frontiers, dist, pose, others)
         if self.target is None:
             return Plan(None, None, None, "look_around", replanned)
         path = planner.path_from(t, dist, parent, self.target)
@@ -236,7 +249,8 @@ class Explorer:
         self._replan = True
 
     def _choose(self, now_us: int, grid: np.ndarray, frontiers: np.ndarray, dist: np.ndarray,
-                here: tuple[int, int], others: Sequence[OtherRobot]) -> None:
+                pose: Sequence[int], others: Sequence[OtherRobot]) -> None:
+        here = self.cell_of(pose[0], pose[1])
         reachable = dist < planner.UNREACHABLE
         candidates = [(int(r), int(c)) for r, c in np.argwhere(frontiers & reachable)
                       if (int(r), int(c)) not in self.blacklist and (int(r), int(c)) != here]
@@ -249,20 +263,29 @@ class Explorer:
                     allowed = candidates
                     reason = "frontier (rule relaxed)"
                     self.counters.rule_relaxed += 1
-                choice = min(allowed, key=lambda cell: (int(dist[cell]), cell))
+                choice = min(allowed, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose), cell))
             else:
-                choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._crowding(cell, others), cell))
+                choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose)
+                                                           + self._crowding(cell, others), cell))
         else:
             self.counters.no_frontier += 1
             choice = self._revisit(grid, dist, here)
             reason = "revisit"
         self.target = choice
         self._target_reason = reason
+        self._arrived = False
         if choice is not None:
             self.counters.targets_chosen += 1
             self._best_remaining = int(dist[choice])
             self._last_progress_us = now_us
             log.debug("target %s (%s), cost %d", choice, reason, int(dist[choice]))
+
+    def _turning(self, cell: tuple[int, int], pose: Sequence[int]) -> int:
+        """Cost of turning to face `cell`: a humanoid turns on the spot, 15 degrees a step, so among equally near
+        frontiers the one ahead is cheaper (and the robot stops dithering between two sides)."""
+        x, y = self.cell_center(*cell)
+        error = abs(_wrap(_bearing(y - int(pose[1]), x - int(pose[0])) - int(pose[2])))
+        return self.turn_cost * (error // _TURN_STEP_BAU)
 
     def _far_from_others(self, cell: tuple[int, int], others: Sequence[OtherRobot]) -> bool:
         """The paper's rule: farther than the maximum sensor range from the nearest other robot."""

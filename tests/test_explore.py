@@ -90,8 +90,11 @@ def test_progress_timeout_blacklists_and_success_clears_blacklist():
     assert first in ex.blacklist and plan.target != first and plan.replanned
     assert ex.counters.progress_timeouts == 1
     second = plan.target
-    plan = ex.update(12_000_000, grid, seen, _pose_of(ex, *second))  # arrive: success
-    assert ex.blacklist == set() and ex.counters.targets_reached == 1
+    plan = ex.update(12_000_000, grid, seen, _pose_of(ex, *second))  # arrive: stay to face the unknown
+    assert plan.target == second and len(plan.path) == 1 and plan.target_pose[2] == 0
+    assert ex.blacklist == {first}
+    ex.update(13_000_000, grid, seen, _pose_of(ex, *second))  # looked: success (still unknown: exhausted)
+    assert ex.blacklist == set() and ex.counters.targets_reached == 1 and ex.exhausted[second]
 
 
 def test_progress_resets_timeout():

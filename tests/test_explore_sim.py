@@ -1,0 +1,161 @@
+"""Team exploration closed loop on the built-in arenas, in an idealised grid world.
+
+Team codec + explorer + planner + behaviour together, with everything else made perfect (pose known, motion
+exact, vision = ray casting over the camera's field of view), so what is measured is the exploration strategy
+itself: a team must cover every obstacle cluster, more robots must not be slower, and the team messages must
+respect the MTU. The real world (body noise, blurred frames, particle filter) is the lead's integration.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from phone_app.behaviour import Behaviour, Command
+from phone_app.explore import Explorer
+from phone_app.team import TeamNode
+
+arena_mod = pytest.importorskip("world.arena")
+
+CELL = 250
+STEP_MM = {"forward": 50, "back": -50, "crawl": 60}
+SIDE_MM = 40
+TURN_BAU = 2731
+DURATION_US = {"forward": 500_000, "back": 500_000, "turn_left": 400_000, "turn_right": 400_000,
+               "side_left": 500_000, "side_right": 500_000, "crawl": 1_000_000, "stand": 500_000,
+               "getup_front": 3_000_000, "getup_back": 3_000_000}
+FOV_HALF_BAU = 65536 * 26 // 360
+RANGE_MM = 1500
+_UNIT = [(math.cos(math.tau * i / 4096), math.sin(math.tau * i / 4096)) for i in range(4096)]
+
+
+class ToyRobot:
+    def __init__(self, rid: int, arena, start_us: int, policy: str) -> None:
+        self.rid = rid
+        self.arena = arena
+        rows, cols = arena.rows, arena.cols
+        self.grid = np.zeros((rows, cols), np.uint8)
+        self.seen = np.zeros((rows, cols), bool)
+        r, c = arena.start
+        self.pose = [c * CELL + CELL // 2, (rows - 1 - r) * CELL + CELL // 2, int(arena.heading_deg * 65536 // 360)]
+        self.node = TeamNode(rid, rows, cols)
+        self.explorer = Explorer(rows, cols, CELL, policy=policy)
+        self.behaviour = Behaviour(rows, cols, CELL)
+        self.busy_until = self.start_us = start_us
+        self.bumped = False
+        self.path_mm = 0
+        self.plan = None
+
+    def cell(self, x: int, y: int):
+        a = self.arena
+        if not (0 <= x < a.cols * CELL and 0 <= y < a.rows * CELL):
+            return None
+        return a.rows - 1 - y // CELL, x // CELL
+
+    def look(self) -> None:
+        x0, y0, th = self.pose
+        for off in range(-FOV_HALF_BAU, FOV_HALF_BAU + 1, 65536 * 4 // 360):
+            ux, uy = _UNIT[((th + off) % 65536) >> 4]
+            for d in range(50, RANGE_MM + 1, 50):
+                cell = self.cell(int(x0 + ux * d), int(y0 + uy * d))
+                if cell is None:
+                    break
+                if self.arena.grid[cell] != 0:
+                    self.grid[cell] = 128 if self.grid[cell] == 0 else min(255, int(self.grid[cell]) + 1)
+                    break
+                self.seen[cell] = True
+
+    def execute(self, cmd: Command) -> None:
+        x, y, th = self.pose
+        if cmd.kind in ("turn_left", "turn_right"):
+            th += (TURN_BAU if cmd.kind == "turn_left" else -TURN_BAU) * cmd.count
+        elif cmd.kind in STEP_MM or cmd.kind in ("side_left", "side_right"):
+            heading = th + (16384 if cmd.kind == "side_left" else -16384 if cmd.kind == "side_right" else 0)
+            step = STEP_MM.get(cmd.kind, SIDE_MM)
+            ux, uy = _UNIT[(heading % 65536) >> 4]
+            for _ in range(cmd.count):
+                nx, ny = int(x + ux * step), int(y + uy * step)
+                cell = self.cell(nx, ny)
+                kind = None if cell is None else int(self.arena.grid[cell])
+                if kind is None or kind == 1 or (kind == 2 and cmd.kind != "crawl"):
+                    self.bumped = True
+                    break
+                x, y = nx, ny
+                self.path_mm += abs(step)
+        self.pose = [x, y, th % 65536]
+        self.busy_until += DURATION_US[cmd.kind] * max(1, cmd.count)
+
+    def decide(self, now_us: int) -> Command:
+        gates = self.grid > 0  # the toy vision tells gates from walls by colour, as the real one does
+        gates &= self.arena.grid == 2
+        if self.bumped:
+            self.explorer.report_bump(now_us, self.pose)
+        others = list(self.node.teammates.values())
+        self.plan = self.explorer.update(now_us, self.grid, self.seen, self.pose, others, gates=gates)
+        cmd = self.behaviour.next_command(now_us, self.pose, self.plan.path, bumped=self.bumped,
+                                          target_pose=self.plan.target_pose)
+        self.bumped = False
+        return cmd
+
+
+def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int = 5, interval_s: int = 10):
+    arena = arena_mod.load_arena(arena_name)
+    clusters = arena.clusters()
+    robots = [ToyRobot(i + 1, arena, i * interval_s * 1_000_000, policy) for i in range(agents)]
+    end_us = minutes * 60 * 1_000_000
+    max_sdu = 0
+    while True:
+        robot = min(robots, key=lambda r: (r.busy_until, r.rid))
+        now = robot.busy_until
+        if now >= end_us:
+            return None, robots, max_sdu
+        robot.look()
+        team = np.maximum.reduce([r.grid for r in robots])
+        if all(any(team[c] > 0 for c in cl) for cl in clusters):
+            return now, robots, max_sdu
+        sdu = robot.node.make_message(robot.grid, robot.pose, robot.plan.target_pose if robot.plan else None,
+                                      now_us=now)
+        max_sdu = max(max_sdu, len(sdu))
+        for other in robots:
+            if other is not robot and now >= other.start_us:  # deployed robots listen
+                other.node.receive(sdu, now, other.grid)
+        robot.execute(robot.decide(now))
+
+
+@pytest.mark.parametrize("arena_name", ["arena1", "arena2", "arena3"])
+def test_two_robots_cover_every_cluster_within_five_minutes(arena_name):
+    t2, robots, max_sdu = run_team(arena_name, 2)
+    assert t2 is not None, f"{arena_name}: two robots did not cover all clusters in 5 minutes"
+    assert max_sdu <= 672
+    assert all(r.node.counters.rejected == 0 for r in robots)
+    assert all(r.node.counters.received > 0 for r in robots)
+
+
+def test_more_robots_are_not_slower_in_total():
+    totals = {}
+    for agents in (1, 2, 4):
+        times = []
+        for arena_name in ("arena1", "arena2", "arena3"):
+            t, _, _ = run_team(arena_name, agents)
+            times.append(300_000_000 if t is None else t)
+        totals[agents] = sum(times)
+    assert totals[2] <= totals[1] and totals[4] <= totals[2] * 11 // 10, totals
+
+
+def test_a_robot_that_leaves_does_not_stop_the_other():
+    arena = arena_mod.load_arena("arena1")
+    a, b = ToyRobot(1, arena, 0, "paper"), ToyRobot(2, arena, 10_000_000, "paper")
+    now = 0
+    while now < 300_000_000:
+        robot = min((a, b) if now < 60_000_000 else (a,), key=lambda r: (r.busy_until, r.rid))
+        now = robot.busy_until
+        robot.look()
+        sdu = robot.node.make_message(robot.grid, robot.pose, None, now_us=now)
+        other = b if robot is a else a
+        if now < 60_000_000:
+            other.node.receive(sdu, now, other.grid)
+        robot.execute(robot.decide(now))
+    assert 2 not in a.node.teammates  # b went silent at 60 s and expired
+    assert all(any(a.grid[c] > 0 for c in cl) for cl in arena.clusters())
