@@ -113,31 +113,51 @@ def _step_ok(t: Terrain, r: int, c: int, dr: int, dc: int) -> bool:
     return True
 
 
+def _move_tables(t: Terrain) -> list[tuple[int, int, list[bool]]]:
+    """For each of the 8 moves: (flat index offset, step cost, per-cell 'this move is allowed from here'), built
+    with array shifts so that the search loop only does list lookups."""
+    rows, cols = t.shape
+    walk = ~t.blocked
+    plain = walk & ~t.gate
+    tables = []
+    for dr, dc, step in _MOVES:
+        ok = np.zeros((rows, cols), dtype=bool)
+        r0, r1 = max(0, -dr), rows - max(0, dr)
+        c0, c1 = max(0, -dc), cols - max(0, dc)
+        dest = walk[r0 + dr: r1 + dr, c0 + dc: c1 + dc]
+        if dr and dc:
+            dest = (plain[r0 + dr: r1 + dr, c0 + dc: c1 + dc] & ~t.gate[r0: r1, c0: c1]
+                    & plain[r0 + dr: r1 + dr, c0: c1] & plain[r0: r1, c0 + dc: c1 + dc])
+        ok[r0:r1, c0:c1] = dest
+        tables.append((dr * cols + dc, step, ok.reshape(-1).tolist()))
+    return tables
+
+
 def dijkstra(t: Terrain, start: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Costs from `start` to every cell (UNREACHABLE where there is no way) and the predecessor of each cell as
     a flat index (-1 = none). The start cell may be blocked on the map (a misplaced landmark): we leave it."""
     rows, cols = t.shape
-    dist = np.full((rows, cols), UNREACHABLE, dtype=np.int64)
-    parent = np.full((rows, cols), -1, dtype=np.int64)
-    sr, sc = start
-    dist[sr, sc] = 0
-    heap = [(0, sr * cols + sc)]
-    extra = t.extra
+    n = rows * cols
+    dist = [UNREACHABLE] * n
+    parent = [-1] * n
+    extra = t.extra.reshape(-1).tolist()
+    tables = _move_tables(t)
+    src = start[0] * cols + start[1]
+    dist[src] = 0
+    heap = [(0, src)]
     while heap:
         d, flat = heapq.heappop(heap)
-        r, c = divmod(flat, cols)
-        if d > dist[r, c]:
+        if d > dist[flat]:
             continue
-        for dr, dc, step in _MOVES:
-            if not _step_ok(t, r, c, dr, dc):
-                continue
-            nr, nc = r + dr, c + dc
-            nd = d + step + int(extra[nr, nc])
-            if nd < dist[nr, nc]:
-                dist[nr, nc] = nd
-                parent[nr, nc] = flat
-                heapq.heappush(heap, (nd, nr * cols + nc))
-    return dist, parent
+        for offset, step, ok in tables:
+            if ok[flat]:
+                nflat = flat + offset
+                nd = d + step + extra[nflat]
+                if nd < dist[nflat]:
+                    dist[nflat] = nd
+                    parent[nflat] = flat
+                    heapq.heappush(heap, (nd, nflat))
+    return (np.array(dist, dtype=np.int64).reshape(rows, cols), np.array(parent, dtype=np.int64).reshape(rows, cols))
 
 
 @dataclass(frozen=True)

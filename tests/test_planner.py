@@ -115,3 +115,21 @@ def test_astar_matches_dijkstra_cost():
         assert path is None
     else:
         assert path.cost == dist[15, 15] == planner.path_from(t, dist, parent, (15, 15)).cost
+
+
+def test_dijkstra_agrees_with_astar_on_many_random_maps():
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        n = int(rng.integers(3, 12))
+        grid = np.where(rng.random((n, n)) < 0.25, 128, 0).astype(np.uint8)
+        seen = rng.random((n, n)) < 0.5
+        gates = rng.random((n, n)) < 0.4
+        start = (int(rng.integers(n)), int(rng.integers(n)))
+        t = build_terrain(grid, seen, gates=gates)
+        dist, _ = dijkstra(t, start)
+        for goal in [(r, c) for r in range(n) for c in range(n)]:
+            path = plan(t, start, goal)
+            if path is None:
+                assert dist[goal] >= planner.UNREACHABLE or t.blocked[goal]
+            else:
+                assert path.cost == dist[goal]
