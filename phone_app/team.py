@@ -376,6 +376,8 @@ class TeamCounters:
     own_id: int = 0
     duplicate: int = 0
     expired: int = 0
+    restarts: int = 0
+    retracted: int = 0
 
     @property
     def rejected(self) -> int:
@@ -401,26 +403,25 @@ class _RxState:
     highest: int  # unwrapped seq
     mask: int = 0
 
-    def see(self, seq16: int) -> bool:
-        """Record seq16; False if it is a duplicate (or too old to tell)."""
+    def see(self, seq16: int) -> str:
+        """Record seq16: "new", "duplicate", or "restart" (far behind what we heard: the peer started again)."""
         d = (seq16 - self.highest) & 0xFFFF
         if d == 0:
-            return False
+            return "duplicate"
         if d < 0x8000:
             self.mask = ((self.mask << d) | (1 << (d - 1))) & 0xFFFF if d <= ACK_WINDOW else 0
             self.highest += d
-            return True
+            return "new"
         behind = 0x10000 - d
         if behind <= ACK_WINDOW:
             bit = 1 << (behind - 1)
             if self.mask & bit:
-                return False
+                return "duplicate"
             self.mask |= bit
-            return True
-        # Far behind: the peer restarted its counter (rejoined); start over from here.
+            return "new"
         self.highest += -behind
         self.mask = 0
-        return True
+        return "restart"
 
 
 @dataclass
@@ -457,6 +458,7 @@ class TeamNode:
         inflight_window: int = 4,
         expiry_us: int = 10_000_000,
         log_window: int = 32,
+        follow_retractions: bool = False,
     ) -> None:
         if not 0 <= robot_id < NO_ID:
             raise ValueError(f"robot id {robot_id} outside 0..{NO_ID - 1}")
@@ -473,6 +475,7 @@ class TeamNode:
         self.inflight_window = inflight_window
         self.expiry_us = expiry_us
         self.log_window = log_window
+        self.follow_retractions = follow_retractions
         margin = 4 * cell_mm
         self.bounds_mm = (-margin, -margin, cols * cell_mm + margin, rows * cell_mm + margin)
         self.counters = TeamCounters()
@@ -485,6 +488,8 @@ class TeamNode:
         self._last_sent_val = np.zeros(self.ncells, dtype=np.int64)
         self._pending = np.zeros(self.ncells, dtype=bool)  # snapshot cells still to send
         self._cursor = 0
+        self._merged_val = np.full(self.ncells, -1, dtype=np.int64)  # value we last took from a peer
+        self._merged_from = np.full(self.ncells, -1, dtype=np.int64)  # ... and from whom
         self.max_message_bytes = 0
 
     # -- receiving --
@@ -506,9 +511,15 @@ class TeamNode:
         rx = self._rx.get(msg.sender)
         if rx is None:
             self._rx[msg.sender] = _RxState(msg.seq)
-        elif not rx.see(msg.seq):
-            self.counters.duplicate += 1
-            return None
+        else:
+            seen = rx.see(msg.seq)
+            if seen == "duplicate":
+                self.counters.duplicate += 1
+                return None
+            if seen == "restart":  # it lost what it had of ours: start its model from scratch
+                self.counters.restarts += 1
+                self._peers.pop(msg.sender, None)
+                log.info("robot %d restarted (seq %d)", msg.sender, msg.seq)
         self.counters.received += 1
         mate = self.teammates.get(msg.sender)
         if mate is None:
@@ -527,8 +538,32 @@ class TeamNode:
             peer.known[cells] = values
             peer.known_seq[cells] = self._seq - 1
             if grid is not None:
-                self.counters.landmarks_merged += merge_landmarks(grid, msg.cells, msg.values)
+                self._merge(grid, msg.sender, cells, values.astype(np.int64))
         return msg
+
+    def _merge(self, grid: np.ndarray, sender: int, cells: np.ndarray, values: np.ndarray) -> None:
+        if grid.shape != (self.rows, self.cols):
+            raise ValueError(f"grid of shape {grid.shape}, the team map is {self.rows}x{self.cols}")
+        flat = grid.reshape(-1) if grid.flags.c_contiguous else grid.flat  # a view either way: writes land in grid
+        if self.follow_retractions:
+            # Cells we hold only because this sender told us, untouched by our own camera since: follow its value
+            # down (decay, or 0 = it no longer believes in the landmark) instead of keeping the old maximum.
+            mine = (self._merged_from[cells] == sender) & (flat[cells].astype(np.int64) == self._merged_val[cells])
+            lower = mine & (values < self._merged_val[cells])
+            if np.any(lower):
+                idx = cells[lower]
+                flat[idx] = values[lower]
+                self._merged_val[idx] = values[lower]
+                gone = idx[values[lower] == 0]
+                self._merged_from[gone] = -1
+                self.counters.retracted += len(gone)
+        old = flat[cells].astype(np.int64)
+        raise_ = (values > 0) & (values > old)
+        idx = cells[raise_]
+        flat[idx] = values[raise_]
+        self._merged_val[idx] = values[raise_]
+        self._merged_from[idx] = sender
+        self.counters.landmarks_merged += len(idx)
 
     def _new_peer(self) -> _PeerView:
         return _PeerView(np.zeros(self.ncells, dtype=np.uint8), np.full(self.ncells, -1, dtype=np.int64),
@@ -587,9 +622,14 @@ class TeamNode:
         pose: Sequence[int],
         target: Sequence[int] | None = None,
         now_us: int | None = None,
+        mtu: int | None = None,
     ) -> bytes:
         """Our next message: pose, target, acks, and the landmark changes our peers lack, most important first,
-        as many as fit in the MTU. Never exceeds the MTU. `now_us` (if given) expires silent peers first."""
+        as many as fit in the MTU (`mtu` overrides the node's, e.g. the smallest a peer negotiated). Never exceeds
+        it. `now_us` (if given) expires silent peers first."""
+        mtu = self.mtu if mtu is None else mtu
+        if mtu < MIN_MTU:
+            raise ValueError(f"MTU {mtu} below the L2CAP minimum {MIN_MTU}")
         if grid.shape != (self.rows, self.cols):
             raise ValueError(f"grid of shape {grid.shape}, the team map is {self.rows}x{self.cols}")
         if now_us is not None:
@@ -604,9 +644,9 @@ class TeamNode:
             acks.append(Ack(rid, rx.highest & 0xFFFF, rx.mask))
         has_target = target is not None
         base = header_size(0, has_target)
-        max_acks = max(0, min(MAX_ACKS, (self.mtu - base) // _ACK.size))
+        max_acks = max(0, min(MAX_ACKS, (mtu - base) // _ACK.size))
         acks = acks[:max_acks]
-        budget = self.mtu - header_size(len(acks), has_target)
+        budget = mtu - header_size(len(acks), has_target)
 
         wanted = self._pending.copy()
         urgent = self._pending & (current > 0)
@@ -645,7 +685,7 @@ class TeamNode:
             None if target is None else _clamp_pose(target), tuple(acks),
             tuple(chosen.tolist()), tuple(values.tolist()), snapshot,
         )
-        data = encode(msg, self.mtu)
+        data = encode(msg, mtu)
         self._pending[chosen] = False
         self._last_sent_seq[chosen] = seq
         self._last_sent_val[chosen] = values

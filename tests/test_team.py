@@ -248,3 +248,66 @@ def test_node_counts_rejects_and_never_raises():
 def test_mtu_below_minimum_refused():
     with pytest.raises(ValueError, match="MTU"):
         TeamNode(1, 16, 16, mtu=20)
+
+
+def _pair(**kw):
+    a, b = TeamNode(1, 16, 16, **kw), TeamNode(2, 16, 16, **kw)
+    ga, gb = np.zeros((16, 16), np.uint8), np.zeros((16, 16), np.uint8)
+    return a, b, ga, gb
+
+
+def _exchange(a, b, ga, gb, t):
+    b.receive(a.make_message(ga, (0, 0, 0), now_us=t), t, gb)
+    a.receive(b.make_message(gb, (0, 0, 0), now_us=t), t, ga)
+
+
+def test_paper_rule_keeps_a_landmark_the_sender_dropped_retraction_option_follows_it():
+    for follow, expected in ((False, 128), (True, 0)):
+        a, b, ga, gb = _pair(follow_retractions=follow)
+        ga[2, 2] = 128
+        gb[5, 5] = 90
+        _exchange(a, b, ga, gb, 0)
+        assert gb[2, 2] == 128
+        ga[2, 2] = 0  # a's camera swept it away
+        _exchange(a, b, ga, gb, 1)
+        assert gb[2, 2] == expected
+        assert gb[5, 5] == 90  # b's own landmark is never touched by someone else's zero
+        assert b.counters.retracted == (1 if follow else 0)
+        if follow:  # and b does not echo it back to a
+            _exchange(a, b, ga, gb, 2)
+            assert ga[2, 2] == 0
+
+
+def test_retraction_ignored_when_our_camera_confirmed_the_landmark():
+    a, b, ga, gb = _pair(follow_retractions=True)
+    ga[2, 2] = 128
+    _exchange(a, b, ga, gb, 0)
+    gb[2, 2] += 1  # b saw it too
+    ga[2, 2] = 0
+    _exchange(a, b, ga, gb, 1)
+    assert gb[2, 2] == 129
+
+
+def test_restarted_peer_gets_everything_again():
+    a = TeamNode(1, 16, 16, snapshot_every=0)
+    ga = np.zeros((16, 16), np.uint8)
+    ga[1, 1] = ga[7, 7] = 128
+    b = TeamNode(2, 16, 16)
+    gb = np.zeros((16, 16), np.uint8)
+    for t in range(40):
+        _exchange(a, b, ga, gb, t)
+    assert decode(a.make_message(ga, (0, 0, 0))).cells == ()  # b has everything
+    rebooted = TeamNode(2, 16, 16)  # b rebooted: empty map, seq from 0 again (far behind 39)
+    a.receive(rebooted.make_message(np.zeros((16, 16), np.uint8), (0, 0, 0)), 50, ga)
+    assert a.counters.restarts == 1
+    assert set(decode(a.make_message(ga, (0, 0, 0))).cells) == {1 * 16 + 1, 7 * 16 + 7}
+
+
+def test_per_message_mtu_override_is_respected():
+    rng = np.random.default_rng(9)
+    node = TeamNode(1, 64, 64)
+    grid = _random_map(rng, 64, 64, 400)
+    for mtu in (48, 100, 672):
+        assert len(node.make_message(grid, (0, 0, 0), (0, 0, 0), mtu=mtu)) <= mtu
+    with pytest.raises(ValueError, match="MTU"):
+        node.make_message(grid, (0, 0, 0), mtu=47)
