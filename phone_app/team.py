@@ -41,7 +41,11 @@ MIN_MTU = 48  # L2CAP minimum MTU
 
 FLAG_HAS_TARGET = 0x01
 FLAG_SNAPSHOT = 0x02  # the landmark block carries (part of) a periodic full snapshot
-_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT
+FLAG_GATE_BITS = 0x04  # a bitmap after the values says which landmarks are gates (absent: all walls)
+_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT | FLAG_GATE_BITS
+
+# Landmark classes, as in the recency map's `kind` array.
+WALL, GATE = 1, 2
 
 MAX_ACKS = 15
 ACK_WINDOW = 16  # bits in an ack mask
@@ -93,6 +97,7 @@ class TeamMessage:
     cells: tuple[int, ...] = ()  # strictly increasing cell indices (row * cols + col)
     values: tuple[int, ...] = ()  # recency 0..255 per cell (0 = the sender no longer has a landmark there)
     snapshot: bool = False
+    gates: tuple[bool, ...] = ()  # per cell: a gate (crawl under) rather than a wall; () = all walls
 
 
 # Encoding ----------------------------------------------------------------------------------------------------
@@ -143,6 +148,8 @@ def encoded_size(msg: TeamMessage) -> int:
     size = header_size(len(msg.acks), msg.target is not None)
     if msg.cells:
         size += min(block_sizes(np.asarray(msg.cells, dtype=np.int64)))
+        if any(msg.gates):
+            size += (len(msg.cells) + 7) // 8
     return size
 
 
@@ -165,6 +172,9 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
         raise ValueError(f"{len(msg.acks)} acks, at most {MAX_ACKS}")
     if len(msg.cells) != len(msg.values):
         raise ValueError(f"{len(msg.cells)} cells but {len(msg.values)} values")
+    if msg.gates and len(msg.gates) != len(msg.cells):
+        raise ValueError(f"{len(msg.cells)} cells but {len(msg.gates)} gate flags")
+    with_gates = any(msg.gates)
     ncells = msg.rows * msg.cols
     cells = np.asarray(msg.cells, dtype=np.int64)
     values = np.asarray(msg.values, dtype=np.int64)
@@ -173,7 +183,8 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
             raise ValueError(f"cells must be strictly increasing within 0..{ncells - 1}")
         if values.min() < 0 or values.max() > 255:
             raise ValueError("recency values must be 0..255")
-    flags = (FLAG_HAS_TARGET if msg.target is not None else 0) | (FLAG_SNAPSHOT if msg.snapshot else 0)
+    flags = ((FLAG_HAS_TARGET if msg.target is not None else 0) | (FLAG_SNAPSHOT if msg.snapshot else 0)
+             | (FLAG_GATE_BITS if with_gates else 0))
     out = bytearray(_HEAD.pack(MAGIC, VERSION, flags, msg.sender, msg.seq & 0xFFFF, msg.rows & 0xFF, msg.cols))
     out += _POSE.pack(*_check_pose("pose", msg.pose))
     if msg.target is not None:
@@ -201,6 +212,8 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
             np.bitwise_or.at(bitmap, rel >> 3, (1 << (rel & 7)).astype(np.uint8))
             out += _varint(first) + _varint(len(bitmap)) + bitmap.tobytes()
         out += values.astype(np.uint8).tobytes()
+        if with_gates:
+            out += np.packbits(np.asarray(msg.gates, dtype=bool), bitorder="little").tobytes()
     out += _U16.pack(crc.x25(bytes(out)))
     if len(out) > mtu:
         raise ValueError(f"team message of {len(out)} bytes exceeds the MTU of {mtu}")
@@ -288,8 +301,10 @@ def decode(
     ncells = mrows * mcols
     cells: tuple[int, ...] = ()
     values: tuple[int, ...] = ()
+    gates: tuple[bool, ...] = ()
     if enc == Encoding.NONE:
-        pass
+        if flags & FLAG_GATE_BITS:
+            raise TeamMessageError("bad_field", 2, "gate bits flagged without landmarks")
     elif enc in (Encoding.GAPS, Encoding.BITMAP):
         (count,) = _U16.unpack(r.take(2, "landmark count"))
         if not 1 <= count <= ncells:
@@ -318,12 +333,20 @@ def decode(
                 raise TeamMessageError("bad_field", at, f"bitmap names cell {found[-1]} outside the map")
             cells = tuple(found.tolist())
         values = tuple(r.take(count, "landmark values"))
+        if flags & FLAG_GATE_BITS:
+            at = r.pos
+            bits = np.unpackbits(np.frombuffer(r.take((count + 7) // 8, "gate bits"), np.uint8), bitorder="little")
+            if bits[count:].any():
+                raise TeamMessageError("bad_field", at, "gate bits set beyond the landmark count")
+            gates = tuple(bool(b) for b in bits[:count])
+            if not any(gates):
+                raise TeamMessageError("bad_field", at, "gate bitmap present but no gate in it")
     else:
         raise TeamMessageError("bad_field", enc_at, f"unknown landmark encoding {enc}")
     if r.pos != r.end:
         raise TeamMessageError("trailing_bytes", r.pos, f"{r.end - r.pos} bytes after the landmark block")
     return TeamMessage(sender, seq, mrows, mcols, own, target, tuple(acks), cells, values,
-                       bool(flags & FLAG_SNAPSHOT))
+                       bool(flags & FLAG_SNAPSHOT), gates)
 
 
 # Merge -------------------------------------------------------------------------------------------------------
@@ -494,8 +517,11 @@ class TeamNode:
 
     # -- receiving --
 
-    def receive(self, data: bytes, now_us: int, grid: np.ndarray | None = None) -> TeamMessage | None:
-        """Decode, update the teammates table and acks, merge landmarks into `grid` (in place) if given.
+    def receive(
+        self, data: bytes, now_us: int, grid: np.ndarray | None = None, kind: np.ndarray | None = None
+    ) -> TeamMessage | None:
+        """Decode, update the teammates table and acks, merge landmarks into `grid` (in place) if given, and
+        their classes (WALL/GATE) into `kind` where we take the landmark or had no class for it.
         Bad input is counted and logged, and None returned."""
         self.counters.bytes_received += len(data)
         try:
@@ -538,10 +564,23 @@ class TeamNode:
             peer.known[cells] = values
             peer.known_seq[cells] = self._seq - 1
             if grid is not None:
-                self._merge(grid, msg.sender, cells, values.astype(np.int64))
+                taken = self._merge(grid, msg.sender, cells, values.astype(np.int64))
+                if kind is not None:
+                    self._merge_kind(grid, kind, cells, values, msg.gates, taken)
         return msg
 
-    def _merge(self, grid: np.ndarray, sender: int, cells: np.ndarray, values: np.ndarray) -> None:
+    @staticmethod
+    def _merge_kind(grid: np.ndarray, kind: np.ndarray, cells: np.ndarray, values: np.ndarray,
+                    gates: tuple[bool, ...], taken: np.ndarray) -> None:
+        received = np.where(np.asarray(gates, dtype=bool), GATE, WALL) if gates else np.full(len(cells), WALL)
+        flat_kind = kind.reshape(-1) if kind.flags.c_contiguous else kind.flat
+        flat_grid = grid.reshape(-1) if grid.flags.c_contiguous else grid.flat
+        unknown = (flat_grid[cells] > 0) & (flat_kind[cells] == 0) & (values > 0)
+        update = taken | unknown
+        flat_kind[cells[update]] = received[update]
+
+    def _merge(self, grid: np.ndarray, sender: int, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Merge into `grid`; returns the mask (over `cells`) of landmarks taken from the sender."""
         if grid.shape != (self.rows, self.cols):
             raise ValueError(f"grid of shape {grid.shape}, the team map is {self.rows}x{self.cols}")
         flat = grid.reshape(-1) if grid.flags.c_contiguous else grid.flat  # a view either way: writes land in grid
@@ -564,6 +603,7 @@ class TeamNode:
         self._merged_val[idx] = values[raise_]
         self._merged_from[idx] = sender
         self.counters.landmarks_merged += len(idx)
+        return raise_
 
     def _new_peer(self) -> _PeerView:
         return _PeerView(np.zeros(self.ncells, dtype=np.uint8), np.full(self.ncells, -1, dtype=np.int64),
@@ -623,10 +663,11 @@ class TeamNode:
         target: Sequence[int] | None = None,
         now_us: int | None = None,
         mtu: int | None = None,
+        kind: np.ndarray | None = None,
     ) -> bytes:
         """Our next message: pose, target, acks, and the landmark changes our peers lack, most important first,
         as many as fit in the MTU (`mtu` overrides the node's, e.g. the smallest a peer negotiated). Never exceeds
-        it. `now_us` (if given) expires silent peers first."""
+        it. `now_us` (if given) expires silent peers first; `kind` (the map's WALL/GATE array) adds gate bits."""
         mtu = self.mtu if mtu is None else mtu
         if mtu < MIN_MTU:
             raise ValueError(f"MTU {mtu} below the L2CAP minimum {MIN_MTU}")
@@ -636,6 +677,9 @@ class TeamNode:
             self.expire(now_us)
         seq = self._seq
         current = grid.reshape(-1).astype(np.int64)
+        if kind is not None and kind.shape != grid.shape:
+            raise ValueError(f"kind of shape {kind.shape}, the grid is {grid.shape}")
+        gate_flat = None if kind is None else (kind.reshape(-1) == GATE)
         if self.snapshot_every and seq % self.snapshot_every == 0:
             self._pending |= current > 0
         acks = []
@@ -668,10 +712,13 @@ class TeamNode:
         if len(candidates):
             order = (candidates - self._cursor) % self.ncells + np.where(urgent[candidates], 0, self.ncells)
             ranked = candidates[np.argsort(order, kind="stable")]
+            is_gate = gate_flat[ranked] if gate_flat is not None else np.zeros(len(ranked), dtype=bool)
+            gates_before = np.cumsum(is_gate)
             lo, hi = 0, len(ranked)  # largest k whose block fits
             while lo < hi:
                 mid = (lo + hi + 1) // 2
-                if min(block_sizes(np.sort(ranked[:mid]))) <= budget:
+                gate_bytes = (mid + 7) // 8 if gates_before[mid - 1] else 0
+                if min(block_sizes(np.sort(ranked[:mid]))) + gate_bytes <= budget:
                     lo = mid
                 else:
                     hi = mid - 1
@@ -679,11 +726,13 @@ class TeamNode:
             if lo < len(ranked):
                 self._cursor = (int(ranked[lo - 1]) + 1) % self.ncells if lo else self._cursor
         values = current[chosen]
+        gate_flags = gate_flat[chosen] if gate_flat is not None and len(chosen) else np.zeros(0, dtype=bool)
         snapshot = bool(np.any(self._pending[chosen])) if len(chosen) else False
         msg = TeamMessage(
             self.robot_id, seq & 0xFFFF, self.rows, self.cols, _clamp_pose(pose),
             None if target is None else _clamp_pose(target), tuple(acks),
             tuple(chosen.tolist()), tuple(values.tolist()), snapshot,
+            tuple(bool(g) for g in gate_flags) if gate_flags.any() else (),
         )
         data = encode(msg, mtu)
         self._pending[chosen] = False

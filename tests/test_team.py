@@ -22,12 +22,13 @@ def messages(draw):
     ncells = rows * cols
     cells = sorted(draw(st.sets(st.integers(0, ncells - 1), max_size=min(ncells, 200))))
     values = draw(st.lists(st.integers(0, 255), min_size=len(cells), max_size=len(cells)))
+    gates = draw(st.lists(st.booleans(), min_size=len(cells), max_size=len(cells)))
     acks = draw(st.lists(st.builds(Ack, st.integers(0, 254), st.integers(0, 65535), st.integers(0, 65535)),
                          max_size=team.MAX_ACKS))
     return TeamMessage(
         sender=draw(st.integers(0, 254)), seq=draw(st.integers(0, 65535)), rows=rows, cols=cols,
         pose=draw(poses), target=draw(st.none() | poses), acks=tuple(acks), cells=tuple(cells),
-        values=tuple(values), snapshot=draw(st.booleans()),
+        values=tuple(values), snapshot=draw(st.booleans()), gates=tuple(gates) if any(gates) else (),
     )
 
 
@@ -307,7 +308,26 @@ def test_per_message_mtu_override_is_respected():
     rng = np.random.default_rng(9)
     node = TeamNode(1, 64, 64)
     grid = _random_map(rng, 64, 64, 400)
+    kind = np.where(rng.random((64, 64)) < 0.5, team.GATE, team.WALL).astype(np.uint8)
     for mtu in (48, 100, 672):
         assert len(node.make_message(grid, (0, 0, 0), (0, 0, 0), mtu=mtu)) <= mtu
+        data = TeamNode(1, 64, 64).make_message(grid, (0, 0, 0), (0, 0, 0), mtu=mtu, kind=kind)
+        assert len(data) <= mtu and (mtu < 100 or any(decode(data).gates))
     with pytest.raises(ValueError, match="MTU"):
         node.make_message(grid, (0, 0, 0), mtu=47)
+
+
+def test_gate_classes_travel_with_landmarks():
+    a, b, ga, gb = _pair()
+    ka, kb = np.zeros((16, 16), np.uint8), np.zeros((16, 16), np.uint8)
+    ga[2, 2], ka[2, 2] = 128, team.GATE
+    ga[3, 3], ka[3, 3] = 140, team.WALL
+    gb[2, 2] = 200  # b has it stronger but never classified it
+    data = a.make_message(ga, (0, 0, 0), kind=ka)
+    msg = decode(data)
+    assert msg.gates == (True, False)
+    assert len(data) == team.encoded_size(msg)
+    b.receive(data, 0, gb, kind=kb)
+    assert kb[2, 2] == team.GATE and kb[3, 3] == team.WALL and gb[2, 2] == 200
+    plain = a.make_message(ga, (0, 0, 0))  # no kind given: no gate bits, receiver takes walls
+    assert not decode(plain).gates
