@@ -1,0 +1,342 @@
+"""A humanoid body in the arena, moved by what its servos actually did.
+
+The controller never tells the world "I walked": the body watches the servo shafts every tick, recognises completed
+steps (world.gait) and only then moves, with paper-like noise. That is what makes dead reckoning from the commands
+wrong in the same ways it is on the real robot: steps are longer or shorter, headings drift, a blocked robot keeps
+walking on the spot, and a robot that fell does not move until it stands up again. docs/body.md has the numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from world.arena import GATE as _GATE
+from world.arena import WALL as _WALL
+from world.gait import DEG_PER_UNIT, SIGN, GetupDetector, StepDetector
+
+BODY_RADIUS_M = 0.09          # footprint of a Bioloid humanoid (about 18 cm across its arms and feet)
+CAMERA_HEIGHT_M = 0.32        # phone camera above the floor when standing straight
+LEG_SEGMENT_M = 0.08          # thigh and shank
+CRAWL_CAMERA_HEIGHT_M = 0.18  # on knees and forearms
+FALLEN_CAMERA_HEIGHT_M = 0.08
+FALLEN_PITCH_RAD = math.radians(80.0)
+SWAY_LEVER_M = 0.30           # ankle to camera: turns torso tilt into head motion for the accelerometer
+_RAD_PER_UNIT = math.radians(DEG_PER_UNIT)
+_TICK_S = 0.008
+_ACCEL_SPAN = 8  # ticks: second differences over 64 ms; the soles and servo compliance smooth faster jerks
+
+
+@dataclass(frozen=True)
+class NoiseProfile:
+    """How far a recognised step really moves the body (defaults: the paper-like profile of docs/body.md)."""
+
+    step_m: float = 0.05                  # forward / back step, mean
+    step_sigma_frac: float = 0.30         # ... its standard deviation as a fraction of the mean
+    bias_max_frac: float = 0.10           # per-robot systematic step-length bias, uniform in +-this
+    heading_drift_sigma_deg: float = 3.0  # heading change per translating step
+    side_step_m: float = 0.03
+    side_step_sigma_m: float = 0.01
+    turn_deg: float = 15.0
+    turn_sigma_deg: float = 4.0
+    crawl_step_m: float = 0.02
+    crawl_sigma_m: float = 0.01
+    stumble_prob: float = 0.0005          # chance that any completed step ends in a fall
+    collisions_to_fall: int = 4           # consecutive blocked steps that push the robot over
+    contact_torque_nm: float = 1.8        # hips and ankles (knees 3/4): over an AX-12A's 1.5 N*m stall torque
+    contact_hold_us: int = 600_000        # the push lasts this long after a blocked step (a step is 0.4 s)
+
+
+PAPER_NOISE = NoiseProfile()
+NO_NOISE = NoiseProfile(step_sigma_frac=0.0, bias_max_frac=0.0, heading_drift_sigma_deg=0.0, side_step_sigma_m=0.0,
+                        turn_sigma_deg=0.0, crawl_sigma_m=0.0, stumble_prob=0.0)
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """One completed step (or "fall" / "getup"); dx, dy, dtheta is the true motion in the world frame."""
+
+    kind: str
+    t_us: int
+    dx: float
+    dy: float
+    dtheta: float
+    collided: bool
+
+
+@dataclass
+class BodyCounters:
+    steps: int = 0
+    blocked_steps: int = 0
+    falls_from_collisions: int = 0
+    stumbles: int = 0
+    getups: int = 0
+
+
+# Leg joints that push back when a step is blocked, with the share of the contact torque each one feels.
+_SAGITTAL = {11: 1.0, 12: 1.0, 13: 0.75, 14: 0.75, 15: 1.0, 16: 1.0}
+_FRONTAL = {9: 1.0, 10: 1.0}
+_ZERO_TORQUES = {sid: 0.0 for sid in range(1, 19)}
+_TRANSLATIONS = {"forward": 0.0, "back": math.pi, "side_left": math.pi / 2, "side_right": -math.pi / 2,
+                 "crawl": 0.0}
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Body:
+    """One robot's body: true pose, step recognition, noise, collisions, falls, camera and accelerometer."""
+
+    def __init__(self, name: str, arena, pose: tuple[float, float, float], rng: np.random.Generator | int,
+                 noise: NoiseProfile = PAPER_NOISE) -> None:
+        self.name = name
+        self.arena = arena
+        self.noise = noise
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        self.x, self.y, self.theta = float(pose[0]), float(pose[1]), _wrap(float(pose[2]))
+        self.step_bias = float(self.rng.uniform(-noise.bias_max_frac, noise.bias_max_frac))
+        self.fallen = False
+        self.face_down = False
+        self.counters = BodyCounters()
+        self.detector = StepDetector()
+        self._getup: GetupDetector | None = None
+        self._torques = _ZERO_TORQUES
+        self._torque_until = 0
+        self._blocked_run = 0
+        self._history: deque[tuple[int, ...]] = deque(maxlen=_ACCEL_SPAN * 2 + 1)
+        self._t_us = 0
+
+    # -- state ---------------------------------------------------------------------------------------------------
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.theta)
+
+    @property
+    def crawling(self) -> bool:
+        """Low posture (both knees deeply bent): fits under a gate."""
+        return self.detector.low
+
+    def joint_torques(self) -> dict[int, float]:
+        """External torque on each servo (N*m, signed along the servo's position axis) from what the body pushes."""
+        return dict(self._torques)
+
+    # -- the tick ------------------------------------------------------------------------------------------------
+    def update(self, t_us: int, joints: Sequence[int], others: Sequence[tuple[float, float]] = ()) -> list[StepEvent]:
+        """Present positions of this tick (index = servo id) -> the steps that completed now (usually none)."""
+        self._t_us = t_us
+        self._history.append(tuple(joints))
+        if self._torque_until and t_us >= self._torque_until:
+            self._torques = _ZERO_TORQUES
+            self._torque_until = 0
+        kind = self.detector.feed(t_us, joints)
+        if self.fallen:
+            if self._getup is not None and self._getup.feed(t_us, joints):
+                self.fallen = False
+                self._getup = None
+                self.counters.getups += 1
+                return [StepEvent("getup", t_us, 0.0, 0.0, 0.0, False)]
+            return []
+        if kind is None:
+            return []
+        return self._step(kind, t_us, others)
+
+    def _step(self, kind: str, t_us: int, others: Sequence[tuple[float, float]]) -> list[StepEvent]:
+        n = self.noise
+        rng = self.rng
+        # A fixed number of draws per step, whatever happens, so one collision does not reshuffle the future.
+        size_noise, heading_noise, stumble = rng.standard_normal(), rng.standard_normal(), rng.random()
+        self.counters.steps += 1
+        dtheta = 0.0
+        length = 0.0
+        if kind in ("turn_left", "turn_right"):
+            sign = 1.0 if kind == "turn_left" else -1.0
+            dtheta = sign * math.radians(n.turn_deg) + math.radians(n.turn_sigma_deg) * size_noise
+        else:
+            dtheta = math.radians(n.heading_drift_sigma_deg) * heading_noise
+            if kind in ("forward", "back"):
+                length = n.step_m * (1.0 + self.step_bias) + n.step_sigma_frac * n.step_m * size_noise
+            elif kind == "crawl":
+                length = n.crawl_step_m * (1.0 + self.step_bias) + n.crawl_sigma_m * size_noise
+            else:
+                length = n.side_step_m * (1.0 + self.step_bias) + n.side_step_sigma_m * size_noise
+            length = max(0.0, length)
+        collided = False
+        dx = dy = 0.0
+        if length > 0.0:
+            heading = self.theta + dtheta / 2.0 + _TRANSLATIONS[kind]
+            want_x, want_y = length * math.cos(heading), length * math.sin(heading)
+            fraction = self._free_fraction(want_x, want_y, others)
+            collided = fraction < 1.0
+            dx, dy = want_x * fraction, want_y * fraction
+        self.x += dx
+        self.y += dy
+        self.theta = _wrap(self.theta + dtheta)
+        events = [StepEvent(kind, t_us, dx, dy, dtheta, collided)]
+        if collided:
+            self.counters.blocked_steps += 1
+            self._blocked_run += 1
+            self._push_back(kind, t_us)
+        elif length > 0.0:
+            self._blocked_run = 0
+        if collided and self._blocked_run >= n.collisions_to_fall:
+            self.counters.falls_from_collisions += 1
+            events.append(self._fall(t_us, face_down=kind != "back"))
+        elif stumble < n.stumble_prob:
+            self.counters.stumbles += 1
+            events.append(self._fall(t_us, face_down=stumble < n.stumble_prob / 2.0))
+        return events
+
+    def _push_back(self, kind: str, t_us: int) -> None:
+        """The obstacle resists the step: torque on the joints that were driving it, against their motion.
+
+        The push is the same way in the world for both legs, so it cancels out of the step signature (which reads
+        left-right differences and sums chosen for that): a blocked robot that keeps walking takes no phantom steps.
+        """
+        n = self.noise
+        torques = dict(_ZERO_TORQUES)
+        if kind in ("side_left", "side_right"):
+            # pushed back toward the side it came from: one hip abducts, the other adducts (anatomically opposite)
+            toward_right = 1.0 if kind == "side_left" else -1.0
+            anatomical = {9: toward_right, 10: -toward_right}
+            shares = _FRONTAL
+        else:
+            # pushed back against the direction of travel: both hips, knees and ankles toward extension (forward)
+            against = 1.0 if kind == "back" else -1.0
+            anatomical = dict.fromkeys(_SAGITTAL, against)
+            shares = _SAGITTAL
+        for sid, direction in anatomical.items():
+            torques[sid] = direction * SIGN[sid] * shares[sid] * n.contact_torque_nm
+        self._torques = torques
+        self._torque_until = t_us + n.contact_hold_us
+
+    def _fall(self, t_us: int, face_down: bool) -> StepEvent:
+        self.fallen = True
+        self.face_down = face_down
+        self._getup = GetupDetector(face_down)
+        self._blocked_run = 0
+        self._torques = _ZERO_TORQUES
+        self._torque_until = 0
+        return StepEvent("fall", t_us, 0.0, 0.0, 0.0, False)
+
+    def knock_over(self, t_us: int, face_down: bool) -> StepEvent:
+        """Make the robot fall now (scenario scripts, tests); only the matching getup motion recovers it."""
+        return self._fall(t_us, face_down)
+
+    # -- collisions ----------------------------------------------------------------------------------------------
+    def _free_fraction(self, dx: float, dy: float, others: Sequence[tuple[float, float]]) -> float:
+        """Largest share of the wanted displacement that does not push further into any obstacle."""
+        if not self._blocked(self.x + dx, self.y + dy, others):
+            return 1.0
+        lo, hi = 0.0, 1.0
+        for _ in range(6):
+            mid = (lo + hi) / 2.0
+            if self._blocked(self.x + dx * mid, self.y + dy * mid, others):
+                hi = mid
+            else:
+                lo = mid
+        return lo
+
+    def _blocked(self, x: float, y: float, others: Sequence[tuple[float, float]]) -> bool:
+        """Does moving the centre to (x, y) penetrate an obstacle deeper than it already is? (moving out is free)"""
+        r = BODY_RADIUS_M
+        arena = self.arena
+        ox, oy = self.x, self.y
+        width, height = arena.cols * arena.cell_m, arena.rows * arena.cell_m
+        for new, old in ((x, ox), (width - x, width - ox), (y, oy), (height - y, height - oy)):
+            if new < r and new < old:
+                return True
+        for px, py in others:
+            d_new = math.hypot(x - px, y - py)
+            if d_new < 2.0 * r and d_new < math.hypot(ox - px, oy - py):
+                return True
+        cell = arena.cell_m
+        grid = arena.grid
+        rows, cols = arena.rows, arena.cols
+        passable_gate = self.detector.low
+        c_lo = max(0, int(min(x, ox) // cell) - 1)
+        c_hi = min(cols - 1, int(max(x, ox) // cell) + 1)
+        r_top = max(0, rows - 1 - int(max(y, oy) // cell) - 1)
+        r_bot = min(rows - 1, rows - 1 - int(min(y, oy) // cell) + 1)
+        for row in range(r_top, r_bot + 1):
+            y0 = (rows - row - 1) * cell
+            for col in range(c_lo, c_hi + 1):
+                code = grid[row, col]
+                if code != _WALL and not (code == _GATE and not passable_gate):
+                    continue
+                x0 = col * cell
+                d_new = _rect_distance(x, y, x0, y0, cell)
+                if d_new < r and d_new < _rect_distance(ox, oy, x0, y0, cell):
+                    return True
+        return False
+
+    # -- sensors -------------------------------------------------------------------------------------------------
+    def camera_pose(self) -> tuple[float, float, float, float, float, float]:
+        """(x, y, z, yaw, pitch, roll) of the phone camera: body pose plus the torso's sway from the servo angles.
+
+        pitch > 0 is nose down, roll > 0 leans to the right (right-hand rule, x forward, y left, z up). The camera's
+        own 20-degree mounting pitch belongs to the camera model, not to this pose.
+        """
+        if not self._history:
+            return (self.x, self.y, CAMERA_HEIGHT_M, self.theta, 0.0, 0.0)
+        z, yaw_off, pitch, roll = self._torso(self._history[-1])
+        return (self.x, self.y, z, _wrap(self.theta + yaw_off), pitch, roll)
+
+    def _torso(self, j: Sequence[int]) -> tuple[float, float, float, float]:
+        """Camera height, yaw offset, pitch and roll of the torso for one set of joint positions."""
+        if self.fallen:
+            return (FALLEN_CAMERA_HEIGHT_M, 0.0, FALLEN_PITCH_RAD if self.face_down else -FALLEN_PITCH_RAD, 0.0)
+        k = _RAD_PER_UNIT
+        hip_r, hip_l = (j[11] - 512) * k, (512 - j[12]) * k
+        knee_r, knee_l = (j[13] - 512) * k, (512 - j[14]) * k
+        ankle_r, ankle_l = (j[15] - 512) * k, (512 - j[16]) * k
+        # torso pitch over a flat foot = dorsiflexion - knee + hip, averaged over both legs
+        pitch = ((ankle_r - knee_r + hip_r) + (ankle_l - knee_l + hip_l)) / 2.0
+        # lean to the left over the feet (ankle rolls) is a negative roll
+        roll = -((j[17] - 512) + (512 - j[18])) * k / 2.0
+        # the pelvis yaw twists the torso by half its angle relative to the feet; the waist adds its own
+        yaw_off = ((j[8] - 512) / 2.0 + (j[7] - 512)) * k
+        if knee_r >= 1.396 and knee_l >= 1.396:  # both knees past 80 degrees: on the knees
+            z = CRAWL_CAMERA_HEIGHT_M
+        else:
+            # the straighter leg carries the weight: hip height from its shank and thigh angles
+            knee, ankle = (knee_r, ankle_r) if knee_r <= knee_l else (knee_l, ankle_l)
+            leg = LEG_SEGMENT_M * (math.cos(ankle) + math.cos(ankle - knee))
+            z = CAMERA_HEIGHT_M - 2.0 * LEG_SEGMENT_M + leg
+        return (z, yaw_off, pitch, roll)
+
+    def accel_g(self) -> tuple[float, float, float]:
+        """Specific force at the phone in g, body axes (x forward, y left, z up): gravity plus the gait's motion.
+
+        At rest upright this reads (0, 0, 1); lying face down about (-1, 0, 0). The gait part is the second
+        difference of the head position over 64 ms spans of the servo history, so standing still adds nothing. The
+        sensor model (range, 18 mg digits, 100 Hz) is the perception side's.
+        """
+        hist = self._history
+        if not hist:
+            return (0.0, 0.0, 1.0)
+        z2, _, pitch, roll = self._torso(hist[-1])
+        gx = -math.sin(pitch)
+        gy = math.sin(roll) * math.cos(pitch)
+        gz = math.cos(roll) * math.cos(pitch)
+        if len(hist) < 2 * _ACCEL_SPAN + 1 or self.fallen:
+            return (gx, gy, gz)
+        z1, _, p1, r1 = self._torso(hist[-1 - _ACCEL_SPAN])
+        z0, _, p0, r0 = self._torso(hist[0])
+        span2 = (_ACCEL_SPAN * _TICK_S) ** 2 * 9.80665
+        lever = SWAY_LEVER_M
+        ax = lever * (pitch - 2.0 * p1 + p0) / span2
+        ay = -lever * (roll - 2.0 * r1 + r0) / span2  # leaning right moves the head toward -y
+        az = (z2 - 2.0 * z1 + z0) / span2
+        return (gx + ax, gy + ay, gz + az)
+
+
+def _rect_distance(px: float, py: float, x0: float, y0: float, size: float) -> float:
+    """Distance from a point to a square cell [x0, x0+size] x [y0, y0+size] (0 inside)."""
+    dx = max(x0 - px, 0.0, px - (x0 + size))
+    dy = max(y0 - py, 0.0, py - (y0 + size))
+    return math.hypot(dx, dy)
