@@ -13,6 +13,8 @@ import numpy as np
 
 from world.body import BODY_RADIUS_M, PAPER_NOISE, Body, NoiseProfile, StepEvent
 
+CONTACT_TOLERANCE_M = 0.005  # bodies this close count as touching (a blocked step stops within ~1 mm of contact)
+
 
 class World:
     """An arena plus named bodies; `update` moves every body by its own servo positions of this tick."""
@@ -60,7 +62,7 @@ class World:
             ba = self.bodies[a]
             for b in names[i + 1:]:
                 bb = self.bodies[b]
-                if math.hypot(ba.x - bb.x, ba.y - bb.y) < 2.0 * BODY_RADIUS_M:
+                if math.hypot(ba.x - bb.x, ba.y - bb.y) < 2.0 * BODY_RADIUS_M + CONTACT_TOLERANCE_M:
                     out.append((a, b))
         return out
 
