@@ -169,6 +169,14 @@ def test_frozen_and_random_joints_move_nothing() -> None:
     assert body.pose == (15.0, 15.0, 0.0)
 
 
+def test_bad_joint_input_is_a_clear_error() -> None:
+    body = big_body()
+    with pytest.raises(ValueError, match="servo id 1..18"):
+        body.update(0, [512] * 10, [])
+    with pytest.raises(TypeError, match="rng"):
+        Body("r", arena(), (1.0, 1.0, 0.0), 1.5)
+
+
 def test_same_seed_same_walk_and_other_seed_other_walk() -> None:
     def walk(seed: int) -> list:
         run = Runner(big_body(seed=seed))
@@ -293,6 +301,19 @@ def test_a_rare_stumble_falls_either_way() -> None:
     assert "fall" not in kinds(Runner(never).play("forward", 100))
 
 
+def test_stumbles_happen_at_the_profile_rate() -> None:
+    noise = NoiseProfile(stumble_prob=0.1)
+    steps_to_fall = []
+    for seed in range(40):
+        body = big_body(seed=seed, noise=noise)
+        run = Runner(body)
+        taken = 0
+        while not body.fallen and taken < 200:
+            taken += sum(e.kind == "forward" for e in run.play("forward", 5))
+        steps_to_fall.append(taken)
+    assert 6 < np.mean(steps_to_fall) < 18  # geometric with p = 0.1 (mean 10), counted in pages of 5
+
+
 def test_getup_from_the_back() -> None:
     body = big_body(seed=1)
     run = Runner(body)
@@ -320,6 +341,12 @@ def test_camera_sways_with_the_gait_and_rests_level() -> None:
     assert max(rolls) > math.radians(6) and min(rolls) < -math.radians(6)  # leaning onto each foot
     assert max(pitches) > math.radians(2)
     assert 0.28 < min(heights) < 0.32  # walk-ready crouch is lower
+    yaws = []
+    for joints in trajectory("turn_left", 2):
+        run.t += TICK
+        body.update(run.t, joints, [])
+        yaws.append(body.camera_pose()[3] - body.theta)
+    assert max(yaws) == pytest.approx(math.radians(10), abs=0.01)  # half the pelvis yaw of the open stance
     crawl = Runner(big_body(seed=1))
     crawl.play("crawl", 1)
     for joints in trajectory("crawl", 3)[200:400]:

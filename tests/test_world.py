@@ -90,3 +90,5 @@ def test_contacts_lists_overlapping_pairs_and_only_named_bodies_move() -> None:
         world.update(t, {"c": j})
     assert world.poses()["a"] == (1.0, 1.0, 0.0) and world.poses()["b"] == (1.1, 1.0, 0.0)
     assert world.poses()["c"][0] == pytest.approx(3.2)
+    with pytest.raises(ValueError, match="nobody"):
+        world.update(t, {"nobody": walk("forward", 1)[0]})

@@ -94,6 +94,8 @@ class Body:
 
     def __init__(self, name: str, arena, pose: tuple[float, float, float], rng: np.random.Generator | int,
                  noise: NoiseProfile = PAPER_NOISE) -> None:
+        if not isinstance(rng, (np.random.Generator, int)):
+            raise TypeError(f"body {name!r}: rng must be a numpy Generator or an int seed, not {type(rng).__name__}")
         self.name = name
         self.arena = arena
         self.noise = noise
@@ -128,6 +130,8 @@ class Body:
     # -- the tick ------------------------------------------------------------------------------------------------
     def update(self, t_us: int, joints: Sequence[int], others: Sequence[tuple[float, float]] = ()) -> list[StepEvent]:
         """Present positions of this tick (index = servo id) -> the steps that completed now (usually none)."""
+        if len(joints) < 19:
+            raise ValueError(f"body {self.name!r}: joints must be indexed by servo id 1..18, got {len(joints)} values")
         self._t_us = t_us
         self._history.append(tuple(joints))
         if self._torque_until and t_us >= self._torque_until:

@@ -44,6 +44,9 @@ class World:
         """One tick for the bodies named in `joints` (in the order they were added); returns their step events."""
         events: dict[str, list[StepEvent]] = {}
         bodies = self.bodies
+        unknown = set(joints) - set(bodies)
+        if unknown:
+            raise ValueError(f"joints for bodies the world does not have: {sorted(unknown)}")
         for name, body in bodies.items():
             j = joints.get(name)
             if j is None:
