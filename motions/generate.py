@@ -237,8 +237,25 @@ def build_motion_set() -> dict:
 
 
 def render() -> str:
-    """The JSON text exactly as committed (stable key order, one page per block)."""
-    return json.dumps(build_motion_set(), indent=1) + "\n"
+    """The JSON text exactly as committed: one key frame per line, so a page edit is a readable diff."""
+    motion = build_motion_set()
+    head = {k: v for k, v in motion.items() if k != "pages"}
+    lines = ["{"]
+    for key, value in head.items():
+        lines.append(f" {json.dumps(key)}: {json.dumps(value)},")
+    lines.append(' "pages": [')
+    for i, pg in enumerate(motion["pages"]):
+        fields = {k: v for k, v in pg.items() if k != "steps"}
+        lines.append("  " + json.dumps(fields)[:-1] + ', "steps": [')
+        steps = [f"   {json.dumps(st)}" for st in pg["steps"]]
+        lines.append(",\n".join(steps))
+        lines.append("  ]}" + ("," if i < len(motion["pages"]) - 1 else ""))
+    lines.append(" ]")
+    lines.append("}")
+    text = "\n".join(lines) + "\n"
+    if json.loads(text) != motion:  # the layout must never change the data
+        raise AssertionError("rendered motion JSON does not round-trip")
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:

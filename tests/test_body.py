@@ -330,16 +330,21 @@ def test_camera_sways_with_the_gait_and_rests_level() -> None:
     run.hold(stand(), 10)
     x, y, z, yaw, pitch, roll = body.camera_pose()
     assert (x, y, yaw) == (15.0, 15.0, 0.0) and z == pytest.approx(0.32) and pitch == roll == 0.0
-    rolls, pitches, heights = [], [], []
+    assert body.camera_rate() == 0.0 and not body.stepping
+    rolls, pitches, heights, rates, stepping = [], [], [], [], []
     for joints in trajectory("forward", 4):
         run.t += TICK
         body.update(run.t, joints, [])
+        rates.append(body.camera_rate())
+        stepping.append(body.stepping)
         cam = body.camera_pose()
         heights.append(cam[2])
         pitches.append(cam[4])
         rolls.append(cam[5])
     assert max(rolls) > math.radians(6) and min(rolls) < -math.radians(6)  # leaning onto each foot
     assert max(pitches) > math.radians(2)
+    assert max(rates) > 1.0  # the lean turns the head at over a radian per second
+    assert 0.5 < sum(stepping) / (4 * 50) < 0.95  # most of each middle page is spent on one foot
     assert 0.28 < min(heights) < 0.32  # walk-ready crouch is lower
     yaws = []
     for joints in trajectory("turn_left", 2):

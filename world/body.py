@@ -290,6 +290,23 @@ class Body:
         z, yaw_off, pitch, roll = self._torso(self._history[-1])
         return (self.x, self.y, z, _wrap(self.theta + yaw_off), pitch, roll)
 
+    def camera_rate(self) -> float:
+        """How fast the camera is turning now (rad/s, pitch, roll and yaw sway together, between the last two ticks).
+
+        Motion blur scales with it: rate x exposure x focal length in pixels. Standing still it is exactly 0.
+        """
+        hist = self._history
+        if len(hist) < 2 or self.fallen:
+            return 0.0
+        _, y1, p1, r1 = self._torso(hist[-1])
+        _, y0, p0, r0 = self._torso(hist[-2])
+        return math.sqrt((y1 - y0) ** 2 + (p1 - p0) ** 2 + (r1 - r0) ** 2) / _TICK_S
+
+    @property
+    def stepping(self) -> bool:
+        """Standing on one foot mid-step, where the real phone's frames were badly blurred."""
+        return self.detector.in_step
+
     def _torso(self, j: Sequence[int]) -> tuple[float, float, float, float]:
         """Camera height, yaw offset, pitch and roll of the torso for one set of joint positions."""
         if self.fallen:

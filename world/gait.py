@@ -143,6 +143,11 @@ class StepDetector:
         self._crawl_t = 0
         self.low = False  # both knees deeply bent: the body is crawling height (passes under gates)
 
+    @property
+    def in_step(self) -> bool:
+        """In a one-foot phase now."""
+        return self._state == _EXCURSION
+
     def feed(self, t_us: int, j: Sequence[int]) -> str | None:
         """One tick of present positions (index = servo id) -> the kind of step completed at this tick, or None."""
         sig = self.sig
