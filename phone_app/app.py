@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bridge import phonelink
-from bridge.l2cap import Connected, Disconnected, PeerFound, SduReceived
+from bridge.l2cap import SduReceived
+from bridge.l2cap.mesh import MeshLinks
 from bridge.phonelink import Message, MsgType
 from phone_app import budget as budget_mod
 from phone_app.behaviour import Behaviour, Command, fall_side_from_accel
@@ -71,7 +72,7 @@ class PhoneApp:
     def __init__(self, cfg: PhoneConfig, link, radio, vision: Vision) -> None:
         self.cfg = cfg
         self.link = link  # bridge.irda.link.PhoneLink
-        self.radio = radio  # bridge.l2cap.BluetoothDevice or None
+        self.mesh = MeshLinks(radio, psm=TEAM_PSM) if radio is not None else None  # one channel per teammate
         self.vision = vision
         self.stats = PhoneStats()
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm)
@@ -90,10 +91,7 @@ class PhoneApp:
         self._fall_side = "front"
         self._accel: list[tuple[int, int, int]] = []
         self._next_team_us = 0
-        self._channels: dict[str, object] = {}
         self.target: tuple[int, int, int] | None = None
-        if radio is not None:
-            radio.listen(TEAM_PSM)
 
     # -- inputs -------------------------------------------------------------------------------------------------
 
@@ -204,29 +202,21 @@ class PhoneApp:
     # -- team ---------------------------------------------------------------------------------------------------
 
     def _poll_radio(self, now_us: int) -> None:
-        if self.radio is None:
+        if self.mesh is None:
             return
-        for ev in self.radio.poll():
-            if isinstance(ev, PeerFound):
-                if ev.addr > self.radio.addr and ev.addr not in self._channels:
-                    self._channels[ev.addr] = self.radio.connect(ev.addr, TEAM_PSM)
-            elif isinstance(ev, Connected):
-                self._channels[ev.channel.peer] = ev.channel
-            elif isinstance(ev, SduReceived):
+        for ev in self.mesh.poll():
+            if isinstance(ev, SduReceived):
                 self.team.receive(ev.data, now_us, grid=self.map.grid)
-            elif isinstance(ev, Disconnected):
-                if self._channels.get(ev.channel.peer) is ev.channel:
-                    del self._channels[ev.channel.peer]
 
     def _send_team(self, now_us: int) -> None:
-        open_channels = [ch for ch in self._channels.values() if ch.is_open]
-        if not open_channels:
+        if self.mesh is None:
             return
-        mtu = min(ch.outgoing_mtu or 672 for ch in open_channels)
-        self.team.mtu = min(self.team.mtu, mtu)
-        data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us)
-        for ch in open_channels:
-            ch.send(data)
-            self.stats.team_bytes_sent += len(data)
+        channels = list(self.mesh.open_channels.values())
+        if not channels:
+            return
+        mtu = min(ch.outgoing_mtu or 672 for ch in channels)
+        data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu)
+        sent = self.mesh.broadcast(data)
+        self.stats.team_bytes_sent += len(data) * sent
         self.stats.team_messages_sent += 1
         self.stats.team_max_message = max(self.stats.team_max_message, len(data))

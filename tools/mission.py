@@ -45,6 +45,7 @@ TICK_US = 8_000
 ACCEL_PERIOD_US = 10_000
 SAMPLE_PERIOD_US = 1_000_000
 BAU_PER_TURN = 65536
+BLUR_PER_RAD_S = 0.5  # render blur 0..1 per rad/s of camera sway (2 rad/s = full 9 px kernel)
 
 
 @dataclass
@@ -92,8 +93,8 @@ class Robot:
         self.irda = IrdaPair(seed=cfg.seed * 100 + index, use_pty=True)
         self.controller = Controller(mission.motion_set, self.bus_port, self.irda.host, tick_us=TICK_US)
         self.addr = f"00:02:EE:00:00:{index + 1:02X}"
-        self.session = zenoh_conf.open_session(listen=mission.endpoint_for(index),
-                                               connect=mission.connect_for(index))
+        self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
+                                                                           connect=mission.connect_for(index)))
         self.radio = BluetoothDevice(self.name, self.addr, self.session, clock=mission.clock,
                                      distance_m=mission.distance_between, seed=cfg.seed * 100 + index,
                                      realm=mission.realm)
@@ -132,8 +133,6 @@ class Robot:
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self.radio.close()
-        with contextlib.suppress(Exception):
-            self.session.close()
         self.irda.close()
 
 
@@ -146,8 +145,8 @@ class Mission:
         self.motion_set, _warnings = load_project(default_motion_path())
         self.camera = CameraModel()
         self.vision = Vision(self.camera)
-        self._sock_dir = contextlib.ExitStack()
-        self._dir = self._sock_dir.enter_context(zenoh_conf.unix_socket_dir())
+        self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order
+        self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
         self.realm = f"run{cfg.seed}"
         self.robots: list[Robot] = []
         for i in range(cfg.agents):
@@ -207,8 +206,10 @@ class Mission:
                 continue
             others = [(o.body.pose[0], o.body.pose[1], report.ROBOT_COLOURS[o.index % len(report.ROBOT_COLOURS)])
                       for o in self.robots if o.active and o is not robot]
-            frame = render(self.cfg.arena, robot.body.camera_pose(), others, robot.rng,
-                           blur=robot.body.blur() if hasattr(robot.body, "blur") else 0.0, camera=self.camera)
+            x, y, z, yaw, pitch, roll = robot.body.camera_pose()
+            pose = (x, y, z, yaw, self.camera.pitch_rad + pitch, roll)  # mounting pitch + gait sway
+            blur = min(1.0, robot.body.camera_rate() * BLUR_PER_RAD_S)
+            frame = render(self.cfg.arena, pose, others, robot.rng, blur=blur, camera=self.camera)
             self.frames_rendered += 1
             phone.on_frame(now, frame)
 
@@ -298,4 +299,4 @@ class Mission:
     def close(self) -> None:
         for r in self.robots:
             r.close()
-        self._sock_dir.close()
+        self.stack.close()
