@@ -100,3 +100,33 @@ def memory_pair(name_a: str = "a", name_b: str = "b", tap: Tap | None = None) ->
     b = MemoryStream(a_to_b, b_to_a, f"{name_b}->{name_a}", tap)
     a.peer, b.peer = b, a
     return a, b
+
+
+class TapStream:
+    """Wraps any ByteStream and shows every byte written through it to `tap(name, data)` (traces and tests).
+
+    Reads pass straight through, `drain` too when the inner stream has one (ptys), so deterministic delivery is kept.
+    """
+
+    def __init__(self, inner: ByteStream, name: str, tap: Tap) -> None:
+        self.inner = inner
+        self.name = name
+        self._tap = tap
+        if hasattr(inner, "drain"):
+            self.drain = inner.drain  # type: ignore[attr-defined]
+
+    def write(self, data: bytes) -> int:
+        n = self.inner.write(data)
+        if data:
+            self._tap(self.name, bytes(data))
+        return n
+
+    def read(self, size: int = -1) -> bytes:
+        return self.inner.read(size)
+
+    @property
+    def in_waiting(self) -> int:
+        return self.inner.in_waiting
+
+    def close(self) -> None:
+        self.inner.close()

@@ -18,24 +18,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from phone_app.vision import Vision
 from tqdm import tqdm
-from world.accelerometer import Accelerometer
-from world.body import Body
-from world.render import CameraModel, render
 
 from bridge import zenoh_conf
-from bridge.irda.link import IrdaPair
+from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
+from bridge.ports import pty_pair
+from bridge.stream import TapStream
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.app import PhoneApp, PhoneConfig
+from phone_app.vision import Vision
 from tools import report
+from world.accelerometer import Accelerometer
 from world.arena import Arena
+from world.body import Body
 from world.clock import US_PER_S, VirtualClock
+from world.render import CameraModel, render
 from world.score import score_map, team_map
 
 log = logging.getLogger(__name__)
@@ -59,6 +61,7 @@ class MissionConfig:
     policy: str = "paper"
     deploy_interval_s: float = 5.0
     bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
+    irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
 
 
@@ -90,8 +93,14 @@ class Robot:
             def tap(direction: str, data: bytes, _name: str = self.name) -> None:
                 cfg.bus_tap(_name, direction, data)
         self.bus_port = LocalBusPort(self.bus, tap=tap)
-        self.irda = IrdaPair(seed=cfg.seed * 100 + index, use_pty=True)
-        self.controller = Controller(mission.motion_set, self.bus_port, self.irda.host, tick_us=TICK_US)
+        # The IrDA link: phone and MCP2150 on the two ends of a real pty.
+        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
+        wires = list(self.pty_ends)
+        if cfg.irda_tap is not None:
+            wires = [TapStream(w, w.name, lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data)) for w in wires]
+        self.ir_phone = PhoneLink(wires[0], seed=cfg.seed * 100 + index)
+        self.ir_chip = Mcp2150Link(wires[1], seed=cfg.seed * 100 + index + 50)
+        self.controller = Controller(mission.motion_set, self.bus_port, self.ir_chip.host, tick_us=TICK_US)
         self.addr = f"00:02:EE:00:00:{index + 1:02X}"
         self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
                                                                            connect=mission.connect_for(index)))
@@ -103,7 +112,7 @@ class Robot:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=arena.rows, cols=arena.cols, cell_mm=int(round(arena.cell_m * 1000)),
             start_pose=start, commands=mission.motion_set.commands, seed=cfg.seed * 1000 + index, mhz=cfg.phone_mhz,
-            particles=cfg.particles, policy=cfg.policy), self.irda.phone, self.radio, mission.vision)
+            particles=cfg.particles, policy=cfg.policy), self.ir_phone, self.radio, mission.vision)
         self.rng = np.random.default_rng([cfg.seed, index, 7])
         self.body: Body | None = None
         self.accel = Accelerometer(self.rng)
@@ -121,7 +130,8 @@ class Robot:
         return self.body is not None and not self.gone
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
-        self.irda.pump(now_us)
+        self.ir_phone.pump(now_us)
+        self.ir_chip.pump(now_us)
         self.controller.tick(now_us)
         self.bus.advance(TICK_US)
         self.body.update(now_us, self.bus.positions(), others)
@@ -133,7 +143,8 @@ class Robot:
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self.radio.close()
-        self.irda.close()
+        for end in self.pty_ends:
+            end.close()
 
 
 class Mission:

@@ -139,8 +139,12 @@ def summary_table(metrics: dict) -> str:
                  str(metrics["blank_map_score"]), f"{metrics['coverage'] * 100:.2f} % ({metrics['clusters_found']}/"
                  f"{metrics['clusters_total']})", ours_time))
     for rb in metrics["per_robot"]:
+        if rb["pose_error_m"] is None:
+            pose = "never deployed"
+        else:
+            pose = f"pose err {rb['pose_error_m']:.2f} m (mean {rb['mean_pose_error_m']:.2f})"
         rows.append((f"  {rb['name']} (own map)", str(rb["accuracy_score"]), "", f"{rb['coverage'] * 100:.2f} %",
-                     f"pose err {rb['pose_error_m']:.2f} m (mean {rb['mean_pose_error_m']:.2f})"))
+                     pose))
     for (n, a), (acc, cov, tt) in PAPER_TABLE1.items():
         if a == arena:
             rows.append((f"paper, {n} robot(s), {a}", str(acc), "", f"{cov * 100:.2f} %",
