@@ -70,13 +70,18 @@ class Battery:
         frac = min(1.0, self.used_mah / self.capacity_mah)
         return self.emf_full_v - (self.emf_full_v - self.emf_empty_v) * frac
 
-    @property
-    def voltage(self) -> float:
+    voltage: float = 0.0  # terminal voltage, recomputed by `draw` (read by every servo every tick)
+
+    def __post_init__(self) -> None:
+        self.voltage = self._terminal()
+
+    def _terminal(self) -> float:
         return max(0.0, self.emf_v - self.internal_ohm * self.current_a)
 
     def draw(self, current_a: float, dt_us: int) -> None:
         self.current_a = current_a
         self.used_mah += current_a * dt_us / 3.6e6
+        self.voltage = self._terminal()
 
 
 class AX12:
@@ -334,81 +339,95 @@ class AX12:
     def _stall_nm(self) -> float:
         return STALL_TORQUE_12V_NM * self.supply.voltage / NOMINAL_SUPPLY_V
 
-    def _load_torque(self) -> float:
-        t = self.external_torque_nm + self.posture_torque_nm
-        if self.gravity_nm:
-            t -= self.gravity_nm * math.sin(math.radians((self.position - self.gravity_rest) * DEG_PER_UNIT))
-        return t
-
     def advance(self, dt_us: int) -> None:
         """Move the shaft and update effort, current, temperature and error conditions over `dt_us`."""
-        ext = self._load_torque()
+        ext = self.external_torque_nm + self.posture_torque_nm
+        if self.gravity_nm:
+            ext -= self.gravity_nm * math.sin(math.radians((self.position - self.gravity_rest) * DEG_PER_UNIT))
         drive = self._torque_on and self._torque_frac > 0.0
-        if not self.wheel_mode:
+        wheel = self.wheel_mode
+        if not wheel:
             e = self._target - self.position
             margin = self._ccw_margin if e > 0 else self._cw_margin
-            if (not drive or abs(e) <= margin) and -GEAR_HOLD_NM <= ext <= GEAR_HOLD_NM:
+            if (not drive or -margin <= e <= margin) and -GEAR_HOLD_NM <= ext <= GEAR_HOLD_NM:
                 # At rest: nothing drives, nothing back-drives (the common case, kept cheap).
                 self.velocity = 0.0
                 self.motor_torque_nm = 0.0
                 self.current_a = IDLE_CURRENT_A
                 self._overload_us = 0
-                self._slow(dt_us, 0.0)
+                self._slow_us += dt_us
+                if self._slow_us >= SLOW_UPDATE_US:
+                    self._slow(0, 0.0)
                 return
         dt = dt_us * 1e-6
-        volts = self.supply.voltage
-        stall = STALL_TORQUE_12V_NM * volts / NOMINAL_SUPPLY_V
-        w0 = NO_LOAD_UNITS_S_12V * volts / NOMINAL_SUPPLY_V
+        scale = self.supply.voltage / NOMINAL_SUPPLY_V
+        stall = STALL_TORQUE_12V_NM * scale
+        w0 = NO_LOAD_UNITS_S_12V * scale
         old = self.position
         demand = 0.0
-        if self.wheel_mode:
+        if wheel:
             cmd = self._wheel_cmd * UNITS_PER_S_PER_RPM
             direction = 1.0 if cmd > 0 else -1.0
             u = self._torque_frac if drive and cmd else 0.0
-            span = abs(cmd)
+            span = cmd if cmd > 0 else -cmd
             remaining = math.inf
         else:
-            direction = 1.0 if e > 0 else -1.0
-            x = abs(e) - margin
+            if e > 0:
+                direction, remaining, slope = 1.0, e, self._ccw_slope
+            else:
+                direction, remaining, slope = -1.0, -e, self._cw_slope
+            x = remaining - margin
             if drive and x > 0:
-                slope = self._ccw_slope if e > 0 else self._cw_slope
-                u = self._punch_frac + (1.0 - self._punch_frac) * min(1.0, x / slope)
-                u = min(u, self._torque_frac)
+                punch = self._punch_frac
+                u = punch + (1.0 - punch) * (x / slope if x < slope else 1.0)
+                if u > self._torque_frac:
+                    u = self._torque_frac
             else:
                 u = 0.0
             span = self._speed_cmd
-            remaining = abs(e)
+        pos = old
         if u > 0.0:
             tmax = u * stall
             resist = FRICTION_NM - ext * direction  # torque the motor must supply along its drive direction
             demand = resist
             if resist <= tmax:
-                speed = min(span, w0, w0 * u * (1.0 - resist / tmax))
-                step = min(speed * dt, remaining)
-                self.position += direction * step
-                self.motor_torque_nm = direction * max(resist, -tmax)
+                speed = w0 * u * (1.0 - resist / tmax)
+                if speed > w0:
+                    speed = w0
+                if speed > span:
+                    speed = span
+                step = speed * dt
+                if step > remaining:
+                    step = remaining
+                pos += direction * step
+                self.motor_torque_nm = direction * (resist if resist > -tmax else -tmax)
             else:
                 excess = resist - tmax
                 if excess > GEAR_HOLD_NM:
-                    self.position -= direction * w0 * (excess - GEAR_HOLD_NM) / stall * dt
+                    pos -= direction * w0 * (excess - GEAR_HOLD_NM) / stall * dt
                 self.motor_torque_nm = direction * tmax
         else:
             self.motor_torque_nm = 0.0
-            if abs(ext) > GEAR_HOLD_NM and stall > 0:
-                push = ext - math.copysign(GEAR_HOLD_NM, ext)
-                self.position += w0 * push / stall * dt
-        if self.wheel_mode:
-            self.position %= 1024.0
-            moved = self.position - old
+            if (ext > GEAR_HOLD_NM or ext < -GEAR_HOLD_NM) and stall > 0:
+                push = ext - GEAR_HOLD_NM if ext > 0 else ext + GEAR_HOLD_NM
+                pos += w0 * push / stall * dt
+        if wheel:
+            pos %= 1024.0
+            moved = pos - old
             if moved > 512:
                 moved -= 1024
             elif moved < -512:
                 moved += 1024
         else:
-            self.position = min(1023.0, max(0.0, self.position))
-            moved = self.position - old
+            if pos > 1023.0:
+                pos = 1023.0
+            elif pos < 0.0:
+                pos = 0.0
+            moved = pos - old
+        self.position = pos
         self.velocity = moved / dt if dt > 0 else 0.0
-        frac = abs(self.motor_torque_nm) / stall if stall > 0 else 0.0
+        torque = self.motor_torque_nm
+        frac = (torque if torque > 0 else -torque) / stall if stall > 0 else 0.0
         self.current_a = IDLE_CURRENT_A + STALL_CURRENT_A * frac
         # Overload: the load needs more than the torque limit allows, for long enough.
         if drive and demand > self._torque_frac * stall:
@@ -419,7 +438,10 @@ class AX12:
                 self._apply_shutdown()
         else:
             self._overload_us = 0
-        self._slow(dt_us, frac * frac)
+        self._heat_acc += frac * frac * dt_us
+        self._slow_us += dt_us
+        if self._slow_us >= SLOW_UPDATE_US:
+            self._slow(0, 0.0)
 
     def _slow(self, dt_us: int, heat: float) -> None:
         self._heat_acc += heat * dt_us

@@ -350,3 +350,19 @@ def test_1e5_random_packets_in_process() -> None:
                 assert r.code & dx.ERR_CHECKSUM
         bus.advance(1000)
     assert bus.parser.pending == 0
+
+
+# ------------------------------------------------------------------------------- a deliberately faulty emulator
+def test_sdk_notices_a_faulty_emulator() -> None:
+    """The fault options exist to prove conformance checks can fail; here the official client sees each fault."""
+    with server("--fault", "wrong_checksum") as srv, sdk(srv.path) as (port, ph):
+        assert ph.read2ByteTxRx(port, 1, ct.MODEL)[1] != COMM_SUCCESS
+    with server("--fault", "echo") as srv, sdk(srv.path) as (port, ph):
+        value, result, error = ph.read2ByteTxRx(port, 1, ct.PRESENT_POSITION)
+        assert (value, result, error) != (512, COMM_SUCCESS, 0)  # the echo is parsed as the status packet
+    with server("--fault", "reply_to_broadcast") as srv:
+        raw = Raw(srv.path)
+        try:
+            assert len(raw.exchange(dx.write(BCAST, ct.LED, b"\x01"), 6 * 18)) == 6 * 18
+        finally:
+            raw.close()
