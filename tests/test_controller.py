@@ -222,3 +222,41 @@ def test_controller_rejects_bad_construction() -> None:
         Controller(None, a, b, tick_us=0)
     with pytest.raises(ValueError, match="alarm policy"):
         LoadGuard(policy="explode")
+
+
+def humanoid_rig(guard: LoadGuard | None = None) -> Rig:
+    from firmware_emu.motion.loader import load_motion_file
+    from motions import default_motion_path
+
+    ms, _ = load_motion_file(default_motion_path())
+    rig = Rig(guard=guard or LoadGuard())
+    rig.ctl = Controller(ms, rig.bus, rig.ctl.host)
+    return rig
+
+
+def test_project_walk_forward_three_steps_then_done() -> None:
+    rig = humanoid_rig()
+    page = rig.ctl.motion_set.commands["forward"]
+    assert rig.ask(pl.play(1, page, 3))[0].type == MsgType.ACK
+    events = []
+    for _ in range(40):
+        events += rig.ticks(50)
+        if any(e.type == MsgType.MOTION_DONE for e in events):
+            break
+    (done,) = [e for e in events if e.type == MsgType.MOTION_DONE]
+    assert struct.unpack("<HBH", done.payload) == (page, MotionResult.COMPLETED, 3)
+    assert not any(e.type == MsgType.ALARM for e in events)  # walking in free space never trips the guard
+    assert rig.servos.positions() != [0] + [512] * 18  # the legs moved
+
+
+def test_leg_against_a_wall_during_a_walk_alarms_the_phone() -> None:
+    rig = humanoid_rig()
+    rig.ask(pl.play(1, rig.ctl.motion_set.commands["forward"], 0))
+    rig.ticks(30)
+    for leg in (11, 13, 15):
+        rig.servos.servo(leg).external_torque_nm = 1.4  # the wall pushes the swing leg back
+    events = rig.ticks(18 * 5)
+    alarm = next(e for e in events if e.type == MsgType.ALARM)
+    assert struct.unpack("<BBH", alarm.payload)[0] in (11, 13, 15)
+    done = next(e for e in events if e.type == MsgType.MOTION_DONE)
+    assert struct.unpack("<HBH", done.payload)[1] == MotionResult.HALTED

@@ -21,6 +21,7 @@ from firmware_emu import flash as fl
 from firmware_emu.bus import BusFaults, LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.load_guard import LoadGuard
+from tools.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -104,20 +105,18 @@ class PacedHost:
 def _load_motion_set(path: str | None):  # noqa: ANN202 - MotionSet or None
     if path is None:
         try:
-            from motions import default_motion_path  # type: ignore[attr-defined]
+            from motions import default_motion_path
 
             path = str(default_motion_path())
         except (ImportError, AttributeError):
             return None
         if not Path(path).exists():
             return None
-    from firmware_emu.motion.project_format import load_project
+    from firmware_emu.motion.loader import load_motion_file
 
     try:
-        motion_set, warnings = load_project(path)
+        motion_set, warnings = load_motion_file(path)
     except (OSError, ValueError) as exc:
-        from tools.cli import UsageError
-
         raise UsageError(f"--motions {path}: {exc}") from exc
     for w in warnings:
         log.info("%s: %s", path, w)
@@ -145,8 +144,6 @@ def eeprom_image(bus: ServoBus) -> bytes:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.cli import UsageError
-
     if args.servos < 1 or args.servos > 253:
         raise UsageError(f"--servos {args.servos}: must be 1..253")
     if args.tick_us < 1000:
