@@ -40,6 +40,12 @@ def test_broadcast_instructions_never_answered(bus: ServoBus) -> None:
         assert bus.feed(pkt) == b""
 
 
+def test_broadcast_factory_reset_makes_every_servo_id_1_silently(bus: ServoBus) -> None:
+    bus.feed(dx.write(0xFE, ct.RETURN_DELAY, b"\x00"))
+    assert bus.feed(dx.instruction(0xFE, dx.FACTORY_RESET)) == b""
+    assert {s.id for s in bus.servos} == {1} and all(s.return_delay_us == 500 for s in bus.servos)
+
+
 def test_status_return_levels(bus: ServoBus) -> None:
     ping, rd, wr = dx.instruction(2, dx.PING), dx.read(2, 36, 2), dx.write(2, ct.LED, b"\x01")
     for level, answered in [(0, (True, False, False)), (1, (True, True, False)), (2, (True, True, True))]:

@@ -236,6 +236,17 @@ def test_error_bits_a_client_can_provoke(shared) -> None:
         raw.close()
 
 
+def test_bulk_read_ignored_by_ax_bus_answered_in_mx_mode(shared) -> None:
+    port, ph = shared
+    params = [2, 1, ct.PRESENT_POSITION, 1, 3, ct.PRESENT_TEMPERATURE]  # (length, id, address) per servo
+    assert ph.bulkReadTx(port, params, len(params)) == COMM_SUCCESS
+    assert ph.readRx(port, 1, 2)[1] == COMM_RX_TIMEOUT  # an AX chain has no BULK READ: nothing answers
+    with server("--bulk-read", "mx") as srv, sdk(srv.path) as (mx_port, mx):
+        assert mx.bulkReadTx(mx_port, params, len(params)) == COMM_SUCCESS
+        assert mx.readRx(mx_port, 1, 2) == ([0, 2], COMM_SUCCESS, 0)
+        assert mx.readRx(mx_port, 3, 1) == ([32], COMM_SUCCESS, 0)
+
+
 MANUAL = [  # (sent, reply) from the ROBOTIS e-manual (protocol 1.0 / AX-12A), plus two derived
     ("FF FF 01 02 01 FB", "FF FF 01 02 00 FC"),
     ("FF FF 01 04 02 2B 01 CC", "FF FF 01 03 00 20 DB"),
