@@ -87,7 +87,6 @@ def sync_write(addr: int, data_len: int, data: dict[int, bytes]) -> bytes:
         raise DynamixelError(f"sync write address {addr} / length {data_len} out of range")
     params = bytearray((addr, data_len))
     for device_id, chunk in data.items():
-        chunk = bytes(chunk)
         if len(chunk) != data_len:
             raise DynamixelError(f"sync write data for id {device_id} is {len(chunk)} bytes, expected {data_len}")
         if not 0 <= device_id <= MAX_ID:

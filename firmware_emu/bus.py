@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from bridge import dynamixel as dx
@@ -99,6 +98,9 @@ class ServoBus:
         self._by_id: dict[int, list[AX12]] = {}
         for s in self.servos:
             self._by_id.setdefault(s.id, []).append(s)
+        self._listeners = [s for s in self.servos if self._listening(s)]
+        self._single = {i: found[0] for i, found in self._by_id.items()
+                        if len(found) == 1 and self._listening(found[0])}
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -236,10 +238,10 @@ class ServoBus:
         return s.errors | dx.ERR_INSTRUCTION, b""  # SYNC WRITE / BULK READ unicast, unknown codes
 
     def _broadcast(self, inst: int, params: bytes) -> list[TimedReply]:
-        listeners = [s for s in self.servos if self._listening(s)]
+        listeners = self._listeners
         replies: list[TimedReply] = []
         if inst == dx.SYNC_WRITE:
-            self._sync_write(params, listeners)
+            self._sync_write(params)
         elif inst == dx.BULK_READ:
             if self.bulk_read == "mx":
                 replies = self._bulk_read(params)
@@ -253,21 +255,27 @@ class ServoBus:
             self._index()
         return replies
 
-    def _sync_write(self, params: bytes, listeners: Iterable[AX12]) -> None:
+    def _sync_write(self, params: bytes) -> None:
         if len(params) < 2 or params[1] == 0 or (len(params) - 2) % (params[1] + 1):
             self.counters.malformed_sync_writes += 1
             return
         addr, size = params[0], params[1]
-        chunks: dict[int, bytes] = {}
-        for i in range(2, len(params), size + 1):
-            chunks[params[i]] = params[i + 1 : i + 1 + size]
-        touched_id = addr <= ct.ID < addr + size
-        for s in listeners:
-            chunk = chunks.get(s.id)
-            if chunk is not None:
+        if addr <= ct.BAUD and addr + size > ct.ID:  # rare: ID/baud change; resolve targets before any changes
+            targets = [(s, params[i + 1 : i + 1 + size]) for i in range(2, len(params), size + 1)
+                       for s in self._by_id.get(params[i], ()) if self._listening(s)]
+            for s, chunk in targets:
                 s.write(addr, chunk)
-        if touched_id:
             self._index()
+            return
+        single, by_id = self._single, self._by_id
+        for i in range(2, len(params), size + 1):
+            servo = single.get(params[i])
+            if servo is not None:
+                servo.write(addr, params[i + 1 : i + 1 + size])
+            else:
+                for s in by_id.get(params[i], ()):
+                    if self._listening(s):
+                        s.write(addr, params[i + 1 : i + 1 + size])
 
     def _bulk_read(self, params: bytes) -> list[TimedReply]:
         """MX-style BULK READ: `00` then (length, id, address) triples; each servo answers after the previous."""
