@@ -31,6 +31,13 @@ BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own 
 BITS_PER_BYTE = 10  # 8N1
 
 
+#: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
+#: humanoid. Positive = hanging (restoring), negative = supporting (inverted pendulum). Estimates, not measurements.
+HUMANOID_GRAVITY_NM = {1: 0.12, 2: 0.12, 3: 0.12, 4: 0.12, 5: 0.05, 6: 0.05,
+                       9: -0.3, 10: -0.3, 11: -0.5, 12: -0.5, 13: -0.7, 14: -0.7, 15: -0.4, 16: -0.4,
+                       17: -0.3, 18: -0.3}
+
+
 @dataclass
 class BusFaults:
     """Deliberate misbehaviour for testing conformance checkers (all off for a faithful bus)."""
@@ -88,10 +95,20 @@ class ServoBus:
         self._index()
 
     @classmethod
-    def humanoid(cls, count: int = 18, battery: Battery | None = None, **kwargs: object) -> ServoBus:
-        """The robot's chain: IDs 1..count, all at 512, sharing one battery."""
+    def humanoid(cls, count: int = 18, battery: Battery | None = None, gravity: bool = False,
+                 **kwargs: object) -> ServoBus:
+        """The robot's chain: IDs 1..count, all at 512, sharing one battery.
+
+        `gravity=True` adds the body's own weight as a pendulum load (HUMANOID_GRAVITY_NM): arms hang (the load
+        pulls them back to 512), legs carry the body (the load grows as a joint bends away from 512 — an
+        unpowered leg folds).
+        """
         bat = battery if battery is not None else Battery()
-        return cls([AX12(i, supply=bat) for i in range(1, count + 1)], battery=bat, **kwargs)
+        servos = [AX12(i, supply=bat) for i in range(1, count + 1)]
+        if gravity:
+            for s in servos:
+                s.gravity_nm = HUMANOID_GRAVITY_NM.get(s.id, 0.0)
+        return cls(servos, battery=bat, **kwargs)
 
     # ------------------------------------------------------------------------------------------------ lookup
     def _index(self) -> None:

@@ -148,3 +148,17 @@ def test_local_port_timing_mode_paces_replies_and_tap_sees_both_ways() -> None:
     instant = LocalBusPort(ServoBus.humanoid())
     instant.write(dx.instruction(2, dx.PING))
     assert instant.in_waiting == 6 and instant.read(4) + instant.read() == dx.status(2, 0)
+
+
+def test_gravity_loads_bent_legs_and_folds_them_when_limp() -> None:
+    bus = ServoBus.humanoid(gravity=True)
+    bus.feed(dx.write(0xFE, ct.TORQUE_ENABLE, b"\x01"))
+    bus.feed(dx.write(13, ct.GOAL_POSITION, dx.u16(612)))  # knee bent ~29 degrees
+    for _ in range(100):
+        bus.advance(8000)
+    knee, straight = bus.servo(13), bus.servo(14)
+    assert 150 <= knee.present_load & 0x3FF <= 400 and straight.present_load == 0
+    bus.feed(dx.write(0xFE, ct.TORQUE_ENABLE, b"\x00"))
+    for _ in range(100):
+        bus.advance(8000)
+    assert knee.present_position > 640 and straight.present_position == 512  # the bent knee folds
