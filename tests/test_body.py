@@ -218,6 +218,23 @@ def test_walking_into_a_wall_stops_at_contact_and_pushes_on_the_legs() -> None:
     # once it stops walking the push fades
     run2.hold(stand(), 100)
     assert max(abs(v) for v in body2.joint_torques().values()) == 0.0
+    # and a step away from the wall ends the push at once: a blocked forward step, then straight into a back step
+    joints, t_forward = None, None
+    for joints in reference_trajectory(motion(), motion()["commands"]["forward"], 1, start=stand()):
+        run2.t += TICK
+        if body2.update(run2.t, joints, []):
+            t_forward = run2.t
+            break
+    assert max(abs(v) for v in body2.joint_torques().values()) > 1.5
+    back_middle = motion()["commands"]["back"] + 1  # B_M_L starts from the stance F_M_L ends in
+    for step_joints in reference_trajectory(motion(), back_middle, 1, start=joints):
+        run2.t += TICK
+        events = body2.update(run2.t, step_joints, [])
+        if events:
+            break
+    assert events[0].kind == "back" and not events[0].collided
+    assert run2.t - t_forward < PAPER_NOISE.contact_hold_us  # the push would still be on without the free step
+    assert max(abs(v) for v in body2.joint_torques().values()) == 0.0
 
 
 def test_side_step_into_a_wall_pushes_on_the_hip_rolls() -> None:

@@ -185,8 +185,10 @@ class Body:
             self.counters.blocked_steps += 1
             self._blocked_run += 1
             self._push_back(kind, t_us)
-        elif length > 0.0:
+        elif length > 0.0:  # a free step: nothing pushes back any more
             self._blocked_run = 0
+            self._torques = _ZERO_TORQUES
+            self._torque_until = 0
         if collided and self._blocked_run >= n.collisions_to_fall:
             self.counters.falls_from_collisions += 1
             events.append(self._fall(t_us, face_down=kind != "back"))
