@@ -37,10 +37,14 @@ class Robot:
         self.events: list = []
         self.max_load = {sid: 0 for sid in range(1, 19)}
 
-    def play(self, kind: str, count: int) -> list:
+    def play(self, kind: str, count: int, until=None) -> list:
+        """Play a command; `until(robot)` returning True halts it there (what a load guard does)."""
         self.engine.play(self.motion.commands[kind], count)
         got = []
         while self.engine.busy:
+            if until is not None and until(self):
+                self.engine.halt()
+                break
             goals = self.engine.tick()
             slopes = self.engine.pop_slopes()
             if slopes:
@@ -56,8 +60,18 @@ class Robot:
             for sid in range(1, 19):
                 self.max_load[sid] = max(self.max_load[sid], self.bus.servo(sid).present_load & 0x3FF)
         done = [e for e in self.engine.pop_events() if e.kind == "done"]
-        assert len(done) == 1 and done[0].steps == count
+        assert len(done) == 1 and (done[0].steps == count or until is not None)
         self.events.extend(got)
+        return got
+
+    def idle(self, ticks: int) -> list:
+        got = []
+        for _ in range(ticks):
+            for sid, tau in self.body.joint_torques().items():
+                self.bus.servo(sid).external_torque_nm = tau
+            self.bus.advance(TICK)
+            self.t += TICK
+            got.extend(self.body.update(self.t, self.bus.positions(), []))
         return got
 
 
@@ -100,3 +114,24 @@ def test_a_wall_loads_the_leg_servos_into_overload() -> None:
     errors = [robot.bus.servo(sid).errors for sid in (11, 12, 15, 16)]
     assert any(err & ERR_OVERLOAD for err in errors)
     assert max(robot.max_load[sid] for sid in (1, 2, 7)) < 1000
+
+
+def test_limp_servos_stop_pushing_the_wall_instead_of_folding() -> None:
+    """Guard policy torque-off: the moment the legs give way the wall no longer pushes them."""
+    a = open_arena({(8, c): WALL for c in range(16)})
+    body = Body("r", a, (2.0, 1.45, math.pi / 2), np.random.default_rng(2), NoiseProfile(collisions_to_fall=99))
+    robot = Robot(body)
+
+    def overloaded(r: Robot) -> bool:
+        return any(r.bus.servo(sid).errors & ERR_OVERLOAD for sid in range(1, 19))
+
+    robot.play("forward", 20, until=overloaded)
+    assert max(abs(v) for v in body.joint_torques().values()) > 1.5
+    for servo in robot.bus.servos:
+        servo.write(ct.TORQUE_ENABLE, b"\x00")
+    before = robot.bus.positions()
+    assert robot.idle(100) == []
+    after = robot.bus.positions()
+    assert max(abs(v) for v in body.joint_torques().values()) == 0.0
+    assert body.counters.pushes_released_by_yield == 1
+    assert max(abs(after[i] - before[i]) for i in range(1, 19)) < 150  # gave way a little, did not fold up

@@ -75,11 +75,16 @@ class BodyCounters:
     falls_from_collisions: int = 0
     stumbles: int = 0
     getups: int = 0
+    pushes_released_by_yield: int = 0
 
 
 # Leg joints that push back when a step is blocked, with the share of the contact torque each one feels.
 _SAGITTAL = {11: 1.0, 12: 1.0, 13: 0.75, 14: 0.75, 15: 1.0, 16: 1.0}
 _FRONTAL = {9: 1.0, 10: 1.0}
+# Both pushed joints giving way at least this fast for this long: the servos are limp (torque off). A powered servo
+# gives its compliance slope (~30 units) in 3 ticks, then creeps at ~1.3 units per tick while stalled.
+YIELD_UNITS_PER_TICK = 4
+YIELD_TICKS = 8
 _ZERO_TORQUES = {sid: 0.0 for sid in range(1, 19)}
 _TRANSLATIONS = {"forward": 0.0, "back": math.pi, "side_left": math.pi / 2, "side_right": -math.pi / 2,
                  "crawl": 0.0}
@@ -109,6 +114,8 @@ class Body:
         self._getup: GetupDetector | None = None
         self._torques = _ZERO_TORQUES
         self._torque_until = 0
+        self._yield_pair = (11, 12)
+        self._yield_ticks = 0
         self._blocked_run = 0
         self._history: deque[tuple[int, ...]] = deque(maxlen=_ACCEL_SPAN * 2 + 1)
         self._t_us = 0
@@ -133,10 +140,24 @@ class Body:
         if len(joints) < 19:
             raise ValueError(f"body {self.name!r}: joints must be indexed by servo id 1..18, got {len(joints)} values")
         self._t_us = t_us
+        if self._torque_until:
+            if t_us >= self._torque_until:
+                self._release()
+            elif self._history:
+                # A wall only resists: once both pushed joints give way (torque off, servos back-driven), the robot
+                # is no longer pushing it, so it no longer pushes back.
+                prev = self._history[-1]
+                a, b = self._yield_pair
+                da, db = joints[a] - prev[a], joints[b] - prev[b]
+                if da * self._torques[a] > 0 and db * self._torques[b] > 0 and \
+                        abs(da) >= YIELD_UNITS_PER_TICK and abs(db) >= YIELD_UNITS_PER_TICK:
+                    self._yield_ticks += 1
+                    if self._yield_ticks >= YIELD_TICKS:
+                        self.counters.pushes_released_by_yield += 1
+                        self._release()
+                else:
+                    self._yield_ticks = 0
         self._history.append(tuple(joints))
-        if self._torque_until and t_us >= self._torque_until:
-            self._torques = _ZERO_TORQUES
-            self._torque_until = 0
         kind = self.detector.feed(t_us, joints)
         if self.fallen:
             if self._getup is not None and self._getup.feed(t_us, joints):
@@ -187,8 +208,7 @@ class Body:
             self._push_back(kind, t_us)
         elif length > 0.0:  # a free step: nothing pushes back any more
             self._blocked_run = 0
-            self._torques = _ZERO_TORQUES
-            self._torque_until = 0
+            self._release()
         if collided and self._blocked_run >= n.collisions_to_fall:
             self.counters.falls_from_collisions += 1
             events.append(self._fall(t_us, face_down=kind != "back"))
@@ -219,14 +239,19 @@ class Body:
             torques[sid] = direction * SIGN[sid] * shares[sid] * n.contact_torque_nm
         self._torques = torques
         self._torque_until = t_us + n.contact_hold_us
+        self._yield_pair = (9, 10) if kind in ("side_left", "side_right") else (11, 12)
+
+    def _release(self) -> None:
+        self._torques = _ZERO_TORQUES
+        self._torque_until = 0
+        self._yield_ticks = 0
 
     def _fall(self, t_us: int, face_down: bool) -> StepEvent:
         self.fallen = True
         self.face_down = face_down
         self._getup = GetupDetector(face_down)
         self._blocked_run = 0
-        self._torques = _ZERO_TORQUES
-        self._torque_until = 0
+        self._release()
         return StepEvent("fall", t_us, 0.0, 0.0, 0.0, False)
 
     def knock_over(self, t_us: int, face_down: bool) -> StepEvent:
