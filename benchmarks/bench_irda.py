@@ -58,6 +58,17 @@ def _goodput(baud: int, paced: bool, ber: float = 0.0, total: int = 16_000, wind
         pair.close()
 
 
+def _idle_speed(virtual_us: int = 5_000_000) -> float:
+    pair = IrdaPair(seed=2)
+    try:
+        t0 = time.perf_counter()
+        for t in range(0, virtual_us, 1000):
+            pair.pump(t)
+        return virtual_us / 1e6 / (time.perf_counter() - t0)
+    finally:
+        pair.close()
+
+
 def run() -> list[dict]:
     rows = []
     wire_frames_115k = 115200 / 10 / len(sir.wrap(PAYLOAD, 12))
@@ -77,6 +88,9 @@ def run() -> list[dict]:
     r = _goodput(115200, paced=True, ber=1e-3)
     rows.append({"name": "link goodput paced 115200 baud at BER 1e-3 (virtual)", "value": r["goodput"], "unit": "B/s",
                  "reference": 11520.0, "ratio": r["goodput"] / 11520.0})
+    idle = _idle_speed()
+    rows.append({"name": "emulator speed, idle link pumped every 1 ms", "value": idle, "unit": "virtual s/wall s",
+                 "reference": 1.0, "ratio": idle})
     r = _goodput(115200, paced=False)
     rows.append({"name": "emulator speed, unpaced pty link moving data", "value": r["speed"],
                  "unit": "virtual s/wall s", "reference": 1.0, "ratio": r["speed"]})

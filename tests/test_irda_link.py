@@ -249,3 +249,23 @@ def test_pumping_only_at_the_controller_tick_still_works(make_pair):
         t += 8000
         got += parser.feed(pair.host.read())
     assert got == down and pair.phone.counters.link_lost == 0
+
+
+def test_line_noise_between_frames_does_not_break_the_link(make_pair):
+    pair = make_pair(seed=10)
+    t = connect(pair)
+    phone_end, _ = pair.ends
+    down = [phonelink.play(i, i, 1) for i in range(20)]
+    parser = phonelink.MessageParser()
+    got = []
+    for i, m in enumerate(down):
+        pair.phone.send(m.encode())
+        phone_end.write(bytes([0xC1, 0x7D, 0x7D, 0x00, 0xC0, 0x12, 0xFF, i]))  # stray EOF, escapes, a BOF
+        pair.run(t, t + 30_000)
+        t += 30_000
+        got += parser.feed(pair.host.read())
+    pair.run(t, t + 1_000_000)
+    got += parser.feed(pair.host.read())
+    assert got == down and pair.phone.connected
+    rx = pair.chip.rx.counters
+    assert rx.rx_missed > 0 and rx.rx_escape_errors + rx.rx_aborted + rx.rx_noise_bytes > 0

@@ -80,6 +80,8 @@ class _Endpoint:
         return self.station.pop_events()
 
     def _transmit(self, frames: list[bytes], now_us: int) -> None:
+        if not frames and (self.pacer is None or not self.pacer.queued):
+            return
         data = b"".join(sir.wrap(f, self.station.xbofs) for f in frames)
         if self.pacer is not None:
             self.pacer.set_baud(self.station.baud)
