@@ -269,3 +269,32 @@ def test_line_noise_between_frames_does_not_break_the_link(make_pair):
     assert got == down and pair.phone.connected
     rx = pair.chip.rx.counters
     assert rx.rx_missed > 0 and rx.rx_escape_errors + rx.rx_aborted + rx.rx_noise_bytes > 0
+
+
+def test_host_relay_carries_the_uart_to_a_pty_for_an_out_of_process_controller(make_pair):
+    from bridge.irda.link import HostRelay
+
+    pair = make_pair(seed=11)
+    chip_side, controller_side = pty_pair("mcp2150-uart", "controller")
+    try:
+        relay = HostRelay(pair.host, chip_side)
+        controller_side.write(b"too early")  # link still down: lost, as on the chip
+        t = 0
+        while not pair.phone.connected:
+            pair.pump(t)
+            relay.pump()
+            t += 1000
+        assert pair.host.counters.host_dropped_link_down == len(b"too early")
+        pair.phone.send_message(phonelink.hello(1))
+        controller_side.write(phonelink.ack(1, 1).encode())
+        got_ctl = bytearray()
+        for _ in range(100):
+            pair.pump(t)
+            relay.pump()
+            t += 1000
+            got_ctl += controller_side.drain()
+        assert phonelink.MessageParser().feed(bytes(got_ctl)) == [phonelink.hello(1)]
+        assert pair.phone.messages() == [phonelink.ack(1, 1)]
+    finally:
+        chip_side.close()
+        controller_side.close()

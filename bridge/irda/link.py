@@ -182,6 +182,31 @@ class Mcp2150Link(_Endpoint):
         host.advance(now_us)
 
 
+class HostRelay:
+    """Carries the chip's UART to another ByteStream, e.g. a pty a controller in another process has open.
+
+    A pty has no modem lines, so the far side cannot see CTS or CD: bytes it writes while the link is down are
+    dropped and counted by the HostUart exactly as on the chip, and CD/CTS stay readable on `host` here.
+    Call `pump()` after `Mcp2150Link.pump` (or on its own in a wall-time loop).
+    """
+
+    def __init__(self, host: HostUart, port: ByteStream) -> None:
+        self.host = host
+        self.port = port
+        self.bytes_to_port = 0
+        self.bytes_from_port = 0
+
+    def pump(self) -> None:
+        incoming = read_wire(self.port)
+        if incoming:
+            self.bytes_from_port += len(incoming)
+            self.host.write(incoming)
+        outgoing = self.host.read()
+        if outgoing:
+            self.bytes_to_port += len(outgoing)
+            self.port.write(outgoing)
+
+
 class IrdaPair:
     """The usual wiring: phone and chip on two ends of a pty (or an in-memory pair), with optional faults.
 
@@ -218,4 +243,4 @@ class IrdaPair:
             end.close()
 
 
-__all__ = ["FaultyStream", "IrdaPair", "Mcp2150Link", "PhoneLink", "WireFaults", "read_wire"]
+__all__ = ["FaultyStream", "HostRelay", "IrdaPair", "Mcp2150Link", "PhoneLink", "WireFaults", "read_wire"]
