@@ -617,6 +617,7 @@ class Primary(_Station):
 
     def __init__(self, address: int, nickname: str = "Nokia 5500", qos: Qos | None = None,
                  hints: bytes = b"\x81\x01", timing: PrimaryTiming | None = None, conn: int = 0x01) -> None:
+        # hints: PnP + "more hints", then telephony (IrLMP hint bits)
         super().__init__(address, nickname, qos or Qos.station(), hints)
         self.timing = timing or PrimaryTiming()
         self.state = PrimaryState.NDM
@@ -881,6 +882,7 @@ class Secondary(_Station):
 
     def __init__(self, address: int, nickname: str = "MCP2150", qos: Qos | None = None,
                  hints: bytes = b"\x80\x04", timing: SecondaryTiming | None = None) -> None:
+        # hints: "more hints", then IrCOMM (IrLMP hint bits)
         super().__init__(address, nickname, qos or Qos.station(data_size=64, window=1, max_turnaround_ms=100,
                                                                link_disconnect_s=40), hints)
         self.timing = timing or SecondaryTiming()
