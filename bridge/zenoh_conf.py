@@ -78,11 +78,14 @@ def loopback_config(
     connect: str | Sequence[str] | None = None,
     mode: str = "peer",
     allow_remote: bool = False,
+    lease_ms: int | None = None,
 ) -> zenoh.Config:
     """A Zenoh config with explicit endpoints and no scouting.
 
     `listen=None` listens on `tcp/127.0.0.1:0` (an OS-chosen port, see `listening_locators`); `listen=[]` does not
     listen at all (a pure connector). `connect` endpoints are dialled at open and retried by Zenoh if absent.
+    `lease_ms` is how long others wait before declaring this session dead when it goes silent (frozen, cable cut);
+    Zenoh's default is 10 s. A killed process is noticed at once whatever the lease (its sockets close).
     """
     if mode not in MODES:
         raise EndpointError(f"mode {mode!r}: expected one of {', '.join(MODES)}")
@@ -96,6 +99,10 @@ def loopback_config(
     conf.insert_json5("scouting/gossip/enabled", "true")
     conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("adminspace/enabled", "true")
+    if lease_ms is not None:
+        if not isinstance(lease_ms, int) or lease_ms < 100:
+            raise EndpointError(f"lease_ms {lease_ms!r}: expected an integer >= 100")
+        conf.insert_json5("transport/link/tx/lease", str(lease_ms))
     return conf
 
 
@@ -140,9 +147,10 @@ def open_session(
     connect: str | Sequence[str] | None = None,
     mode: str = "peer",
     allow_remote: bool = False,
+    lease_ms: int | None = None,
 ) -> Iterator[zenoh.Session]:
     """Open a session with `loopback_config` and always close it: an unclosed session hangs interpreter exit."""
-    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote))
+    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote, lease_ms))
     try:
         yield session
     finally:

@@ -6,6 +6,7 @@ The far end is `python -m bridge.l2cap.echo_peer` started with subprocess (never
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -24,11 +25,11 @@ PSM = 0x1001
 GUARD_S = 20.0  # a hang guard, not a timing assertion
 
 
-def spawn_echo(locator: str, realm: str) -> subprocess.Popen:
+def spawn_echo(locator: str, realm: str, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
         [sys.executable, "-m", "bridge.l2cap.echo_peer", "--connect", locator, "--addr", ECHO, "--psm", hex(PSM),
-         "--realm", realm, "--mtu", "200"],
+         "--realm", realm, "--mtu", "200", *extra],
         cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
@@ -53,8 +54,8 @@ def host(request):
     with open_session() as session:
         dev = BluetoothDevice("host", HOST, session, seed=3, realm=realm)
 
-        def start() -> subprocess.Popen:
-            p = spawn_echo(first_locator(session), realm)
+        def start(*extra: str) -> subprocess.Popen:
+            p = spawn_echo(first_locator(session), realm, *extra)
             procs.append(p)
             return p
 
@@ -119,3 +120,21 @@ def test_killed_peer_detected_through_liveliness(host, record_property):
     disc = [e for e in seen if isinstance(e, Disconnected)]
     assert [(d.channel, d.reason) for d in disc] == [(ch, c.KErrHCILinkDisconnection)]
     assert dev.peers == {}
+
+
+def test_frozen_peer_detected_after_its_lease(host, record_property):
+    """SIGSTOP: the sockets stay open, so only the lease (here 1 s, announced by the frozen side) reveals it."""
+    dev, start = host
+    proc = start("--lease-ms", "1000")
+    seen: list = []
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    proc.send_signal(signal.SIGSTOP)
+    try:
+        frozen = time.monotonic()
+        poll_until(dev, lambda e: isinstance(e, PeerLost), seen)
+        detection_s = time.monotonic() - frozen
+    finally:
+        proc.send_signal(signal.SIGCONT)
+    record_property("frozen_peer_detection_s", round(detection_s, 3))
+    print(f"frozen peer detected after {detection_s * 1000:.0f} ms")
+    assert detection_s >= 0.5  # not before the lease ran (mostly) out: it was silence, not a closed socket

@@ -14,7 +14,7 @@ import sys
 import threading
 import time
 
-from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
+from bridge.zenoh_conf import EndpointError, check_endpoint, loopback_config, open_session
 
 from .device import BluetoothDevice, Connected, Disconnected, L2capError, PeerFound, PeerLost, SduReceived
 
@@ -28,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mtu", type=int, default=672)
     parser.add_argument("--realm", default="default")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lease-ms", type=int, default=None, help="Zenoh lease: how soon a frozen peer is noticed")
     args = parser.parse_args(argv)
     try:
         for endpoint in args.connect:
@@ -38,7 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
-    with open_session(listen=[], connect=args.connect) as session:
+    try:
+        loopback_config(listen=[], connect=args.connect, lease_ms=args.lease_ms)
+    except EndpointError as exc:
+        parser.error(str(exc))
+    with open_session(listen=[], connect=args.connect, lease_ms=args.lease_ms) as session:
         try:
             device = BluetoothDevice(args.name, args.addr, session, seed=args.seed, realm=args.realm)
             device.listen(args.psm, mtu=args.mtu)
