@@ -4,9 +4,7 @@ Start with `BluetoothDevice` (one per phone); `docs/l2cap.md` describes the mode
 """
 
 from . import constants
-from .constants import error_name
-from .device import (
-    BluetoothDevice,
+from .channel import (
     Channel,
     Connected,
     ConnectFailed,
@@ -22,6 +20,8 @@ from .device import (
     validate_mtu,
     validate_psm,
 )
+from .constants import error_name
+from .device import BluetoothDevice
 from .link_model import LinkModel
 
 __all__ = [
