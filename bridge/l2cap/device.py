@@ -564,6 +564,20 @@ class BluetoothDevice:
 
     # --- receive path
 
+    def feed(self, data: bytes) -> None:
+        """Process one raw envelope now, as if it had just been released: for replay and fuzzing. Malformed
+        input is counted in `counters`, never raised."""
+        try:
+            env = f.Envelope.decode(bytes(data))
+        except f.FrameError as exc:
+            self.counters.malformed_envelopes += 1
+            log.warning("%s: dropped a malformed envelope: %s", self.addr, exc)
+            return
+        if env.dst != self.addr:
+            self.counters.wrong_destination += 1
+            return
+        self._handle_envelope(env)
+
     def _handle_envelope(self, env: f.Envelope) -> None:
         if self.closed:
             return
