@@ -107,6 +107,39 @@ def _shaped(sessions, rate: str, sdu: int, n: int) -> tuple[float, float, float]
         b.close()
 
 
+def _wall_round_trip_ms(sessions, n: int = 30) -> float:
+    """Two devices in wall time (as in a multi-process run), echoing: shaped latency plus polling granularity."""
+    a = BluetoothDevice("a", A, sessions[0], seed=1, realm="benchwall")
+    b = BluetoothDevice("b", B, sessions[1], seed=2, realm="benchwall")
+    try:
+        b.listen(PSM)
+        deadline = time.monotonic() + 10
+        while B not in a.peers and time.monotonic() < deadline:
+            a.poll()
+            time.sleep(0.0005)
+        ch = a.connect(B, PSM)
+        while not ch.is_open and time.monotonic() < deadline:
+            a.poll()
+            b.poll()
+            time.sleep(0.0005)
+        samples = []
+        for i in range(n):
+            t0 = time.perf_counter()
+            ch.send(bytes([i]) * 100)
+            echoed = False
+            while not echoed and time.monotonic() < deadline + 10:
+                for e in b.poll():
+                    if isinstance(e, SduReceived):
+                        e.channel.send(e.data)
+                echoed = any(isinstance(e, SduReceived) for e in a.poll())
+                time.sleep(0.0002)
+            samples.append((time.perf_counter() - t0) * 1000)
+        return statistics.median(samples)
+    finally:
+        a.close()
+        b.close()
+
+
 def run() -> list[dict]:
     rows = []
     with linked_sessions(2) as (s1, s2):
@@ -128,6 +161,11 @@ def run() -> list[dict]:
                          "reference": ref_bps / 1000, "ratio": bps / ref_bps})
             rows.append({"name": f"{label} emulator speed", "value": per_wall, "unit": "SDU/wall s",
                          "reference": bps / sdu / 8, "ratio": per_wall / (bps / sdu / 8)})
+        wall_rtt = _wall_round_trip_ms((s1, s2))
+        m = LinkModel()
+        expected = 2 * (m.host_latency_us + m.air_time_us(104, 0.0, None) + m.jitter_us / 2) / 1000
+        rows.append({"name": "l2cap edr 100 B round trip (wall time, median)", "value": wall_rtt, "unit": "ms",
+                     "reference": expected, "ratio": wall_rtt / expected})
     return rows
 
 
