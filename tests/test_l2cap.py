@@ -102,6 +102,7 @@ def test_presence_and_mtu_negotiated_per_direction(net):
     clock, make, _ = net
     a, b, ch_a, ch_b, _t = open_pair(clock, make, mtu_a=500, mtu_b=100)
     assert ch_a.incoming_mtu == 500 and ch_a.outgoing_mtu == 100
+    assert ch_a.best_outgoing_mtu == 100 and ch_b.best_outgoing_mtu == 500
     assert ch_b.incoming_mtu == 100 and ch_b.outgoing_mtu == 500
     assert ch_b.incoming and not ch_a.incoming
     assert ch_a.local_cid >= c.FIRST_DYNAMIC_CID and ch_b.local_cid >= c.FIRST_DYNAMIC_CID

@@ -134,6 +134,11 @@ class Channel:
     def is_open(self) -> bool:
         return self.state == "open"
 
+    @property
+    def best_outgoing_mtu(self) -> int | None:
+        """What Symbian reports as the outbound MTU "for best performance": at most 668 (two DH5 payloads)."""
+        return None if self.outgoing_mtu is None else min(self.outgoing_mtu, c.SYMBIAN_BEST_OUTBOUND_MTU)
+
     def send(self, data: bytes) -> None:
         """Send one SDU (boundaries are preserved); raises L2capError(KErrTooBig) over the peer's MTU."""
         self.device._send_sdu(self, data)
