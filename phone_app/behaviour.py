@@ -81,8 +81,8 @@ class BehaviourConfig:
     max_turn_steps: int = 6
     step_mm: int = 50  # one forward step (nominal)
     max_forward_steps: int = 4
-    side_step_mm: int = 40
-    crawl_step_mm: int = 60
+    side_step_mm: int = 30  # world/body.py NoiseProfile: side step 3 cm, crawl step 2 cm
+    crawl_step_mm: int = 20
     backoff_steps: int = 2
     look_every_us: int = 60_000_000
     look_chunk_steps: int = 3  # 45 degrees per chunk, under the 52 degree field of view

@@ -74,12 +74,12 @@ class ExploreCounters:
 
 
 def frontier_mask(grid: np.ndarray, seen: np.ndarray, known_free: np.ndarray | None = None) -> np.ndarray:
-    """Seen (or stood-on) landmark-free cells with at least one unseen 4-neighbour inside the map."""
+    """Seen (or stood-on) landmark-free cells with at least one unseen, landmark-free 4-neighbour in the map."""
     known = seen.astype(bool)
     if known_free is not None:
         known = known | known_free.astype(bool)
     free = known & (grid == 0)
-    unseen = ~known
+    unseen = ~(known | (grid > 0))  # a landmark cell is known (occupied) even if no ray was marked through it
     edge = np.zeros_like(free)
     edge[1:, :] |= unseen[:-1, :]
     edge[:-1, :] |= unseen[1:, :]

@@ -58,7 +58,7 @@ def test_turn_right_and_sidestep():
     assert cmd == Command("turn_right", 6, "face_waypoint")  # the path goes on south: turn (135 deg, capped)
     b2 = Behaviour(16, 16, CELL, NO_LOOK)
     cmd = b2.next_command(0, _pose(b2, 8, 3, 0), _path((8, 3), (9, 3)))
-    assert cmd.kind == "side_right" and cmd.count == 6  # 250 mm at 40 mm per side step
+    assert cmd.kind == "side_right" and cmd.count == 8  # 250 mm at 30 mm per side step
     x, y, _ = _pose(b2, 8, 3)
     cmd = b2.next_command(0, (x - 600, y, 0), _path((8, 0), (8, 1), (8, 2), (8, 3)))
     assert cmd.kind in ("turn_left", "turn_right", "forward")
@@ -70,7 +70,7 @@ def test_crawl_through_gate_cell():
     cmd = b.next_command(0, _pose(b, 8, 3, 12), path)
     assert cmd.kind == "turn_right"  # line up tighter than for walking (7.5 degrees)
     cmd = b.next_command(0, _pose(b, 8, 3, 0), path)
-    assert cmd.kind == "crawl" and cmd.count >= 250 // 60
+    assert cmd.kind == "crawl" and cmd.count == (250 + 125 + 10) // 20  # through the gate cell and out
     # still in the gate cell: keep crawling out of it
     cmd = b.next_command(0, _pose(b, 8, 4, 0), path)
     assert cmd.kind == "crawl"

@@ -20,8 +20,8 @@ from phone_app.team import TeamNode
 arena_mod = pytest.importorskip("world.arena")
 
 CELL = 250
-STEP_MM = {"forward": 50, "back": -50, "crawl": 60}
-SIDE_MM = 40
+STEP_MM = {"forward": 50, "back": -50, "crawl": 20}
+SIDE_MM = 30
 TURN_BAU = 2731
 DURATION_US = {"forward": 500_000, "back": 500_000, "turn_left": 400_000, "turn_right": 400_000,
                "side_left": 500_000, "side_right": 500_000, "crawl": 1_000_000, "stand": 500_000,
@@ -38,6 +38,7 @@ class ToyRobot:
         rows, cols = arena.rows, arena.cols
         self.grid = np.zeros((rows, cols), np.uint8)
         self.seen = np.zeros((rows, cols), bool)
+        self.kind = np.zeros((rows, cols), np.uint8)  # WALL/GATE as the vision classifies them (by colour)
         r, c = arena.start
         self.pose = [c * CELL + CELL // 2, (rows - 1 - r) * CELL + CELL // 2, int(arena.heading_deg * 65536 // 360)]
         self.node = TeamNode(rid, rows, cols)
@@ -64,6 +65,7 @@ class ToyRobot:
                     break
                 if self.arena.grid[cell] != 0:
                     self.grid[cell] = 128 if self.grid[cell] == 0 else min(255, int(self.grid[cell]) + 1)
+                    self.kind[cell] = self.arena.grid[cell]
                     break
                 self.seen[cell] = True
 
@@ -88,8 +90,7 @@ class ToyRobot:
         self.busy_until += DURATION_US[cmd.kind] * max(1, cmd.count)
 
     def decide(self, now_us: int) -> Command:
-        gates = self.grid > 0  # the toy vision tells gates from walls by colour, as the real one does
-        gates &= self.arena.grid == 2
+        gates = (self.grid > 0) & (self.kind == 2)  # own sightings and teammates' gate bits
         if self.bumped:
             self.explorer.report_bump(now_us, self.pose)
         others = list(self.node.teammates.values())
@@ -116,11 +117,11 @@ def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int =
         if all(any(team[c] > 0 for c in cl) for cl in clusters):
             return now, robots, max_sdu
         sdu = robot.node.make_message(robot.grid, robot.pose, robot.plan.target_pose if robot.plan else None,
-                                      now_us=now)
+                                      now_us=now, kind=robot.kind)
         max_sdu = max(max_sdu, len(sdu))
         for other in robots:
             if other is not robot and now >= other.start_us:  # deployed robots listen
-                other.node.receive(sdu, now, other.grid)
+                other.node.receive(sdu, now, other.grid, other.kind)
         robot.execute(robot.decide(now))
 
 
