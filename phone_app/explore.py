@@ -73,12 +73,18 @@ class ExploreCounters:
     no_frontier: int = 0
 
 
-def frontier_mask(grid: np.ndarray, seen: np.ndarray, known_free: np.ndarray | None = None) -> np.ndarray:
-    """Seen (or stood-on) landmark-free cells with at least one unseen, landmark-free 4-neighbour in the map."""
+def frontier_mask(
+    grid: np.ndarray, seen: np.ndarray, known_free: np.ndarray | None = None, gates: np.ndarray | None = None
+) -> np.ndarray:
+    """Seen (or stood-on) landmark-free cells with at least one unseen, landmark-free 4-neighbour in the map.
+    Gate cells count as passable too: the unknown behind a gate has no seen free cell next to it, and the only
+    way to see it is to crawl under the gate."""
     known = seen.astype(bool)
     if known_free is not None:
         known = known | known_free.astype(bool)
     free = known & (grid == 0)
+    if gates is not None:
+        free = free | ((grid > 0) & gates.astype(bool))
     unseen = ~(known | (grid > 0))  # a landmark cell is known (occupied) even if no ray was marked through it
     edge = np.zeros_like(free)
     edge[1:, :] |= unseen[:-1, :]
@@ -201,7 +207,7 @@ class Explorer:
         here = self.cell_of(pose[0], pose[1])
         t = self.terrain(now_us, grid, seen, gates)
         dist, parent = planner.dijkstra(t, here)
-        frontiers = frontier_mask(grid, seen, self.visited) & ~t.blocked & ~self.exhausted
+        frontiers = frontier_mask(grid, seen, self.visited, t.gate) & ~t.blocked & ~self.exhausted
 
         replanned = self._replan
         reason = ""

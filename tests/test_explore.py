@@ -142,3 +142,17 @@ def test_stood_on_cells_count_as_seen_free():
     ex.mark_visited(_pose_of(ex, 0, 1))
     plan = ex.update(0, grid, seen, _pose_of(ex, 0, 0))
     assert plan.target == (0, 1)
+
+
+def test_gate_cell_is_a_frontier_when_unknown_lies_behind_it():
+    grid, seen = _open_map(6, 5, 5)
+    seen[:3, :] = False  # north part unknown
+    grid[3, :] = 128  # wall line across...
+    gates = np.zeros((6, 5), bool)
+    gates[3, 2] = True  # ...with one gate
+    seen[3, :] = True
+    assert not frontier_mask(grid, seen).any()
+    assert frontier_mask(grid, seen, gates=gates)[3, 2]
+    ex = Explorer(6, 5, CELL)
+    plan = ex.update(0, grid, seen, _pose_of(ex, 5, 2, 16384), gates=gates)
+    assert plan.target == (3, 2) and plan.path.crawl[-1]

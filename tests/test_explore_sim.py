@@ -48,6 +48,7 @@ class ToyRobot:
         self.bumped = False
         self.path_mm = 0
         self.plan = None
+        self.crawl_log: list | None = None
 
     def cell(self, x: int, y: int):
         a = self.arena
@@ -86,6 +87,8 @@ class ToyRobot:
                     break
                 x, y = nx, ny
                 self.path_mm += abs(step)
+                if cmd.kind == "crawl" and self.crawl_log is not None:
+                    self.crawl_log.append(cell)
         self.pose = [x, y, th % 65536]
         self.busy_until += DURATION_US[cmd.kind] * max(1, cmd.count)
 
@@ -101,10 +104,27 @@ class ToyRobot:
         return cmd
 
 
-def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int = 5, interval_s: int = 10):
-    arena = arena_mod.load_arena(arena_name)
+GATED = """; the north half is reachable only by crawling under the gate
+name: gated
+heading: 90
+........
+..WW....
+........
+........
+WWWGWWWW
+........
+........
+.S......
+"""
+
+
+def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int = 5, interval_s: int = 10,
+             arena=None, crawl_log: list | None = None):
+    arena = arena or arena_mod.load_arena(arena_name)
     clusters = arena.clusters()
     robots = [ToyRobot(i + 1, arena, i * interval_s * 1_000_000, policy) for i in range(agents)]
+    for r in robots:
+        r.crawl_log = crawl_log
     end_us = minutes * 60 * 1_000_000
     max_sdu = 0
     while True:
@@ -134,6 +154,14 @@ def test_two_robots_cover_every_cluster_within_five_minutes(arena_name):
     assert all(r.node.counters.received > 0 for r in robots)
 
 
+def test_robot_crawls_under_a_gate_to_reach_the_unknown_half():
+    arena = arena_mod.parse_arena_text(GATED, "gated")
+    crawls = []
+    t, robots, _ = run_team("gated", 1, arena=arena, crawl_log=crawls)
+    assert t is not None, "the cluster behind the gate was never seen"
+    assert (4, 3) in crawls and all(arena.grid[cell] != 1 for cell in crawls)
+
+
 def test_more_robots_are_not_slower_in_total():
     totals = {}
     for agents in (1, 2, 4):
@@ -142,7 +170,7 @@ def test_more_robots_are_not_slower_in_total():
             t, _, _ = run_team(arena_name, agents)
             times.append(300_000_000 if t is None else t)
         totals[agents] = sum(times)
-    assert totals[2] <= totals[1] and totals[4] <= totals[2] * 11 // 10, totals
+    assert totals[2] <= totals[1] * 3 // 4 and totals[4] <= totals[2], totals
 
 
 def test_a_robot_that_leaves_does_not_stop_the_other():
