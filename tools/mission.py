@@ -63,6 +63,7 @@ class MissionConfig:
     bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
     irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
+    video_path: Path | None = None  # write an MP4 of the maps being built (one frame per simulated second)
 
 
 def robot_name(i: int) -> str:
@@ -118,6 +119,7 @@ class Robot:
         self.accel = Accelerometer(self.rng)
         self.deployed_at_us: int | None = None
         self.gone = False
+        self.path_length_m = 0.0
         self.pose_errors: list[float] = []
         self.dr_errors: list[float] = []
 
@@ -134,7 +136,10 @@ class Robot:
         self.ir_chip.pump(now_us)
         self.controller.tick(now_us)
         self.bus.advance(TICK_US)
+        x0, y0, _ = self.body.pose
         self.body.update(now_us, self.bus.positions(), others)
+        x1, y1, _ = self.body.pose
+        self.path_length_m += math.hypot(x1 - x0, y1 - y0)
         torques = self.body.joint_torques()
         for sid, servo in enumerate(self.servos, start=1):
             servo.external_torque_nm = torques.get(sid, 0.0)
@@ -162,6 +167,7 @@ class Mission:
         self.robots: list[Robot] = []
         for i in range(cfg.agents):
             self.robots.append(Robot(self, i))
+        self.video = report.MapVideo(cfg.video_path) if cfg.video_path is not None else None
         self.coverage_curve: list[tuple[float, float]] = []
         self.time_to_cover_s: float | None = None
         self.frames_rendered = 0
@@ -238,6 +244,8 @@ class Mission:
                 r.pose_errors.append(math.hypot(est[0] - r.body.pose[0], est[1] - r.body.pose[1]))
                 dr = from_phone_pose(r.phone.pf.dead_reckoning())
                 r.dr_errors.append(math.hypot(dr[0] - r.body.pose[0], dr[1] - r.body.pose[1]))
+        if self.video is not None:
+            self.video.add(report.render_maps(self.cfg.arena, self.map_views()))
 
     def run(self, progress: bool = False) -> dict:
         end_us = int(self.cfg.minutes * 60 * US_PER_S)
@@ -268,6 +276,7 @@ class Mission:
                 "pose_error_m": round(final, 4) if final is not None else None,
                 "mean_pose_error_m": round(float(np.mean(r.pose_errors)), 4) if r.pose_errors else None,
                 "dead_reckoning_error_m": round(float(np.mean(r.dr_errors)), 4) if r.dr_errors else None,
+                "path_length_m": round(r.path_length_m, 3),
                 "deployed_at_s": None if r.deployed_at_us is None else r.deployed_at_us / US_PER_S,
                 "frames_offered": st.frames_offered,
                 "frames_processed": st.frames_processed,
@@ -294,20 +303,27 @@ class Mission:
             "per_robot": per_robot,
         }
 
-    def write_outputs(self, out: Path, metrics: dict, video: bool = False) -> None:
+    def write_outputs(self, out: Path, metrics: dict) -> None:
         out = Path(out)
         report.write_json(out / "metrics.json", metrics)
-        robots = []
+        report.write_png(out / "map.png", report.render_maps(self.cfg.arena, self.map_views()))
+        report.write_png(out / "coverage.png", report.coverage_plot(
+            {"team": self.coverage_curve}, f"coverage, {self.cfg.agents} robot(s), {self.cfg.arena.name}"))
+
+    def map_views(self) -> list[dict]:
+        views = []
         for r in self.robots:
-            robots.append({
+            views.append({
                 "name": r.name, "grid": r.phone.map.grid,
                 "estimate": from_phone_pose(r.phone.pf.estimate()) if r.body is not None else None,
                 "truth": r.body.pose if r.body is not None else None,
                 "target": None if r.phone.target is None else (r.phone.target[0] / 1000, r.phone.target[1] / 1000),
             })
-        report.write_png(out / "map.png", report.render_maps(self.cfg.arena, robots))
+        return views
 
     def close(self) -> None:
+        if self.video is not None:
+            self.video.close()
         for r in self.robots:
             r.close()
         self.stack.close()

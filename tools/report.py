@@ -32,6 +32,9 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write via a temporary file in the same folder and rename: readers never see half a file."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a result file is as readable as any other
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -153,3 +156,59 @@ def summary_table(metrics: dict) -> str:
     lines = ["  ".join(r[i].ljust(widths[i]) for i in range(len(r))) for r in rows]
     lines.insert(1, "-" * len(lines[0]))
     return "\n".join(lines)
+
+
+def coverage_plot(curves: dict[str, list[tuple[float, float]]], title: str, width: int = 640,
+                  height: int = 360) -> np.ndarray:
+    """Coverage (0..1) against simulated time, one line per label, drawn with OpenCV (no plotting library)."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    left, right, top, bottom = 56, 150, 30, 40
+    pw, ph = width - left - right, height - top - bottom
+    t_max = max((t for c in curves.values() for t, _ in c), default=1.0) or 1.0
+    cv2.rectangle(img, (left, top), (left + pw, top + ph), (0, 0, 0), 1)
+    for k in range(0, 11, 2):
+        y = top + ph - ph * k // 10
+        cv2.line(img, (left - 4, y), (left + pw, y), (225, 225, 225) if k else (0, 0, 0), 1)
+        cv2.putText(img, f"{k * 10}%", (8, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    for k in range(6):
+        x = left + pw * k // 5
+        cv2.putText(img, f"{t_max * k / 5:.0f}s", (x - 12, top + ph + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    palette = [(200, 80, 30), (40, 140, 230), (60, 170, 60), (180, 60, 180), (30, 30, 200), (120, 120, 120)]
+    for i, (label, curve) in enumerate(curves.items()):
+        colour = palette[i % len(palette)]
+        pts = [(left + int(pw * t / t_max), top + ph - int(ph * c)) for t, c in curve]
+        if len(pts) > 1:
+            cv2.polylines(img, [np.array(pts, np.int32)], False, colour, 2, cv2.LINE_AA)
+        cv2.putText(img, label, (left + pw + 8, top + 14 + 16 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1,
+                    cv2.LINE_AA)
+    cv2.putText(img, title, (left, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+class MapVideo:
+    """An MP4 of the maps being built: one frame per sampled instant, written to a temporary name, renamed at the
+    end so a crashed run never leaves a file that looks complete."""
+
+    def __init__(self, path: Path, fps: int = 10) -> None:
+        self.path = Path(path)
+        self.tmp = self.path.with_name(f".{self.path.stem}.partial.mp4")
+        self.fps = fps
+        self.writer: cv2.VideoWriter | None = None
+        self.frames = 0
+
+    def add(self, image: np.ndarray) -> None:
+        if self.writer is None:
+            h, w = image.shape[:2]
+            self.size = (w - w % 2, h - h % 2)
+            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
+            if not self.writer.isOpened():
+                raise OSError(f"OpenCV cannot write MP4 video to {self.tmp}")
+        self.writer.write(np.ascontiguousarray(image[: self.size[1], : self.size[0]]))
+        self.frames += 1
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            os.replace(self.tmp, self.path)
+            self.writer = None

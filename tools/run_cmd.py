@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--video", action="store_true", help="also write map.mp4 of the maps being built")
+    parser.add_argument("--no-video", action="store_true", help="do not write map.mp4 of the maps being built")
     add_mission_arguments(parser)
 
 
@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = MissionConfig(
         arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
+        video_path=None if args.no_video else out / "map.mp4",
     )
     started = time.monotonic()
     mission = Mission(cfg)
@@ -79,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         mission.close()
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
-    mission.write_outputs(out, metrics, video=args.video)
+    mission.write_outputs(out, metrics)
     print(summary_table(metrics))
-    print(f"\nwrote {out}/metrics.json and {out}/map.png")
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
+    print(f"\nwrote {', '.join(str(out / f) for f in files)}")
     return 0
