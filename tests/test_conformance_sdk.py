@@ -305,7 +305,9 @@ def test_garbage_truncated_and_bad_packets_on_the_pty_never_break_the_server(sha
         chunks += [b"\xff\xff\x01\xf0\x02", b"\xff\xff\x01\x00\x01", b"\xff\xff\xff\xff\xff"]  # bad lengths
         for chunk in chunks:
             got = raw.exchange(chunk, 0, quiet_s=0.005)
-            for pkt in dx.PacketParser().feed(got):
+            replies = dx.PacketParser().feed(got)
+            assert sum(len(p) for p in replies) == len(got)  # whole status packets or nothing
+            for pkt in replies:
                 assert 1 <= pkt.id <= 18 and pkt.code & 0x80 == 0
         time.sleep(0.12)  # longer than the 100 ms gap: any partial packet is dropped
         assert raw.exchange(dx.instruction(1, dx.PING), 6) == dx.status(1, 0)

@@ -50,6 +50,13 @@ def test_serves_on_existing_port_with_timing_and_answers_phonelink() -> None:
         while not got and time.monotonic() < deadline:
             got = parser.feed(read_exact(master, 1, 0.1))
         assert got and got[0].type == MsgType.IDENTITY and got[0].payload.endswith(b"maslam-cm5-emu")
+        # the project motion set is booted: PLAY "stand" and wait for its MOTION_DONE
+        os.write(master, pl.play(6, 1, 1).encode())
+        got = []
+        deadline = time.monotonic() + 20
+        while not any(m.type == MsgType.MOTION_DONE for m in got) and time.monotonic() < deadline:
+            got += parser.feed(read_exact(master, 1, 0.1))
+        assert [m.type for m in got] == [MsgType.ACK, MsgType.MOTION_DONE]
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0
     finally:
