@@ -285,6 +285,13 @@ class ServoBus:
             self._index()
             return
         single, by_id = self._single, self._by_id
+        if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
+            # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
+            for i in range(2, len(params), 3):
+                servo = single.get(params[i])
+                if servo is not None:
+                    servo._write_goal(params[i + 1] | (params[i + 2] << 8))
+            return
         for i in range(2, len(params), size + 1):
             servo = single.get(params[i])
             if servo is not None:

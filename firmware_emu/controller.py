@@ -226,7 +226,10 @@ class Controller:
                 data[joint] = bytes((slope, slope)) + dx.u16(goal)
             packet = dx.sync_write(ct.CW_SLOPE, 4, data)
         else:
-            packet = dx.sync_write(ct.GOAL_POSITION, 2, {j: dx.u16(g) for j, g in goals.items()})
+            params = bytearray((ct.GOAL_POSITION, 2))
+            for joint, goal in goals.items():
+                params += bytes((joint, goal & 0xFF, goal >> 8))
+            packet = dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, bytes(params))
         self._bus_exchange(packet)
         self.counters.sync_writes += 1
 
