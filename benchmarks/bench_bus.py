@@ -65,7 +65,33 @@ def in_process_rows(seconds: float = 0.5) -> list[dict]:
         bus.advance(8000)
 
     rows.append(_row("bus.advance 18 servos, 8 ms tick, moving", _timed(tick, seconds), "ticks/s", 125.0))
+    rows.append(_row("controller tick: walk playback + SYNC WRITE + guard + servos", _controller_rate(seconds),
+                     "ticks/s", 125.0))
     return rows
+
+
+def _controller_rate(seconds: float) -> float:
+    from bridge import phonelink as pl
+    from bridge.stream import memory_pair
+    from firmware_emu.bus import LocalBusPort
+    from firmware_emu.controller import Controller
+    from firmware_emu.motion.loader import load_motion_file
+    from motions import default_motion_path
+
+    motion_set, _ = load_motion_file(default_motion_path())
+    servos = ServoBus.humanoid()
+    phone, host = memory_pair()
+    ctl = Controller(motion_set, LocalBusPort(servos), host)
+    phone.write(pl.play(1, motion_set.commands["forward"], 0).encode())
+    now = [0]
+
+    def tick() -> None:
+        now[0] += 8000
+        servos.advance(8000)
+        ctl.tick(now[0])
+        phone.read()
+
+    return _timed(tick, seconds)
 
 
 def pty_rows(seconds: float = 1.0) -> list[dict]:
