@@ -299,6 +299,9 @@ class Controller:
             handler(self, msg)
         except struct.error as exc:
             self._error(msg, ErrorCode.BAD_LENGTH, f"{msg.name()} payload of {len(msg.payload)} bytes: {exc}")
+        except (ValueError, KeyError, OSError) as exc:  # a request the firmware cannot serve must not stop it
+            log.warning("%s failed: %s", msg.name(), exc)
+            self._error(msg, ErrorCode.BAD_ARGUMENT, f"{msg.name()}: {exc}"[:200])
 
     def _expect_len(self, msg: Message, *sizes: int) -> bool:
         if len(msg.payload) not in sizes:

@@ -146,12 +146,12 @@ class FlashStore:
         best: tuple[int, int, dict[str, bytes]] | None = None
         rejected: dict[int, str] = {}
         for slot in (0, 1):
-            image = self._read_slot(slot)
-            if image is None:
-                continue
             try:
+                image = self._read_slot(slot)
+                if image is None:
+                    continue
                 generation, sections = decode_image(image, f"slot {'AB'[slot]}")
-            except FlashError as exc:
+            except (FlashError, OSError) as exc:
                 rejected[slot] = str(exc)
                 log.warning("flash: %s", exc)
                 continue

@@ -6,6 +6,8 @@ import struct
 import zlib
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bridge import dynamixel as dx
 from bridge import phonelink as pl
@@ -260,3 +262,30 @@ def test_leg_against_a_wall_during_a_walk_alarms_the_phone() -> None:
     assert struct.unpack("<BBH", alarm.payload)[0] in (11, 13, 15)
     done = next(e for e in events if e.type == MsgType.MOTION_DONE)
     assert struct.unpack("<HBH", done.payload)[1] == MotionResult.HALTED
+
+
+REQUESTS = [int(t) for t in MsgType if t < 0x7F]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(REQUESTS + [0x00, 0x42, 0x80, 0xA0]), st.integers(0, 255),
+                          st.binary(max_size=12)), min_size=1, max_size=6))
+def test_random_requests_get_exactly_one_reply_each_and_never_raise(reqs) -> None:
+    rig = Rig(guard=LoadGuard(enabled=False))
+    for mtype, seq, payload in reqs:
+        replies = [m for m in rig.ask(pl.Message(mtype, seq, payload)) if m.type < MsgType.MOTION_DONE]
+        assert len(replies) == 1 and replies[0].seq == seq, (mtype, payload)
+        if mtype not in REQUESTS:
+            assert replies[0].type == MsgType.ERROR and replies[0].payload[1] == ErrorCode.UNKNOWN_TYPE
+
+
+def test_state_dir_that_is_a_file_is_a_usage_error(tmp_path) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bad = tmp_path / "file"
+    bad.write_text("x")
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "controller", "--state", str(bad)],
+                          cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and "--state" in proc.stderr and "Traceback" not in proc.stderr

@@ -170,8 +170,12 @@ def run(args: argparse.Namespace) -> int:
         host = PacedHost(host, servobus)
     guard = LoadGuard(servo_ids=tuple(range(1, args.servos + 1)), policy=args.alarm_policy,
                       enabled=not args.no_guard)
-    controller = Controller(motion_set, LocalBusPort(servobus), host, tick_us=args.tick_us,
-                            state_dir=args.state, guard=guard)
+    try:
+        controller = Controller(motion_set, LocalBusPort(servobus), host, tick_us=args.tick_us,
+                                state_dir=args.state, guard=guard)
+    except OSError as exc:
+        host.close()
+        raise UsageError(f"--state {args.state}: {exc}") from exc
     restore_eeproms(servobus, controller.flash)
     saved = eeprom_image(servobus)
     print(path, flush=True)
