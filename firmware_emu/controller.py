@@ -226,7 +226,10 @@ class Controller:
                 data[joint] = bytes((slope, slope)) + dx.u16(goal)
             packet = dx.sync_write(ct.CW_SLOPE, 4, data)
         else:
-            packet = dx.sync_write(ct.GOAL_POSITION, 2, {j: dx.u16(g) for j, g in goals.items()})
+            params = bytearray((ct.GOAL_POSITION, 2))
+            for joint, goal in goals.items():
+                params += bytes((joint, goal & 0xFF, goal >> 8))
+            packet = dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, bytes(params))
         self._bus_exchange(packet)
         self.counters.sync_writes += 1
 
@@ -296,6 +299,9 @@ class Controller:
             handler(self, msg)
         except struct.error as exc:
             self._error(msg, ErrorCode.BAD_LENGTH, f"{msg.name()} payload of {len(msg.payload)} bytes: {exc}")
+        except (ValueError, KeyError, OSError) as exc:  # a request the firmware cannot serve must not stop it
+            log.warning("%s failed: %s", msg.name(), exc)
+            self._error(msg, ErrorCode.BAD_ARGUMENT, f"{msg.name()}: {exc}"[:200])
 
     def _expect_len(self, msg: Message, *sizes: int) -> bool:
         if len(msg.payload) not in sizes:
