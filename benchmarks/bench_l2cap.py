@@ -7,14 +7,19 @@ time (emulated seconds per wall second is what bounds a mission's speed).
 
 from __future__ import annotations
 
+import os
+import signal
 import statistics
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
-from bridge.l2cap import BluetoothDevice, LinkModel, SduReceived
-from bridge.zenoh_conf import linked_sessions
+from bridge.l2cap import BluetoothDevice, LinkModel, PeerFound, PeerLost, SduReceived
+from bridge.zenoh_conf import first_locator, linked_sessions, open_session
 from world.clock import VirtualClock
 
 A, B = "00:00:00:00:00:0A", "00:00:00:00:00:0B"
@@ -140,6 +145,33 @@ def _wall_round_trip_ms(sessions, n: int = 30) -> float:
         b.close()
 
 
+def _detection_ms(freeze: bool) -> float:
+    """Time from killing (or freezing, with a 1 s lease) an echo peer process to PeerLost at this device."""
+    repo = Path(__file__).resolve().parents[1]
+    with open_session() as session:
+        dev = BluetoothDevice("host", A, session, realm=f"benchdet{os.getpid()}")
+        cmd = [sys.executable, "-m", "bridge.l2cap.echo_peer", "--connect", first_locator(session), "--addr", B,
+               "--realm", dev.realm] + (["--lease-ms", "1000"] if freeze else [])
+        proc = subprocess.Popen(cmd, cwd=repo, env=dict(os.environ, PYTHONPATH=str(repo)), stdin=subprocess.PIPE,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 20
+            while not any(isinstance(e, PeerFound) for e in dev.poll()) and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            proc.send_signal(signal.SIGSTOP if freeze else signal.SIGKILL)
+            t0 = time.monotonic()
+            while not any(isinstance(e, PeerLost) for e in dev.poll()) and time.monotonic() < deadline:
+                time.sleep(0.0002)
+            return (time.monotonic() - t0) * 1000
+        finally:
+            proc.kill()
+            if freeze:
+                proc.send_signal(signal.SIGCONT)
+            proc.wait(10)
+            proc.stdin.close()
+            dev.close()
+
+
 def run() -> list[dict]:
     rows = []
     with linked_sessions(2) as (s1, s2):
@@ -166,6 +198,12 @@ def run() -> list[dict]:
         expected = 2 * (m.host_latency_us + m.air_time_us(104, 0.0, None) + m.jitter_us / 2) / 1000
         rows.append({"name": "l2cap edr 100 B round trip (wall time, median)", "value": wall_rtt, "unit": "ms",
                      "reference": expected, "ratio": wall_rtt / expected})
+    killed = _detection_ms(freeze=False)
+    rows.append({"name": "killed peer process -> PeerLost (wall)", "value": killed, "unit": "ms",
+                 "reference": 20_000.0, "ratio": killed / 20_000.0})  # vs the radio's 20 s supervision timeout
+    frozen = _detection_ms(freeze=True)
+    rows.append({"name": "frozen peer (1 s lease) -> PeerLost (wall)", "value": frozen, "unit": "ms",
+                 "reference": 1000.0, "ratio": frozen / 1000.0})
     return rows
 
 
