@@ -87,6 +87,7 @@ class BehaviourConfig:
     look_every_us: int = 60_000_000
     look_chunk_steps: int = 3  # 45 degrees per chunk, under the 52 degree field of view
     look_chunks: int = 8  # a full turn
+    look_at_start: bool = False  # measured in the ideal loop: no faster to cover; 60 s period was the best of 30/60/off
 
 
 class Behaviour:
@@ -136,8 +137,8 @@ class Behaviour:
         if bumped:
             self._look_left = 0
             return Command("back", cfg.backoff_steps, "bump")
-        if self._last_look_us is None:
-            self._last_look_us = now_us  # the first look-around comes one period after start
+        if self._last_look_us is None:  # the first look-around: at once, or one period after start
+            self._last_look_us = now_us - (cfg.look_every_us if cfg.look_at_start else 0)
         if self._look_left == 0 and now_us - self._last_look_us >= cfg.look_every_us:
             self.start_look_around(now_us)
         if self._look_left > 0:
