@@ -21,6 +21,7 @@ from firmware_emu import flash as fl
 from firmware_emu.bus import BusFaults, LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.load_guard import LoadGuard
+from tools.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--alarm-policy", choices=("torque_off", "reduced"), default="torque_off")
     parser.add_argument("--fault", action="append", default=[], choices=("wrong_checksum", "echo",
                         "reply_to_broadcast", "stray_byte"), help="deliberately misbehave (conformance testing)")
+
+
+class SerialHost:
+    """A pyserial port as a ByteStream: `read()` returns what is there now (pyserial's read(-1) does not)."""
+
+    def __init__(self, port: object) -> None:
+        self.port = port
+
+    def write(self, data: bytes) -> int:
+        return self.port.write(data)
+
+    def read(self, size: int = -1) -> bytes:
+        waiting = self.port.in_waiting
+        if not waiting:
+            return b""
+        return self.port.read(waiting if size < 0 else min(size, waiting))
+
+    @property
+    def in_waiting(self) -> int:
+        return self.port.in_waiting
+
+    def close(self) -> None:
+        self.port.close()
+
+    def fileno(self) -> int | None:
+        try:
+            return self.port.fileno()
+        except Exception:  # URL handlers (loop://, socket://) may have none
+            return None
 
 
 class PacedHost:
@@ -75,20 +105,18 @@ class PacedHost:
 def _load_motion_set(path: str | None):  # noqa: ANN202 - MotionSet or None
     if path is None:
         try:
-            from motions import default_motion_path  # type: ignore[attr-defined]
+            from motions import default_motion_path
 
             path = str(default_motion_path())
         except (ImportError, AttributeError):
             return None
         if not Path(path).exists():
             return None
-    from firmware_emu.motion.project_format import load_project
+    from firmware_emu.motion.loader import load_motion_file
 
     try:
-        motion_set, warnings = load_project(path)
+        motion_set, warnings = load_motion_file(path)
     except (OSError, ValueError) as exc:
-        from tools.cli import UsageError
-
         raise UsageError(f"--motions {path}: {exc}") from exc
     for w in warnings:
         log.info("%s: %s", path, w)
@@ -116,8 +144,6 @@ def eeprom_image(bus: ServoBus) -> bytes:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.cli import UsageError
-
     if args.servos < 1 or args.servos > 253:
         raise UsageError(f"--servos {args.servos}: must be 1..253")
     if args.tick_us < 1000:
@@ -132,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
             port = open_serial(args.port)
         except Exception as exc:  # pyserial raises SerialException/ValueError/OSError for a bad path or URL
             raise UsageError(f"--port {args.port}: {exc}") from exc
-        host = port
-        fd = None
+        host = SerialHost(port)
+        fd = host.fileno()
         path = args.port
     else:
         master, path = open_pty()

@@ -18,24 +18,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from phone_app.vision import Vision
 from tqdm import tqdm
-from world.accelerometer import Accelerometer
-from world.body import Body
-from world.render import CameraModel, render
 
 from bridge import zenoh_conf
-from bridge.irda.link import IrdaPair
+from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
+from bridge.ports import pty_pair
+from bridge.stream import TapStream
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.app import PhoneApp, PhoneConfig
+from phone_app.vision import Vision
 from tools import report
+from world.accelerometer import Accelerometer
 from world.arena import Arena
+from world.body import Body
 from world.clock import US_PER_S, VirtualClock
+from world.render import CameraModel, render
 from world.score import score_map, team_map
 
 log = logging.getLogger(__name__)
@@ -45,6 +47,7 @@ TICK_US = 8_000
 ACCEL_PERIOD_US = 10_000
 SAMPLE_PERIOD_US = 1_000_000
 BAU_PER_TURN = 65536
+BLUR_PER_RAD_S = 0.5  # render blur 0..1 per rad/s of camera sway (2 rad/s = full 9 px kernel)
 
 
 @dataclass
@@ -58,6 +61,7 @@ class MissionConfig:
     policy: str = "paper"
     deploy_interval_s: float = 5.0
     bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
+    irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
 
 
@@ -89,11 +93,17 @@ class Robot:
             def tap(direction: str, data: bytes, _name: str = self.name) -> None:
                 cfg.bus_tap(_name, direction, data)
         self.bus_port = LocalBusPort(self.bus, tap=tap)
-        self.irda = IrdaPair(seed=cfg.seed * 100 + index, use_pty=True)
-        self.controller = Controller(mission.motion_set, self.bus_port, self.irda.host, tick_us=TICK_US)
+        # The IrDA link: phone and MCP2150 on the two ends of a real pty.
+        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
+        wires = list(self.pty_ends)
+        if cfg.irda_tap is not None:
+            wires = [TapStream(w, w.name, lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data)) for w in wires]
+        self.ir_phone = PhoneLink(wires[0], seed=cfg.seed * 100 + index)
+        self.ir_chip = Mcp2150Link(wires[1], seed=cfg.seed * 100 + index + 50)
+        self.controller = Controller(mission.motion_set, self.bus_port, self.ir_chip.host, tick_us=TICK_US)
         self.addr = f"00:02:EE:00:00:{index + 1:02X}"
-        self.session = zenoh_conf.open_session(listen=mission.endpoint_for(index),
-                                               connect=mission.connect_for(index))
+        self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
+                                                                           connect=mission.connect_for(index)))
         self.radio = BluetoothDevice(self.name, self.addr, self.session, clock=mission.clock,
                                      distance_m=mission.distance_between, seed=cfg.seed * 100 + index,
                                      realm=mission.realm)
@@ -102,7 +112,7 @@ class Robot:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=arena.rows, cols=arena.cols, cell_mm=int(round(arena.cell_m * 1000)),
             start_pose=start, commands=mission.motion_set.commands, seed=cfg.seed * 1000 + index, mhz=cfg.phone_mhz,
-            particles=cfg.particles, policy=cfg.policy), self.irda.phone, self.radio, mission.vision)
+            particles=cfg.particles, policy=cfg.policy), self.ir_phone, self.radio, mission.vision)
         self.rng = np.random.default_rng([cfg.seed, index, 7])
         self.body: Body | None = None
         self.accel = Accelerometer(self.rng)
@@ -120,7 +130,8 @@ class Robot:
         return self.body is not None and not self.gone
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
-        self.irda.pump(now_us)
+        self.ir_phone.pump(now_us)
+        self.ir_chip.pump(now_us)
         self.controller.tick(now_us)
         self.bus.advance(TICK_US)
         self.body.update(now_us, self.bus.positions(), others)
@@ -132,9 +143,8 @@ class Robot:
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self.radio.close()
-        with contextlib.suppress(Exception):
-            self.session.close()
-        self.irda.close()
+        for end in self.pty_ends:
+            end.close()
 
 
 class Mission:
@@ -146,8 +156,8 @@ class Mission:
         self.motion_set, _warnings = load_project(default_motion_path())
         self.camera = CameraModel()
         self.vision = Vision(self.camera)
-        self._sock_dir = contextlib.ExitStack()
-        self._dir = self._sock_dir.enter_context(zenoh_conf.unix_socket_dir())
+        self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order
+        self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
         self.realm = f"run{cfg.seed}"
         self.robots: list[Robot] = []
         for i in range(cfg.agents):
@@ -207,8 +217,10 @@ class Mission:
                 continue
             others = [(o.body.pose[0], o.body.pose[1], report.ROBOT_COLOURS[o.index % len(report.ROBOT_COLOURS)])
                       for o in self.robots if o.active and o is not robot]
-            frame = render(self.cfg.arena, robot.body.camera_pose(), others, robot.rng,
-                           blur=robot.body.blur() if hasattr(robot.body, "blur") else 0.0, camera=self.camera)
+            x, y, z, yaw, pitch, roll = robot.body.camera_pose()
+            pose = (x, y, z, yaw, self.camera.pitch_rad + pitch, roll)  # mounting pitch + gait sway
+            blur = min(1.0, robot.body.camera_rate() * BLUR_PER_RAD_S)
+            frame = render(self.cfg.arena, pose, others, robot.rng, blur=blur, camera=self.camera)
             self.frames_rendered += 1
             phone.on_frame(now, frame)
 
@@ -298,4 +310,4 @@ class Mission:
     def close(self) -> None:
         for r in self.robots:
             r.close()
-        self._sock_dir.close()
+        self.stack.close()

@@ -23,6 +23,7 @@ from bridge.irda import sir
 from bridge.irda.faults import FaultyStream, WireFaults
 from bridge.irda.irlap import (
     DATA_SIZES,
+    IrlapCounters,
     LinkEvent,
     Primary,
     PrimaryTiming,
@@ -67,7 +68,7 @@ class _Endpoint:
         return self.station.connected
 
     @property
-    def counters(self):  # noqa: ANN201 - the station's IrlapCounters
+    def counters(self) -> IrlapCounters:
         return self.station.counters
 
     def _exchange(self, now_us: int) -> list[LinkEvent]:
@@ -79,6 +80,8 @@ class _Endpoint:
         return self.station.pop_events()
 
     def _transmit(self, frames: list[bytes], now_us: int) -> None:
+        if not frames and (self.pacer is None or not self.pacer.queued):
+            return
         data = b"".join(sir.wrap(f, self.station.xbofs) for f in frames)
         if self.pacer is not None:
             self.pacer.set_baud(self.station.baud)
@@ -110,6 +113,9 @@ class PhoneLink(_Endpoint):
     def send(self, data: bytes) -> None:
         """Queue application bytes (usually one encoded phonelink Message) for the controller."""
         self.station.send(bytes(data))
+
+    def send_message(self, msg: Message) -> None:
+        self.send(msg.encode())
 
     def recv(self) -> bytes:
         """All bytes that arrived from the controller since the last call, in order, each exactly once."""
@@ -162,6 +168,7 @@ class Mcp2150Link(_Endpoint):
 
     def pump(self, now_us: int) -> None:
         station, host = self.station, self.host
+        host.advance(now_us)
         if self._turnaround[0] != self._turnaround[1]:
             station.timing.turnaround_us = int(self._rng.integers(self._turnaround[0], self._turnaround[1] + 1))
         if station.connected:
@@ -173,6 +180,31 @@ class Mcp2150Link(_Endpoint):
         if host.in_waiting < HOST_RX_LIMIT and station.received:
             host.deliver(station.recv(), now_us)
         host.advance(now_us)
+
+
+class HostRelay:
+    """Carries the chip's UART to another ByteStream, e.g. a pty a controller in another process has open.
+
+    A pty has no modem lines, so the far side cannot see CTS or CD: bytes it writes while the link is down are
+    dropped and counted by the HostUart exactly as on the chip, and CD/CTS stay readable on `host` here.
+    Call `pump()` after `Mcp2150Link.pump` (or on its own in a wall-time loop).
+    """
+
+    def __init__(self, host: HostUart, port: ByteStream) -> None:
+        self.host = host
+        self.port = port
+        self.bytes_to_port = 0
+        self.bytes_from_port = 0
+
+    def pump(self) -> None:
+        incoming = read_wire(self.port)
+        if incoming:
+            self.bytes_from_port += len(incoming)
+            self.host.write(incoming)
+        outgoing = self.host.read()
+        if outgoing:
+            self.bytes_to_port += len(outgoing)
+            self.port.write(outgoing)
 
 
 class IrdaPair:
@@ -211,4 +243,4 @@ class IrdaPair:
             end.close()
 
 
-__all__ = ["FaultyStream", "IrdaPair", "Mcp2150Link", "PhoneLink", "WireFaults", "read_wire"]
+__all__ = ["FaultyStream", "HostRelay", "IrdaPair", "Mcp2150Link", "PhoneLink", "WireFaults", "read_wire"]
