@@ -34,7 +34,12 @@ class CostModel:
     crawl: int = 60
     wall_margin: int = 20
     robot_width_mm: int = 250
-    block_threshold: int = 1  # recency at or above which a non-gate landmark blocks
+    block_threshold: int = 1  # recency at or above which a non-gate landmark counts at all
+    # A wall seen only once or twice (recency below this) is passable at `soft_cost`: the camera makes false
+    # landmarks, and a robot boxed in by them would never move again. A real wall gets re-seen on approach (its
+    # recency rises and it hardens) or is bumped into (bump evidence blocks it). 0 = every landmark blocks.
+    soft_below: int = 130
+    soft_cost: int = 200
 
 
 @dataclass
@@ -79,24 +84,29 @@ def build_terrain(
     """Classify cells from the recency grid (landmark = recency > 0), the `seen` mask, an optional `gates` mask
     (landmark cells believed to be gates), bump evidence `obstacles`, and `known_free` cells (where the robot
     has stood)."""
-    landmark = grid.astype(np.int64) >= model.block_threshold
+    recency = grid.astype(np.int64)
+    landmark = recency >= model.block_threshold
     gate = landmark & (gates.astype(bool) if gates is not None else np.zeros_like(landmark))
     wall = landmark & ~gate
+    soft = wall & (recency < model.soft_below)
     if obstacles is not None:
         wall |= obstacles.astype(bool)
         gate &= ~wall
+        soft &= ~obstacles.astype(bool)
     if known_free is not None:
         wall &= ~known_free.astype(bool)
         gate &= ~known_free.astype(bool)
     known = seen.astype(bool) | (known_free.astype(bool) if known_free is not None else False)
     half = model.robot_width_mm // 2
     hard = half // cell_mm  # cells fully inside the half-width: no room for the body at all
-    blocked = _dilate(wall, hard) if hard else wall.copy()
-    margin = _dilate(wall, hard + 1) & ~blocked
+    hard_wall = wall & ~soft
+    blocked = _dilate(hard_wall, hard) if hard else hard_wall.copy()
+    margin = _dilate(wall, hard + 1) & ~blocked & ~wall
     extra = np.zeros(grid.shape, dtype=np.int64)
     extra += np.where(known | landmark, 0, model.unknown)
     extra += np.where(margin, model.wall_margin, 0)
     extra += np.where(gate, model.crawl, 0)
+    extra += np.where(soft & ~blocked, model.soft_cost, 0)
     return Terrain(blocked, gate & ~blocked, extra)
 
 

@@ -16,7 +16,7 @@ def _maps(text: str):
     gates = np.zeros(grid.shape, bool)
     for r, line in enumerate(rows):
         for c, ch in enumerate(line):
-            grid[r, c] = 128 if ch in "WG" else 0
+            grid[r, c] = 200 if ch in "WG" else 0  # seen many times: hard walls
             seen[r, c] = ch != "?"
             gates[r, c] = ch == "G"
     return grid, seen, gates
@@ -104,7 +104,7 @@ def test_wide_robot_on_fine_grid_is_blocked_near_walls():
 
 def test_astar_matches_dijkstra_cost():
     rng = np.random.default_rng(4)
-    grid = np.where(rng.random((16, 16)) < 0.2, 128, 0).astype(np.uint8)
+    grid = np.where(rng.random((16, 16)) < 0.2, 200, 0).astype(np.uint8)
     seen = rng.random((16, 16)) < 0.6
     gates = rng.random((16, 16)) < 0.3
     grid[0, 0] = grid[15, 15] = 0
@@ -121,7 +121,7 @@ def test_dijkstra_agrees_with_astar_on_many_random_maps():
     rng = np.random.default_rng(5)
     for _ in range(30):
         n = int(rng.integers(3, 12))
-        grid = np.where(rng.random((n, n)) < 0.25, 128, 0).astype(np.uint8)
+        grid = np.where(rng.random((n, n)) < 0.25, rng.integers(1, 256, (n, n)), 0).astype(np.uint8)
         seen = rng.random((n, n)) < 0.5
         gates = rng.random((n, n)) < 0.4
         start = (int(rng.integers(n)), int(rng.integers(n)))
@@ -133,3 +133,20 @@ def test_dijkstra_agrees_with_astar_on_many_random_maps():
                 assert dist[goal] >= planner.UNREACHABLE or t.blocked[goal]
             else:
                 assert path.cost == dist[goal]
+
+
+def test_weak_wall_is_passable_at_a_price_strong_or_bumped_wall_blocks():
+    grid, seen, _ = _maps("""
+.....
+WWWWW
+.....
+""")
+    grid[1, 2] = 128  # seen once: maybe a false landmark
+    t = build_terrain(grid, seen)
+    path = plan(t, (0, 2), (2, 2))
+    assert path is not None and (1, 2) in path.cells
+    assert path.cost >= CostModel().soft_cost
+    bumped = np.zeros(grid.shape, bool)
+    bumped[1, 2] = True
+    assert plan(build_terrain(grid, seen, obstacles=bumped), (0, 2), (2, 2)) is None
+    assert plan(build_terrain(grid, seen, model=CostModel(soft_below=0)), (0, 2), (2, 2)) is None
