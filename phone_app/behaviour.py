@@ -29,6 +29,12 @@ KINDS = ("forward", "back", "turn_left", "turn_right", "side_left", "side_right"
          "getup_front", "getup_back")
 MAX_COUNT = 255  # PLAY carries the count in one byte
 
+# Which way (relative to the heading) each translating motion moves the body: where a bump's obstacle is.
+MOTION_BEARING_BAU = {"forward": 0, "crawl": 0, "back": HALF_TURN, "side_left": QUARTER_TURN,
+                      "side_right": BAU_PER_TURN - QUARTER_TURN}
+# Backing off moves away from whatever was hit.
+_BACK_OFF = {"back": "forward", "side_left": "side_right", "side_right": "side_left"}
+
 
 def bau_of_degrees(deg: int) -> int:
     return deg * BAU_PER_TURN // 360
@@ -98,6 +104,7 @@ class Behaviour:
         self.config = config or BehaviourConfig()
         self._look_left = 0  # look-around chunks still to do
         self._last_look_us: int | None = None
+        self.last_kind: str | None = None  # the command we issued last (a bump happened during it)
 
     def cell_center(self, r: int, c: int) -> tuple[int, int]:
         half = self.cell_mm // 2
@@ -129,6 +136,12 @@ class Behaviour:
     ) -> Command:
         """The next command. `fallen`/`fall_side` ("front" = lying face down, "back") come from the
         accelerometer (see `fall_side_from_accel`); `bumped` from a bump or load alarm since the last command."""
+        cmd = self._next(now_us, pose, path, fallen, fall_side, bumped, target_pose)
+        self.last_kind = cmd.kind
+        return cmd
+
+    def _next(self, now_us: int, pose: Sequence[int], path: Path | None, fallen: bool, fall_side: str,
+              bumped: bool, target_pose: Sequence[int] | None) -> Command:
         cfg = self.config
         if fallen:
             self._look_left = 0
@@ -136,7 +149,7 @@ class Behaviour:
             return Command(kind, 1, "fallen")
         if bumped:
             self._look_left = 0
-            return Command("back", cfg.backoff_steps, "bump")
+            return Command(_BACK_OFF.get(self.last_kind or "", "back"), cfg.backoff_steps, "bump")
         if self._last_look_us is None:  # the first look-around: at once, or one period after start
             self._last_look_us = now_us - (cfg.look_every_us if cfg.look_at_start else 0)
         if self._look_left == 0 and now_us - self._last_look_us >= cfg.look_every_us:

@@ -115,6 +115,7 @@ class Explorer:
         coord_target_radius_mm: int | None = None,
         coord_target_cost: int = 200,
         coord_pose_cost: int = 100,
+        coord_rank_cost: int = 100,
         cost_model: CostModel | None = None,
         turn_cost: int = 3,
     ) -> None:
@@ -126,6 +127,7 @@ class Explorer:
         self.coord_target_radius_mm = coord_target_radius_mm or sensor_range_mm
         self.coord_target_cost = coord_target_cost
         self.coord_pose_cost = coord_pose_cost
+        self.coord_rank_cost = coord_rank_cost
         self.cost_model = cost_model or CostModel()
         self.turn_cost = turn_cost
         self.counters = ExploreCounters()
@@ -163,18 +165,22 @@ class Explorer:
         """The robot stands here: the cell is free, whatever the map says."""
         self.visited[self.cell_of(pose[0], pose[1])] = True
 
-    def report_bump(self, now_us: int, pose: Sequence[int], bearing_bau: int = 0) -> tuple[int, int]:
-        """A bump or load alarm while moving toward `bearing_bau` (relative to the heading): mark the cell just
-        ahead as an obstacle for `obstacle_ttl_us` and force a replan. Returns the marked cell."""
+    def report_bump(self, now_us: int, pose: Sequence[int], bearing_bau: int = 0) -> tuple[int, int] | None:
+        """A bump or load alarm while moving toward `bearing_bau` (relative to the heading; see
+        behaviour.MOTION_BEARING_BAU): mark the cell just that way as an obstacle for `obstacle_ttl_us` and force
+        a replan. Returns the marked cell, or None when that way lies the arena border (not an obstacle cell)."""
         here = self.cell_of(pose[0], pose[1])
         heading = (int(pose[2]) + int(bearing_bau)) % BAU_PER_TURN
         ux, uy = _unit_mm(heading)
-        cell = here
+        cell: tuple[int, int] | None = None
         for reach in (self.cell_mm // 2 + self.cell_mm // 4, self.cell_mm):
-            cell = self.cell_of(pose[0] + ux * reach // 1024, pose[1] + uy * reach // 1024)
-            if cell != here:
+            x, y = int(pose[0]) + ux * reach // 1024, int(pose[1]) + uy * reach // 1024
+            if not (0 <= x < self.cols * self.cell_mm and 0 <= y < self.rows * self.cell_mm):
+                break  # the border: robots cannot cross it, and it is not a map cell
+            if self.cell_of(x, y) != here:
+                cell = self.cell_of(x, y)
                 break
-        if cell != here:
+        if cell is not None:
             self.obstacle_until_us[cell] = now_us + self.obstacle_ttl_us
             self.visited[cell] = False
         self.counters.bumps += 1
@@ -272,7 +278,7 @@ class Explorer:
                 choice = min(allowed, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose), cell))
             else:
                 choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose)
-                                                           + self._crowding(cell, others), cell))
+                                                           + self._crowding(cell, others, pose), cell))
         else:
             self.counters.no_frontier += 1
             choice = self._revisit(grid, dist, here)
@@ -297,11 +303,15 @@ class Explorer:
         """The paper's rule: farther than the maximum sensor range from the nearest other robot."""
         return all(self._dist_mm(cell, o.pose[0], o.pose[1]) > self.sensor_range_mm for o in others)
 
-    def _crowding(self, cell: tuple[int, int], others: Sequence[OtherRobot]) -> int:
-        """Coordinated policy: extra cost near others' targets (strong) and poses (weaker), falling linearly."""
+    def _crowding(self, cell: tuple[int, int], others: Sequence[OtherRobot], pose: Sequence[int]) -> int:
+        """Coordinated policy: extra cost near others' targets (strong) and poses (weaker), falling linearly, plus
+        a cost per robot that is closer to this frontier than we are (MinPos: leave it to them)."""
         cost = 0
         rt, rp = self.coord_target_radius_mm, self.sensor_range_mm
+        mine = self._dist_mm(cell, int(pose[0]), int(pose[1]))
         for o in others:
+            if self._dist_mm(cell, o.pose[0], o.pose[1]) < mine:
+                cost += self.coord_rank_cost
             if o.target is not None:
                 d = self._dist_mm(cell, o.target[0], o.target[1])
                 if d < rt:

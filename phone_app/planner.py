@@ -40,6 +40,7 @@ class CostModel:
     # recency rises and it hardens) or is bumped into (bump evidence blocks it). 0 = every landmark blocks.
     soft_below: int = 130
     soft_cost: int = 200
+    border_margin: bool = True  # cells along the arena border cost `wall_margin` too
 
 
 @dataclass
@@ -101,7 +102,9 @@ def build_terrain(
     hard = half // cell_mm  # cells fully inside the half-width: no room for the body at all
     hard_wall = wall & ~soft
     blocked = _dilate(hard_wall, hard) if hard else hard_wall.copy()
-    margin = _dilate(wall, hard + 1) & ~blocked & ~wall
+    # The arena border pushes back like a wall (and the vision does not map it): pad with it for the margin.
+    padded = np.pad(wall, 1, constant_values=model.border_margin)
+    margin = _dilate(padded, hard + 1)[1:-1, 1:-1] & ~blocked & ~wall
     extra = np.zeros(grid.shape, dtype=np.int64)
     extra += np.where(known | landmark, 0, model.unknown)
     extra += np.where(margin, model.wall_margin, 0)

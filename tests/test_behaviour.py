@@ -113,3 +113,13 @@ def test_command_validation():
         Command("moonwalk", 1)
     with pytest.raises(ValueError, match="count"):
         Command("forward", 300)
+
+
+def test_back_off_moves_away_from_what_was_hit():
+    b = Behaviour(16, 16, CELL, NO_LOOK)
+    pose = _pose(b, 8, 3, 90)
+    assert b.next_command(0, pose, _path((8, 3), (9, 3))).kind == "back"  # one-cell jog behind
+    assert b.next_command(0, pose, _path((8, 3), (9, 3)), bumped=True).kind == "forward"
+    b.next_command(0, _pose(b, 8, 3, 0), _path((8, 3), (7, 3)))  # side_left
+    assert b.last_kind == "side_left"
+    assert b.next_command(0, pose, None, bumped=True).kind == "side_right"

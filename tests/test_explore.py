@@ -156,3 +156,20 @@ def test_gate_cell_is_a_frontier_when_unknown_lies_behind_it():
     ex = Explorer(6, 5, CELL)
     plan = ex.update(0, grid, seen, _pose_of(ex, 5, 2, 16384), gates=gates)
     assert plan.target == (3, 2) and plan.path.crawl[-1]
+
+
+def test_bump_toward_the_border_marks_nothing_bump_while_backing_marks_behind():
+    ex = Explorer(16, 16, CELL)
+    x, y, _ = _pose_of(ex, 8, 15)
+    assert ex.report_bump(0, (x, y, 0)) is None  # east of the last column is the border
+    assert not ex.obstacles(0).any() and ex.counters.bumps == 1
+    from phone_app.behaviour import MOTION_BEARING_BAU
+    assert ex.report_bump(0, _pose_of(ex, 8, 3), MOTION_BEARING_BAU["back"]) == (8, 2)
+
+
+def test_coordinated_policy_leaves_a_frontier_to_the_robot_closer_to_it():
+    grid, seen = _open_map()
+    ex = Explorer(16, 16, CELL, policy="coordinated")
+    closer = OtherRobot(pose=_pose_of(ex, 8, 6), target=None)  # right next to our nearest frontier
+    plan = ex.update(0, grid, seen, _pose_of(ex, 8, 3), [closer])
+    assert plan.target is not None and abs(plan.target[0] - 8) >= 3

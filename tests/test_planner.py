@@ -69,11 +69,12 @@ def test_unknown_is_passable_at_a_price_and_seen_route_preferred():
 .???.
 .....
 """)
-    t = build_terrain(grid, seen)
+    no_border = CostModel(border_margin=False)
+    t = build_terrain(grid, seen, model=no_border)
     path = plan(t, (0, 0), (0, 4))
     assert path is not None
     assert all(seen[r, c] for r, c in path.cells)  # detours through seen cells: 4 diag-ish vs 3 unknown
-    alone = build_terrain(*_maps(".???.")[:2])
+    alone = build_terrain(*_maps(".???.")[:2], model=no_border)
     assert plan(alone, (0, 0), (0, 4)).cost == 4 * planner.ORTHO + 3 * CostModel().unknown
 
 
@@ -84,7 +85,7 @@ def test_wall_margin_keeps_path_off_the_wall_when_there_is_room():
 .WWWWW.
 .......
 """)
-    t = build_terrain(grid, seen)
+    t = build_terrain(grid, seen, model=CostModel(border_margin=False))
     path = plan(t, (1, 0), (1, 6))
     assert path is not None
     assert all(r == 0 for r, c in path.cells[1:-1] if 1 <= c <= 5)  # keeps a row away from the wall
@@ -150,3 +151,15 @@ WWWWW
     bumped[1, 2] = True
     assert plan(build_terrain(grid, seen, obstacles=bumped), (0, 2), (2, 2)) is None
     assert plan(build_terrain(grid, seen, model=CostModel(soft_below=0)), (0, 2), (2, 2)) is None
+
+
+def test_border_costs_like_a_wall_margin():
+    grid, seen, _ = _maps("""
+.....
+.....
+.....
+""")
+    t = build_terrain(grid, seen)
+    assert t.extra[0, 2] == CostModel().wall_margin and t.extra[1, 2] == 0
+    path = plan(t, (1, 0), (1, 4))
+    assert [r for r, _ in path.cells] == [1, 1, 1, 1, 1]
