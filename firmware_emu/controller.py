@@ -166,7 +166,7 @@ class Controller:
         self.engine = PlaybackEngine(motion_set, tick_us=self.tick_us)
         self.guard.clear()
         self.alarm_active = False
-        self._staging = bytearray()
+        self._staging = bytearray(self.flash.staged())  # staged blocks survive a reboot, like erased flash
         self._play_seq = 0
         self._torque_on = False
         self.phone_session = False  # set by the first phonelink message since boot
@@ -376,6 +376,7 @@ class Controller:
     def _on_flash_erase(self, msg: Message) -> None:
         if self._expect_len(msg, 0):
             self._staging = bytearray()
+            self.flash.stage_erase()
             self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_write(self, msg: Message) -> None:
@@ -391,12 +392,17 @@ class Controller:
         if offset > len(self._staging):
             self._staging += b"\xff" * (offset - len(self._staging))  # erased flash reads FF
         self._staging[offset : offset + len(data)] = data
+        self.flash.stage_write(offset, data)
         self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_verify(self, msg: Message) -> None:
-        if self._expect_len(msg, 0):
-            payload = struct.pack("<II", len(self._staging), zlib.crc32(bytes(self._staging)))
-            self._reply(Message(MsgType.VERIFY_REPLY, msg.seq, payload))
+        """Empty payload: the whole staged image; offset u32 + length u32: that range of it (so a deploy tool can
+        find which blocks an interrupted deploy already wrote). The reply's length is what the range holds."""
+        if not self._expect_len(msg, 0, 8):
+            return
+        offset, length = struct.unpack("<II", msg.payload) if msg.payload else (0, len(self._staging))
+        part = bytes(self._staging[offset : offset + length])
+        self._reply(Message(MsgType.VERIFY_REPLY, msg.seq, struct.pack("<II", len(part), zlib.crc32(part))))
 
     def _on_flash_commit(self, msg: Message) -> None:
         if not self._expect_len(msg, 0, 4):
@@ -422,6 +428,7 @@ class Controller:
             self._error(msg, ErrorCode.FLASH, str(exc)[:200])
             return
         self._staging = bytearray()
+        self.flash.stage_erase()
         self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_read(self, msg: Message) -> None:

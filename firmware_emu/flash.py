@@ -27,6 +27,9 @@ MAGIC = b"MSLF"
 FORMAT = 1
 HEAD = struct.Struct("<4sBII")
 SLOT_NAMES = ("slot_a.img", "slot_b.img")
+#: Blocks written by a deploy tool before COMMIT (the erased area a real board stages into; survives a reboot, so an
+#: interrupted deploy can resume by checking what is already there).
+STAGING_NAME = "staging.img"
 #: Flash geometry reported to deploy tools (IDENTITY): an ATmega128-class board with a serial flash for motions.
 PAGE_SIZE = 256
 SLOT_SIZE = 64 * 1024
@@ -122,6 +125,7 @@ class FlashStore:
         if self.dir is not None:
             self.dir.mkdir(parents=True, exist_ok=True)
         self._ram: dict[int, bytes] = {}
+        self._staging: bytearray | None = None  # cache of the staging area (loaded on first use)
         self.sections: dict[str, bytes] = {}
         self.report = BootReport(None)
 
@@ -187,6 +191,36 @@ class FlashStore:
         self.sections = sections
         self.report = BootReport(target, generation, {})
         return self.report
+
+    # ------------------------------------------------------------------------------------------ staging area
+    def staged(self) -> bytes:
+        """What deploy tools have written since the last erase (b"" when nothing)."""
+        if self._staging is None:
+            path = self.dir / STAGING_NAME if self.dir is not None else None
+            self._staging = bytearray(path.read_bytes() if path is not None and path.exists() else b"")
+        return bytes(self._staging)
+
+    def stage_erase(self) -> None:
+        self._staging = bytearray()
+        if self.dir is not None:
+            (self.dir / STAGING_NAME).unlink(missing_ok=True)
+
+    def stage_write(self, offset: int, data: bytes) -> None:
+        """Write one block into staging in place (not atomic: a torn block is what a deploy's CRC check finds)."""
+        if offset < 0 or offset + len(data) > SLOT_SIZE:
+            raise FlashError(f"staging write of {len(data)} bytes at {offset} passes the {SLOT_SIZE}-byte slot")
+        self.staged()
+        assert self._staging is not None
+        start = min(offset, len(self._staging))
+        chunk = b"\xff" * (offset - start) + bytes(data)  # erased flash reads FF
+        self._staging[start : offset + len(data)] = chunk
+        if self.dir is not None:
+            fd = os.open(self.dir / STAGING_NAME, os.O_WRONLY | os.O_CREAT, 0o644)
+            try:
+                os.pwrite(fd, chunk, start)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
 
     def update(self, **changes: bytes) -> BootReport:
         """Commit the current sections with some replaced (e.g. new servo EEPROMs)."""

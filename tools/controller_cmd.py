@@ -149,6 +149,11 @@ def run(args: argparse.Namespace) -> int:
     restore_eeproms(servobus, controller.flash)
     saved = eeprom_image(servobus)
     print(path, flush=True)
+    announced = None
+    if keeper is not None:  # a pty has no USB descriptor: tell `maslam ports` / `deploy --port auto` about it
+        from tools.ports_cmd import announce_emulator
+
+        announced = announce_emulator(path, "controller", state_dir=args.state, servos=args.servos)
 
     stop = False
 
@@ -194,6 +199,9 @@ def run(args: argparse.Namespace) -> int:
                 controller.flash.update(**{fl.SECTION_SERVOS: image})
         host.close()
         if keeper is not None:
+            from tools.ports_cmd import withdraw_emulator
+
+            withdraw_emulator(announced)
             os.close(keeper)
     return 0
 

@@ -1,0 +1,200 @@
+"""`maslam deploy`: a motion set into a controller's flash, or EEPROM settings onto a bare servo bus.
+
+The engines are in tools/deploy.py; this module picks the port, builds the image, shows progress and turns every
+failure into one clear line and an exit code (docs/tools.md): 0 done, 1 failed (nothing half-done: the active
+image or the servo's previous value stays), 2 bad arguments or input file, 3 no device, 4 not the expected device
+or a bus that does not match the configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from contextlib import contextmanager
+
+from tools import deploy as dp
+from tools.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("motions", nargs="?", metavar="MOTIONS",
+                        help="motion file: project JSON, RoboPlus .mtn or Motion512 (converted to the project format)")
+    parser.add_argument("--port", default="auto", metavar="PORT|auto",
+                        help="serial device, pyserial URL, or auto (a running emulator, else the one USB adapter)")
+    parser.add_argument("--config", metavar="FILE", help="controller configuration (JSON) deployed with the motions")
+    parser.add_argument("--expect", metavar="NAME", help="device name the controller must report (default: any "
+                                                         f"name starting with {dp.EXPECTED_NAME_PREFIX!r})")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="check the files and the device, show what would be written, write nothing")
+    parser.add_argument("--block-size", type=int, default=dp.DEFAULT_BLOCK, help="FLASH_WRITE block (bytes)")
+    parser.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each reply (default 0.5)")
+    parser.add_argument("--retries", type=int, default=2, help="resends of an unanswered request (default 2)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    servo = parser.add_argument_group("bare servo bus")
+    servo.add_argument("--servo-config", metavar="FILE", help="write EEPROM settings from FILE (JSON) to the servos")
+    servo.add_argument("--force", action="store_true", help="write even if the bus does not match the config")
+    servo.add_argument("--scan", default="0-253", metavar="IDS", help="ids to scan, e.g. 1-18 or 1,2,5 (default 0-253)")
+    servo.add_argument("--baud", type=int, default=1_000_000, help="bus speed (default 1000000)")
+    servo.add_argument("--latency-ms", type=float, default=None,
+                       help="USB latency allowance per reply (default the SDK's 16 ms; 1 for a tuned U2D2 or a pty)")
+
+
+def parse_ids(text: str, what: str = "--scan") -> list[int]:
+    """`1-18`, `1,2,5`, `1-4,9` → sorted ids 0..253."""
+    ids: set[int] = set()
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            lo, _, hi = part.partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if not 0 <= a <= b <= 253:
+                raise ValueError(part)
+            ids.update(range(a, b + 1))
+    except ValueError:
+        raise UsageError(f"{what} {text!r}: expected ids 0..253 like 1-18 or 1,2,5") from None
+    return sorted(ids)
+
+
+def resolve_port(port: str, want: str = "controller") -> str:
+    """`auto` → the one running emulator, else the one USB serial adapter; NoDevice/UsageError otherwise."""
+    if port != "auto":
+        return port
+    from tools.ports_cmd import list_ports
+
+    entries = list_ports()
+    emulators = [e for e in entries if e.kind == "emulator"]
+    u2d2 = [e for e in entries if e.kind == "u2d2"]
+    adapters = [e for e in entries if e.kind not in ("emulator", "u2d2")]
+    groups = (u2d2, emulators, adapters) if want == "bus" else (emulators, u2d2 + adapters)  # bare bus: a U2D2
+    for group in groups:
+        if len(group) == 1:
+            log.info("--port auto: %s (%s)", group[0].device, group[0].description)
+            return group[0].device
+        if len(group) > 1:
+            listing = ", ".join(f"{e.device} ({e.description})" for e in group)
+            raise UsageError(f"--port auto: several candidates: {listing}; choose one with --port")
+    raise dp.NoDevice(f"--port auto: no serial adapter or running emulator found; {dp.START_EMULATOR_HINT}")
+
+
+@contextmanager
+def progress_bar(total: int, desc: str, disabled: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="block", disable=True if disabled else None, file=sys.stderr,
+               leave=False)
+    try:
+        yield bar.update
+    finally:
+        bar.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.retries < 0 or args.timeout <= 0:
+        raise UsageError("--timeout must be positive and --retries at least 0")
+    try:
+        if args.servo_config:
+            if args.motions:
+                raise UsageError("give either MOTIONS or --servo-config, not both")
+            return deploy_servo_config(args)
+        if not args.motions:
+            raise UsageError("nothing to deploy: give a MOTIONS file or --servo-config FILE")
+        return deploy_motions(args)
+    except dp.DeployError as exc:
+        print(f"maslam deploy: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+def deploy_motions(args: argparse.Namespace) -> int:
+    from firmware_emu.motion.loader import load_motion_file
+    from firmware_emu.motion.model import MotionFormatError
+    from tools.serial_client import ClientError, PhonelinkClient
+
+    if not 1 <= args.block_size <= dp.WRITE_MAX:
+        raise UsageError(f"--block-size {args.block_size}: must be 1..{dp.WRITE_MAX}")
+    try:
+        motion_set, warnings = load_motion_file(args.motions)
+        config = dp.load_config(args.config) if args.config else None
+        sections = dp.image_sections(motion_set, config)
+        image = dp.build_image(sections)
+    except (MotionFormatError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    for w in warnings:
+        log.warning("%s: %s", args.motions, w)
+    blocks = -(-len(image) // args.block_size)
+    summary = (f"{args.motions}: motion set {motion_set.name!r}, {len(motion_set.pages)} pages"
+               f"{', with controller config' if config is not None else ''}: image {len(image)} bytes, "
+               f"{blocks} blocks of {args.block_size}")
+    try:
+        port_name = resolve_port(args.port)
+    except dp.NoDevice:
+        if args.dry_run:
+            print(summary)
+            print("dry run: no device found, so nothing was checked on a device")
+            return 0
+        raise
+    try:
+        client = PhonelinkClient.open(port_name, timeout_s=args.timeout, retries=args.retries)
+    except (OSError, ValueError) as exc:
+        raise dp.NoDevice(f"--port {port_name}: cannot open: {exc}; {dp.START_EMULATOR_HINT}") from None
+    with client:
+        try:
+            with progress_bar(blocks, "deploy", args.no_progress or args.dry_run) as update:
+                engine = dp.FlashDeployer(client, image, sections, expect_name=args.expect,
+                                          block_size=args.block_size, port_name=port_name, progress=update)
+                if args.dry_run:
+                    plan = engine.plan()
+                    ident = plan.identity
+                    print(summary)
+                    print(f"device {ident.name!r} firmware {ident.firmware[0]}.{ident.firmware[1]} on {port_name}: "
+                          f"slot {ident.flash_slot_size} bytes x {ident.flash_slots}")
+                    print(f"dry run: would {'erase and ' if plan.erase else ''}write {plan.to_write} of "
+                          f"{plan.blocks} blocks ({plan.blocks - plan.to_write} already staged), verify, commit, "
+                          "reboot; nothing was written")
+                    return 0
+                result = engine.run()
+        except ClientError as exc:
+            raise dp.DeployError(f"{port_name}: {exc}; the active image is unchanged unless the read-back "
+                                 "of a later deploy says otherwise") from None
+    print(summary)
+    print(f"deployed to {result.plan.identity.name!r} on {port_name}: wrote {result.written} blocks, "
+          f"kept {result.skipped} already staged, rewrote {result.rewritten}; committed, rebooted, read back")
+    return 0
+
+
+def deploy_servo_config(args: argparse.Namespace) -> int:
+    from tools.serial_client import ClientError, sdk_port
+
+    try:
+        config = dp.load_servo_config(args.servo_config)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    scan_ids = parse_ids(args.scan)
+    port_name = resolve_port(args.port, want="bus")
+    try:
+        port = sdk_port(port_name, args.baud, args.latency_ms)
+    except ClientError as exc:
+        raise dp.NoDevice(f"{exc}; {dp.START_EMULATOR_HINT}") from None
+    try:
+        engine = dp.ServoConfigurator(port, config, scan_ids, port_name)
+        scan = engine.scan()
+        if not scan.found:
+            raise dp.NoDevice(f"{port_name}: no servo answered a ping on ids {args.scan} at {args.baud} bps")
+        engine.check(scan, args.force)
+        if args.dry_run:
+            print(f"{port_name}: found {sorted(scan.found)}; would configure "
+                  f"{[s.id for s in config.servos if s.id in scan.found]}; nothing was written")
+            return 0
+        with progress_bar(len(config.servos), "servos", args.no_progress) as update:
+            results = engine.apply(scan, update)
+    finally:
+        port.closePort()
+    for r in results:
+        if r.skipped:
+            print(f"servo {r.id}: skipped ({r.skipped})")
+        else:
+            changes = ", ".join(f"{k}={v}" for k, v in r.written.items()) or "already as configured"
+            print(f"servo {r.id}{' -> ' + str(r.final_id) if r.final_id != r.id else ''}: {changes}; read back OK")
+    return 0
