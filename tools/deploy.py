@@ -94,6 +94,9 @@ def image_sections(motion_set: MotionSet, config: dict | None = None) -> dict[st
     from firmware_emu.motion.project_format import to_document
 
     motion_set.validate()
+    if motion_set.position_max != 1023:
+        raise ValueError(f"motion set {motion_set.name!r} uses positions 0..{motion_set.position_max} (an MX/DARwIn "
+                         "file); the project format and an AX-12 controller take 0..1023")
     sections = {fl.SECTION_MOTION: json.dumps(to_document(motion_set), separators=(",", ":")).encode("utf-8")}
     if config is not None:
         sections[SECTION_CONFIG] = json.dumps(config, separators=(",", ":"), sort_keys=True).encode("utf-8")
@@ -139,7 +142,7 @@ class FlashDeployer:
 
     def __init__(self, client: PhonelinkClient, image: bytes, sections: dict[str, bytes], *,
                  expect_name: str | None = None, block_size: int = DEFAULT_BLOCK, port_name: str = "the port",
-                 progress: Progress | None = None) -> None:
+                 progress: Progress | None = None, joints: list[int] | None = None) -> None:
         if not 1 <= block_size <= WRITE_MAX:
             raise ValueError(f"block size {block_size}: must be 1..{WRITE_MAX}")
         self.client = client
@@ -149,6 +152,7 @@ class FlashDeployer:
         self.block_size = block_size
         self.port_name = port_name
         self.progress = progress or (lambda n: None)
+        self.joints = joints or []
 
     # ------------------------------------------------------------------------------------------ steps
     def blocks(self) -> list[tuple[int, bytes]]:
@@ -177,6 +181,10 @@ class FlashDeployer:
         if len(self.image) > ident.flash_slot_size:
             raise WrongDevice(f"{self.port_name}: image of {len(self.image)} bytes does not fit the device's "
                               f"{ident.flash_slot_size}-byte flash slot")
+        beyond = [j for j in self.joints if not 1 <= j <= ident.joints]
+        if beyond:
+            raise WrongDevice(f"{self.port_name}: motion set drives joint(s) {beyond}; the device has joints "
+                              f"1..{ident.joints}")
         return ident
 
     def _range_crc(self, offset: int, length: int) -> tuple[int, int]:

@@ -143,7 +143,8 @@ def deploy_motions(args: argparse.Namespace) -> int:
         try:
             with progress_bar(blocks, "deploy", args.no_progress or args.dry_run) as update:
                 engine = dp.FlashDeployer(client, image, sections, expect_name=args.expect,
-                                          block_size=args.block_size, port_name=port_name, progress=update)
+                                          block_size=args.block_size, port_name=port_name, progress=update,
+                                          joints=list(motion_set.joints))
                 if args.dry_run:
                     plan = engine.plan()
                     ident = plan.identity
