@@ -216,9 +216,8 @@ class FlashStore:
         self._staging[start : offset + len(data)] = chunk
         if self.dir is not None:
             fd = os.open(self.dir / STAGING_NAME, os.O_WRONLY | os.O_CREAT, 0o644)
-            try:
+            try:  # no fsync: a killed process loses nothing, and a torn block is found by its CRC anyway
                 os.pwrite(fd, chunk, start)
-                os.fsync(fd)
             finally:
                 os.close(fd)
 

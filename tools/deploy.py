@@ -224,12 +224,13 @@ class FlashDeployer:
         if plan.erase:
             self.client.ack(MsgType.FLASH_ERASE)
             log.info("erased staging")
-        elif any(plan.staged_ok):
+        else:
             log.info("resuming: %d of %d blocks already staged", sum(plan.staged_ok), plan.blocks)
         blocks = self.blocks()
         for i, (offset, data) in enumerate(blocks):
             if plan.staged_ok[i]:
                 result.skipped += 1
+                log.info("kept block %d/%d (already staged, CRC matches)", i + 1, len(blocks))
             else:
                 self.client.ack(MsgType.FLASH_WRITE, struct.pack("<I", offset) + data)
                 result.written += 1
