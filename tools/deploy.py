@@ -403,6 +403,7 @@ class BusScan:
     unexpected: list[int]
     wrong_model: dict[int, int]
     collisions: list[int]  # new ids already taken by a servo that keeps its id
+    renamed: dict[int, int] = field(default_factory=dict)  # config id -> new id already in effect
 
     @property
     def matches(self) -> bool:
@@ -438,14 +439,21 @@ class ServoConfigurator:
             if result == COMM_SUCCESS:
                 found[servo_id] = model
         log.info("scan of %d ids: found %s", len(self.scan_ids), sorted(found))
-        expected = {s.id: s for s in self.config.servos}
+        # A servo whose old id is silent while its new id answers was renamed by an earlier run: so a deploy can
+        # be repeated (or resumed after an interruption) with the same file.
+        renamed = {s.id: s.settings["new_id"] for s in self.config.servos if "new_id" in s.settings
+                   and s.id not in found and s.settings["new_id"] in found}
+        at = {s.id: renamed.get(s.id, s.id) for s in self.config.servos}  # spec id -> id on the bus now
+        specs = {s.id: s for s in self.config.servos}
+        present = set(at.values())
         keeps = {s.id for s in self.config.servos if "new_id" not in s.settings}
         collisions = [s.settings["new_id"] for s in self.config.servos if "new_id" in s.settings
-                      and s.settings["new_id"] != s.id and (s.settings["new_id"] in keeps
-                                                             or (s.settings["new_id"] in found
-                                                                 and s.settings["new_id"] not in expected))]
-        return BusScan(found, sorted(set(expected) - set(found)), sorted(set(found) - set(expected)),
-                       {i: found[i] for i in expected if i in found and found[i] != expected[i].model}, collisions)
+                      and s.id not in renamed and s.settings["new_id"] != s.id
+                      and (s.settings["new_id"] in keeps or (s.settings["new_id"] in found
+                                                            and s.settings["new_id"] not in present))]
+        return BusScan(found, sorted(i for i in specs if at[i] not in found), sorted(set(found) - present),
+                       {i: found[at[i]] for i in specs if at[i] in found and found[at[i]] != specs[i].model},
+                       collisions, renamed)
 
     def check(self, scan: BusScan, force: bool) -> None:
         if scan.collisions:
@@ -467,7 +475,11 @@ class ServoConfigurator:
     def apply(self, scan: BusScan, progress: Progress | None = None) -> list[ServoResult]:
         results = []
         for spec in self.config.servos:
-            if spec.id not in scan.found:
+            if spec.id in scan.renamed:
+                settings = {k: v for k, v in spec.settings.items() if k != "new_id"}
+                results.append(self._configure(ServoSpec(scan.renamed[spec.id], spec.model, settings)))
+                results[-1].id = spec.id
+            elif spec.id not in scan.found:
                 results.append(ServoResult(spec.id, spec.id, skipped="not on the bus"))
             else:
                 results.append(self._configure(spec))
