@@ -250,7 +250,7 @@ class Controller:
             self._raise_alarm(alarm.servo_id, alarm.error_bits, alarm.load, alarm.reason)
 
     def _raise_alarm(self, servo_id: int, error_bits: int, load: int, reason: str) -> None:
-        log.warning("load guard alarm: %s", reason)
+        log.info("load guard alarm: %s", reason)
         self.alarm_active = True
         self.engine.halt()
         if self.guard.policy == "torque_off":

@@ -25,7 +25,7 @@ from phone_app import budget as budget_mod
 from phone_app.behaviour import Behaviour, Command, fall_side_from_accel
 from phone_app.explore import Explorer, OtherRobot
 from phone_app.localization import ParticleFilter
-from phone_app.recency_map import RecencyMap
+from phone_app.recency_map import RecencyMap, RecencyParams
 from phone_app.team import TeamNode
 from phone_app.vision import Vision
 
@@ -33,6 +33,20 @@ log = logging.getLogger(__name__)
 
 TEAM_PSM = 0x1001
 ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
+FRONT_MARGIN_MM = 150  # the part of a view ray this far short of a detected obstacle is seen empty
+
+
+def with_front_rays(result):
+    """Add, for every wall or gate detection, the empty stretch of its view ray in front of it.
+
+    The paper decrements landmarks crossed by an empty view ray; the floor seen in front of an obstacle is just as
+    empty, and without this a landmark misplaced in front of a wall (a range error, a stale pose) is never cleared.
+    """
+    extra = [(d.bearing_bau, d.range_mm - FRONT_MARGIN_MM) for d in result.landmarks()
+             if d.range_mm > FRONT_MARGIN_MM + 100]
+    if extra:
+        result.free_rays = list(result.free_rays) + extra
+    return result
 
 
 @dataclass
@@ -50,6 +64,11 @@ class PhoneConfig:
     policy: str = "paper"
     team_period_us: int = 1_000_000
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
+    # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
+    # every landmark circle it crosses, so four clear looks erase a false landmark, while each re-sighting adds 16
+    # (eight sightings saturate a real one). The depth offset moves a ground contact 50 mm into the obstacle's cell.
+    recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=32,
+                                                                          depth_offset_mm=50))
 
 
 @dataclass
@@ -75,7 +94,7 @@ class PhoneApp:
         self.mesh = MeshLinks(radio, psm=TEAM_PSM) if radio is not None else None  # one channel per teammate
         self.vision = vision
         self.stats = PhoneStats()
-        self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm)
+        self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
         self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed)
         self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm)
         self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
@@ -126,7 +145,7 @@ class PhoneApp:
             self.frame_not_taken(now_us)
             return
         self.stats.frames_offered += 1
-        result = self.vision.process(frame)
+        result = with_front_rays(self.vision.process(frame, stepping=self.stepping()))
         cycles = self.budget.frame_cycles(result, self.pf, self.map)
         self.busy_until_us = now_us + self.budget.us_for(cycles)
         self._pending = (self.busy_until_us, result)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bridge import zenoh_conf
+from bridge import phonelink, zenoh_conf
 from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
 from bridge.ports import pty_pair
@@ -77,6 +77,33 @@ def to_phone_pose(pose: tuple[float, float, float]) -> tuple[int, int, int]:
 
 def from_phone_pose(pose) -> tuple[float, float, float]:
     return (pose[0] / 1000.0, pose[1] / 1000.0, (int(pose[2]) % BAU_PER_TURN) * 2 * math.pi / BAU_PER_TURN)
+
+
+def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
+    """The phone's camera calibration, as a lab would do it: measured on the robot standing in its resting posture
+    after a step (the servos' compliance lets the joints settle a unit or two off their goals, which tilts and
+    lowers the camera: a third of a degree is a 3 % range error at 1.5 m)."""
+    from bridge.stream import memory_pair
+
+    bus = ServoBus([AX12(i) for i in range(1, 19)])
+    phone_end, host = memory_pair("phone", "controller")
+    controller = Controller(motion_set, LocalBusPort(bus), host, tick_us=TICK_US)
+    body = Body("calibration", arena, arena.start_pose(), np.random.default_rng(0))
+    phone_end.write(phonelink.play(1, motion_set.commands["forward"], 1).encode())
+    done_at = None
+    for k in range(5000):
+        now = k * TICK_US
+        controller.tick(now)
+        bus.advance(TICK_US)
+        body.update(now, bus.positions(), [])
+        if done_at is None and any(m.type == phonelink.MsgType.MOTION_DONE
+                                   for m in phonelink.MessageParser().feed(phone_end.read())):
+            done_at = k
+        if done_at is not None and k >= done_at + 60:  # half a second of standing still
+            break
+    _, _, z, _, pitch, _ = body.camera_pose()
+    return CameraModel(width=nominal.width, height=nominal.height, hfov_deg=nominal.hfov_deg, mount_height_m=z,
+                       pitch_down_deg=nominal.pitch_down_deg + math.degrees(pitch))
 
 
 class Robot:
@@ -160,7 +187,7 @@ class Mission:
         self.clock = VirtualClock()
         self.motion_set, _warnings = load_project(default_motion_path())
         self.camera = CameraModel()
-        self.vision = Vision(self.camera)
+        self.vision = Vision(calibrated_camera(self.motion_set, cfg.arena, self.camera))
         self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order
         self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
         self.realm = f"run{cfg.seed}"
