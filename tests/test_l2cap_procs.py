@@ -34,7 +34,8 @@ def spawn_echo(locator: str, realm: str, *extra: str) -> subprocess.Popen:
     )
 
 
-def poll_until(dev: BluetoothDevice, want, seen: list) -> object:
+def poll_until(dev: BluetoothDevice, want, seen: list, child: subprocess.Popen | None = None) -> object:
+    """Poll until an event matches; fail at once (with its stderr) if the child process died unexpectedly."""
     deadline = time.monotonic() + GUARD_S
     while time.monotonic() < deadline:
         for e in dev.poll():
@@ -42,6 +43,8 @@ def poll_until(dev: BluetoothDevice, want, seen: list) -> object:
         hits = [e for e in seen if want(e)]
         if hits:
             return hits[0]
+        if child is not None and child.poll() is not None:
+            raise AssertionError(f"echo peer exited with {child.returncode}: {child.stderr.read()}")
         time.sleep(0.0005)
     raise AssertionError(f"not seen within the {GUARD_S} s guard; events so far: {seen}")
 
@@ -82,10 +85,10 @@ def test_late_joiner_in_another_process_exchanges_sdus(host):
     assert dev.poll() == []  # alone so far
     proc = start()
     seen: list = []
-    found = poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    found = poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc)
     assert (found.addr, found.name) == (ECHO, "echo")
     ch = dev.connect(ECHO, PSM, mtu=300)
-    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen)
+    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen, proc)
     assert connected.channel is ch and ch.outgoing_mtu == 200 and ch.incoming_mtu == 300
     sent = [bytes([i % 256]) * n for i, n in enumerate([0, 1, 48, 199, 200, 77, 5, 150, 3, 200])]
     t0 = time.monotonic()
@@ -107,9 +110,9 @@ def test_killed_peer_detected_through_liveliness(host, record_property):
     dev, start = host
     proc = start()
     seen: list = []
-    poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc)
     ch = dev.connect(ECHO, PSM)
-    poll_until(dev, lambda e: isinstance(e, Connected), seen)
+    poll_until(dev, lambda e: isinstance(e, Connected), seen, proc)
     proc.kill()
     killed = time.monotonic()
     lost = poll_until(dev, lambda e: isinstance(e, PeerLost), seen)
@@ -127,7 +130,7 @@ def test_frozen_peer_detected_after_its_lease(host, record_property):
     dev, start = host
     proc = start("--lease-ms", "1000")
     seen: list = []
-    poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc)
     proc.send_signal(signal.SIGSTOP)
     try:
         frozen = time.monotonic()

@@ -16,7 +16,8 @@ import time
 
 from bridge.zenoh_conf import EndpointError, check_endpoint, loopback_config, open_session
 
-from .device import BluetoothDevice, Connected, Disconnected, L2capError, PeerFound, PeerLost, SduReceived
+from .channel import Connected, Disconnected, L2capError, PeerFound, PeerLost, SduReceived
+from .device import BluetoothDevice
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import logging
 
 from . import constants as c
-from .device import BluetoothDevice, Channel, Connected, ConnectFailed, Disconnected, Event, PeerFound, PeerLost
+from .channel import Channel, Connected, ConnectFailed, Disconnected, Event, PeerFound, PeerLost
+from .device import BluetoothDevice
 
 log = logging.getLogger(__name__)
 
