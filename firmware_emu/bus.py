@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from bridge import dynamixel as dx
@@ -30,6 +29,13 @@ log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
 BITS_PER_BYTE = 10  # 8N1
+
+
+#: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
+#: humanoid. Positive = hanging (restoring), negative = supporting (inverted pendulum). Estimates, not measurements.
+HUMANOID_GRAVITY_NM = {1: 0.12, 2: 0.12, 3: 0.12, 4: 0.12, 5: 0.05, 6: 0.05,
+                       9: -0.3, 10: -0.3, 11: -0.5, 12: -0.5, 13: -0.7, 14: -0.7, 15: -0.4, 16: -0.4,
+                       17: -0.3, 18: -0.3}
 
 
 @dataclass
@@ -89,16 +95,29 @@ class ServoBus:
         self._index()
 
     @classmethod
-    def humanoid(cls, count: int = 18, battery: Battery | None = None, **kwargs: object) -> ServoBus:
-        """The robot's chain: IDs 1..count, all at 512, sharing one battery."""
+    def humanoid(cls, count: int = 18, battery: Battery | None = None, gravity: bool = False,
+                 **kwargs: object) -> ServoBus:
+        """The robot's chain: IDs 1..count, all at 512, sharing one battery.
+
+        `gravity=True` adds the body's own weight as a pendulum load (HUMANOID_GRAVITY_NM): arms hang (the load
+        pulls them back to 512), legs carry the body (the load grows as a joint bends away from 512 — an
+        unpowered leg folds).
+        """
         bat = battery if battery is not None else Battery()
-        return cls([AX12(i, supply=bat) for i in range(1, count + 1)], battery=bat, **kwargs)
+        servos = [AX12(i, supply=bat) for i in range(1, count + 1)]
+        if gravity:
+            for s in servos:
+                s.gravity_nm = HUMANOID_GRAVITY_NM.get(s.id, 0.0)
+        return cls(servos, battery=bat, **kwargs)
 
     # ------------------------------------------------------------------------------------------------ lookup
     def _index(self) -> None:
         self._by_id: dict[int, list[AX12]] = {}
         for s in self.servos:
             self._by_id.setdefault(s.id, []).append(s)
+        self._listeners = [s for s in self.servos if self._listening(s)]
+        self._single = {i: found[0] for i, found in self._by_id.items()
+                        if len(found) == 1 and self._listening(found[0])}
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -236,10 +255,10 @@ class ServoBus:
         return s.errors | dx.ERR_INSTRUCTION, b""  # SYNC WRITE / BULK READ unicast, unknown codes
 
     def _broadcast(self, inst: int, params: bytes) -> list[TimedReply]:
-        listeners = [s for s in self.servos if self._listening(s)]
+        listeners = self._listeners
         replies: list[TimedReply] = []
         if inst == dx.SYNC_WRITE:
-            self._sync_write(params, listeners)
+            self._sync_write(params)
         elif inst == dx.BULK_READ:
             if self.bulk_read == "mx":
                 replies = self._bulk_read(params)
@@ -253,21 +272,34 @@ class ServoBus:
             self._index()
         return replies
 
-    def _sync_write(self, params: bytes, listeners: Iterable[AX12]) -> None:
+    def _sync_write(self, params: bytes) -> None:
         if len(params) < 2 or params[1] == 0 or (len(params) - 2) % (params[1] + 1):
             self.counters.malformed_sync_writes += 1
             return
         addr, size = params[0], params[1]
-        chunks: dict[int, bytes] = {}
-        for i in range(2, len(params), size + 1):
-            chunks[params[i]] = params[i + 1 : i + 1 + size]
-        touched_id = addr <= ct.ID < addr + size
-        for s in listeners:
-            chunk = chunks.get(s.id)
-            if chunk is not None:
+        if addr <= ct.BAUD and addr + size > ct.ID:  # rare: ID/baud change; resolve targets before any changes
+            targets = [(s, params[i + 1 : i + 1 + size]) for i in range(2, len(params), size + 1)
+                       for s in self._by_id.get(params[i], ()) if self._listening(s)]
+            for s, chunk in targets:
                 s.write(addr, chunk)
-        if touched_id:
             self._index()
+            return
+        single, by_id = self._single, self._by_id
+        if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
+            # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
+            for i in range(2, len(params), 3):
+                servo = single.get(params[i])
+                if servo is not None:
+                    servo._write_goal(params[i + 1] | (params[i + 2] << 8))
+            return
+        for i in range(2, len(params), size + 1):
+            servo = single.get(params[i])
+            if servo is not None:
+                servo.write(addr, params[i + 1 : i + 1 + size])
+            else:
+                for s in by_id.get(params[i], ()):
+                    if self._listening(s):
+                        s.write(addr, params[i + 1 : i + 1 + size])
 
     def _bulk_read(self, params: bytes) -> list[TimedReply]:
         """MX-style BULK READ: `00` then (length, id, address) triples; each servo answers after the previous."""

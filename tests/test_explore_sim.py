@@ -20,8 +20,8 @@ from phone_app.team import TeamNode
 arena_mod = pytest.importorskip("world.arena")
 
 CELL = 250
-STEP_MM = {"forward": 50, "back": -50, "crawl": 60}
-SIDE_MM = 40
+STEP_MM = {"forward": 50, "back": -50, "crawl": 20}
+SIDE_MM = 30
 TURN_BAU = 2731
 DURATION_US = {"forward": 500_000, "back": 500_000, "turn_left": 400_000, "turn_right": 400_000,
                "side_left": 500_000, "side_right": 500_000, "crawl": 1_000_000, "stand": 500_000,
@@ -38,6 +38,7 @@ class ToyRobot:
         rows, cols = arena.rows, arena.cols
         self.grid = np.zeros((rows, cols), np.uint8)
         self.seen = np.zeros((rows, cols), bool)
+        self.kind = np.zeros((rows, cols), np.uint8)  # WALL/GATE as the vision classifies them (by colour)
         r, c = arena.start
         self.pose = [c * CELL + CELL // 2, (rows - 1 - r) * CELL + CELL // 2, int(arena.heading_deg * 65536 // 360)]
         self.node = TeamNode(rid, rows, cols)
@@ -47,6 +48,7 @@ class ToyRobot:
         self.bumped = False
         self.path_mm = 0
         self.plan = None
+        self.crawl_log: list | None = None
 
     def cell(self, x: int, y: int):
         a = self.arena
@@ -64,6 +66,7 @@ class ToyRobot:
                     break
                 if self.arena.grid[cell] != 0:
                     self.grid[cell] = 128 if self.grid[cell] == 0 else min(255, int(self.grid[cell]) + 1)
+                    self.kind[cell] = self.arena.grid[cell]
                     break
                 self.seen[cell] = True
 
@@ -84,12 +87,13 @@ class ToyRobot:
                     break
                 x, y = nx, ny
                 self.path_mm += abs(step)
+                if cmd.kind == "crawl" and self.crawl_log is not None:
+                    self.crawl_log.append(cell)
         self.pose = [x, y, th % 65536]
         self.busy_until += DURATION_US[cmd.kind] * max(1, cmd.count)
 
     def decide(self, now_us: int) -> Command:
-        gates = self.grid > 0  # the toy vision tells gates from walls by colour, as the real one does
-        gates &= self.arena.grid == 2
+        gates = (self.grid > 0) & (self.kind == 2)  # own sightings and teammates' gate bits
         if self.bumped:
             self.explorer.report_bump(now_us, self.pose)
         others = list(self.node.teammates.values())
@@ -100,10 +104,27 @@ class ToyRobot:
         return cmd
 
 
-def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int = 5, interval_s: int = 10):
-    arena = arena_mod.load_arena(arena_name)
+GATED = """; the north half is reachable only by crawling under the gate
+name: gated
+heading: 90
+........
+..WW....
+........
+........
+WWWGWWWW
+........
+........
+.S......
+"""
+
+
+def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int = 5, interval_s: int = 10,
+             arena=None, crawl_log: list | None = None):
+    arena = arena or arena_mod.load_arena(arena_name)
     clusters = arena.clusters()
     robots = [ToyRobot(i + 1, arena, i * interval_s * 1_000_000, policy) for i in range(agents)]
+    for r in robots:
+        r.crawl_log = crawl_log
     end_us = minutes * 60 * 1_000_000
     max_sdu = 0
     while True:
@@ -116,11 +137,11 @@ def run_team(arena_name: str, agents: int, policy: str = "paper", minutes: int =
         if all(any(team[c] > 0 for c in cl) for cl in clusters):
             return now, robots, max_sdu
         sdu = robot.node.make_message(robot.grid, robot.pose, robot.plan.target_pose if robot.plan else None,
-                                      now_us=now)
+                                      now_us=now, kind=robot.kind)
         max_sdu = max(max_sdu, len(sdu))
         for other in robots:
             if other is not robot and now >= other.start_us:  # deployed robots listen
-                other.node.receive(sdu, now, other.grid)
+                other.node.receive(sdu, now, other.grid, other.kind)
         robot.execute(robot.decide(now))
 
 
@@ -133,15 +154,28 @@ def test_two_robots_cover_every_cluster_within_five_minutes(arena_name):
     assert all(r.node.counters.received > 0 for r in robots)
 
 
-def test_more_robots_are_not_slower_in_total():
-    totals = {}
-    for agents in (1, 2, 4):
-        times = []
-        for arena_name in ("arena1", "arena2", "arena3"):
-            t, _, _ = run_team(arena_name, agents)
-            times.append(300_000_000 if t is None else t)
-        totals[agents] = sum(times)
-    assert totals[2] <= totals[1] and totals[4] <= totals[2] * 11 // 10, totals
+def test_robot_crawls_under_a_gate_to_reach_the_unknown_half():
+    arena = arena_mod.parse_arena_text(GATED, "gated")
+    crawls = []
+    t, robots, _ = run_team("gated", 1, arena=arena, crawl_log=crawls)
+    assert t is not None, "the cluster behind the gate was never seen"
+    assert (4, 3) in crawls and all(arena.grid[cell] != 1 for cell in crawls)
+
+
+def _total_time(agents: int, policy: str) -> int:
+    times = [run_team(name, agents, policy)[0] for name in ("arena1", "arena2", "arena3")]
+    return sum(300_000_000 if t is None else t for t in times)
+
+
+def test_two_robots_beat_one_and_coordinated_four_beat_two():
+    one = _total_time(1, "paper")
+    two = _total_time(2, "paper")
+    assert two <= one * 3 // 4, (one, two)
+    # Under the paper's rule alone a third and fourth robot add little here (deployed 10 s apart, they arrive
+    # when the first two have nearly finished), but they must not slow the team down much...
+    assert _total_time(4, "paper") <= two * 105 // 100
+    # ...while the coordinated policy (MinPos ranks, targets' neighbourhoods) makes four robots faster than two.
+    assert _total_time(4, "coordinated") < _total_time(2, "coordinated")
 
 
 def test_a_robot_that_leaves_does_not_stop_the_other():

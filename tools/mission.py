@@ -18,24 +18,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from phone_app.vision import Vision
 from tqdm import tqdm
-from world.accelerometer import Accelerometer
-from world.body import Body
-from world.render import CameraModel, render
 
 from bridge import zenoh_conf
-from bridge.irda.link import IrdaPair
+from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
+from bridge.ports import pty_pair
+from bridge.stream import TapStream
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.app import PhoneApp, PhoneConfig
+from phone_app.vision import Vision
 from tools import report
+from world.accelerometer import Accelerometer
 from world.arena import Arena
+from world.body import Body
 from world.clock import US_PER_S, VirtualClock
+from world.render import CameraModel, render
 from world.score import score_map, team_map
 
 log = logging.getLogger(__name__)
@@ -59,7 +61,9 @@ class MissionConfig:
     policy: str = "paper"
     deploy_interval_s: float = 5.0
     bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
+    irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
+    video_path: Path | None = None  # write an MP4 of the maps being built (one frame per simulated second)
 
 
 def robot_name(i: int) -> str:
@@ -90,8 +94,14 @@ class Robot:
             def tap(direction: str, data: bytes, _name: str = self.name) -> None:
                 cfg.bus_tap(_name, direction, data)
         self.bus_port = LocalBusPort(self.bus, tap=tap)
-        self.irda = IrdaPair(seed=cfg.seed * 100 + index, use_pty=True)
-        self.controller = Controller(mission.motion_set, self.bus_port, self.irda.host, tick_us=TICK_US)
+        # The IrDA link: phone and MCP2150 on the two ends of a real pty.
+        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
+        wires = list(self.pty_ends)
+        if cfg.irda_tap is not None:
+            wires = [TapStream(w, w.name, lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data)) for w in wires]
+        self.ir_phone = PhoneLink(wires[0], seed=cfg.seed * 100 + index)
+        self.ir_chip = Mcp2150Link(wires[1], seed=cfg.seed * 100 + index + 50)
+        self.controller = Controller(mission.motion_set, self.bus_port, self.ir_chip.host, tick_us=TICK_US)
         self.addr = f"00:02:EE:00:00:{index + 1:02X}"
         self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
                                                                            connect=mission.connect_for(index)))
@@ -103,12 +113,13 @@ class Robot:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=arena.rows, cols=arena.cols, cell_mm=int(round(arena.cell_m * 1000)),
             start_pose=start, commands=mission.motion_set.commands, seed=cfg.seed * 1000 + index, mhz=cfg.phone_mhz,
-            particles=cfg.particles, policy=cfg.policy), self.irda.phone, self.radio, mission.vision)
+            particles=cfg.particles, policy=cfg.policy), self.ir_phone, self.radio, mission.vision)
         self.rng = np.random.default_rng([cfg.seed, index, 7])
         self.body: Body | None = None
         self.accel = Accelerometer(self.rng)
         self.deployed_at_us: int | None = None
         self.gone = False
+        self.path_length_m = 0.0
         self.pose_errors: list[float] = []
         self.dr_errors: list[float] = []
 
@@ -121,10 +132,14 @@ class Robot:
         return self.body is not None and not self.gone
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
-        self.irda.pump(now_us)
+        self.ir_phone.pump(now_us)
+        self.ir_chip.pump(now_us)
         self.controller.tick(now_us)
         self.bus.advance(TICK_US)
+        x0, y0, _ = self.body.pose
         self.body.update(now_us, self.bus.positions(), others)
+        x1, y1, _ = self.body.pose
+        self.path_length_m += math.hypot(x1 - x0, y1 - y0)
         torques = self.body.joint_torques()
         for sid, servo in enumerate(self.servos, start=1):
             servo.external_torque_nm = torques.get(sid, 0.0)
@@ -133,7 +148,8 @@ class Robot:
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self.radio.close()
-        self.irda.close()
+        for end in self.pty_ends:
+            end.close()
 
 
 class Mission:
@@ -151,6 +167,7 @@ class Mission:
         self.robots: list[Robot] = []
         for i in range(cfg.agents):
             self.robots.append(Robot(self, i))
+        self.video = report.MapVideo(cfg.video_path) if cfg.video_path is not None else None
         self.coverage_curve: list[tuple[float, float]] = []
         self.time_to_cover_s: float | None = None
         self.frames_rendered = 0
@@ -227,6 +244,8 @@ class Mission:
                 r.pose_errors.append(math.hypot(est[0] - r.body.pose[0], est[1] - r.body.pose[1]))
                 dr = from_phone_pose(r.phone.pf.dead_reckoning())
                 r.dr_errors.append(math.hypot(dr[0] - r.body.pose[0], dr[1] - r.body.pose[1]))
+        if self.video is not None:
+            self.video.add(report.render_maps(self.cfg.arena, self.map_views()))
 
     def run(self, progress: bool = False) -> dict:
         end_us = int(self.cfg.minutes * 60 * US_PER_S)
@@ -257,6 +276,7 @@ class Mission:
                 "pose_error_m": round(final, 4) if final is not None else None,
                 "mean_pose_error_m": round(float(np.mean(r.pose_errors)), 4) if r.pose_errors else None,
                 "dead_reckoning_error_m": round(float(np.mean(r.dr_errors)), 4) if r.dr_errors else None,
+                "path_length_m": round(r.path_length_m, 3),
                 "deployed_at_s": None if r.deployed_at_us is None else r.deployed_at_us / US_PER_S,
                 "frames_offered": st.frames_offered,
                 "frames_processed": st.frames_processed,
@@ -283,20 +303,27 @@ class Mission:
             "per_robot": per_robot,
         }
 
-    def write_outputs(self, out: Path, metrics: dict, video: bool = False) -> None:
+    def write_outputs(self, out: Path, metrics: dict) -> None:
         out = Path(out)
         report.write_json(out / "metrics.json", metrics)
-        robots = []
+        report.write_png(out / "map.png", report.render_maps(self.cfg.arena, self.map_views()))
+        report.write_png(out / "coverage.png", report.coverage_plot(
+            {"team": self.coverage_curve}, f"coverage, {self.cfg.agents} robot(s), {self.cfg.arena.name}"))
+
+    def map_views(self) -> list[dict]:
+        views = []
         for r in self.robots:
-            robots.append({
+            views.append({
                 "name": r.name, "grid": r.phone.map.grid,
                 "estimate": from_phone_pose(r.phone.pf.estimate()) if r.body is not None else None,
                 "truth": r.body.pose if r.body is not None else None,
                 "target": None if r.phone.target is None else (r.phone.target[0] / 1000, r.phone.target[1] / 1000),
             })
-        report.write_png(out / "map.png", report.render_maps(self.cfg.arena, robots))
+        return views
 
     def close(self) -> None:
+        if self.video is not None:
+            self.video.close()
         for r in self.robots:
             r.close()
         self.stack.close()
