@@ -18,6 +18,7 @@ import pytest
 from bridge.l2cap import BluetoothDevice, Connected, Disconnected, PeerFound, PeerLost, SduReceived
 from bridge.l2cap import constants as c
 from bridge.zenoh_conf import first_locator, open_session
+from world.clock import VirtualClock
 
 REPO = Path(__file__).resolve().parents[1]
 HOST, ECHO = "00:00:00:00:00:01", "00:00:00:00:EC:01"
@@ -34,10 +35,13 @@ def spawn_echo(locator: str, realm: str, *extra: str) -> subprocess.Popen:
     )
 
 
-def poll_until(dev: BluetoothDevice, want, seen: list, child: subprocess.Popen | None = None) -> object:
-    """Poll until an event matches; fail at once (with its stderr) if the child process died unexpectedly."""
+def poll_until(dev: BluetoothDevice, want, seen: list, child: subprocess.Popen | None = None, tick=None) -> object:
+    """Poll until an event matches; fail at once (with its stderr) if the child process died unexpectedly.
+    `tick()` runs before each poll (advances a virtual clock)."""
     deadline = time.monotonic() + GUARD_S
     while time.monotonic() < deadline:
+        if tick is not None:
+            tick()
         for e in dev.poll():
             seen.append(e)
         hits = [e for e in seen if want(e)]
@@ -49,13 +53,14 @@ def poll_until(dev: BluetoothDevice, want, seen: list, child: subprocess.Popen |
     raise AssertionError(f"not seen within the {GUARD_S} s guard; events so far: {seen}")
 
 
-@pytest.fixture
+@pytest.fixture(params=["wall"])
 def host(request):
     before = set(threading.enumerate())
     realm = "procs" + str(os.getpid())
     procs: list[subprocess.Popen] = []
+    clock = VirtualClock() if request.param == "virtual" else None
     with open_session() as session:
-        dev = BluetoothDevice("host", HOST, session, seed=3, realm=realm)
+        dev = BluetoothDevice("host", HOST, session, clock=clock, seed=3, realm=realm)
 
         def start(*extra: str) -> subprocess.Popen:
             p = spawn_echo(first_locator(session), realm, *extra)
@@ -141,3 +146,27 @@ def test_frozen_peer_detected_after_its_lease(host, record_property):
     record_property("frozen_peer_detection_s", round(detection_s, 3))
     print(f"frozen peer detected after {detection_s * 1000:.0f} ms")
     assert detection_s >= 0.5  # not before the lease ran (mostly) out: it was silence, not a closed socket
+
+
+@pytest.mark.parametrize("host", ["virtual"], indirect=True)
+def test_virtual_clocks_in_two_processes(host):
+    """Each process on its own VirtualClock stepped along wall time (as a world process would step robots): frames
+    from the other process are released when polled, at local virtual now + the sender's shaped delay."""
+    dev, start = host
+    clock = dev.timeline.clock
+    t0 = time.monotonic_ns()
+
+    def tick() -> None:
+        clock.run_until((time.monotonic_ns() - t0) // 1000)
+
+    proc = start("--virtual")
+    seen: list = []
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc, tick)
+    ch = dev.connect(ECHO, PSM)
+    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen, proc, tick)
+    assert connected.t_us >= c.PAGING_MIN_US
+    sent_at = clock.now_us
+    ch.send(b"virtual ping")
+    echo = poll_until(dev, lambda e: isinstance(e, SduReceived), seen, proc, tick)
+    assert echo.data == b"virtual ping"
+    assert echo.t_us - sent_at >= 2 * dev.model.host_latency_us  # shaped both ways, in virtual time

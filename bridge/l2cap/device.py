@@ -61,6 +61,9 @@ _VIRTUAL_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # clock -> sequence counter: in virtual time a frame's number is unique in the run, so a device re-created with the
 # same address (a rebooted phone) can never have its frames taken for its predecessor's.
 _VIRTUAL_SEQUENCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# clock -> {(realm, bdaddr)} of every device ever on that clock: their frames and presence are released by clock
+# events; anything else heard on Zenoh comes from another process and is released when the app polls.
+_VIRTUAL_LOCALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @dataclass
@@ -132,11 +135,14 @@ class BluetoothDevice(ChannelSignalling):
         self._last_scheduled_us: dict[str, int] = {}  # virtual: latest release scheduled at each peer
 
         self._network: dict | None = None
+        self._locals: set = set()
         if clock is not None:
             self._network = _VIRTUAL_NETWORKS.setdefault(clock, {})
             self._sequence = _VIRTUAL_SEQUENCES.setdefault(clock, itertools.count())
+            self._locals = _VIRTUAL_LOCALS.setdefault(clock, set())
             if (realm, self.addr) in self._network:
                 raise L2capError(c.KErrInUse, f"Bluetooth address {self.addr} already exists in this run")
+            self._locals.add((realm, self.addr))  # before its token exists, so no peer takes it for a remote one
         hexaddr = self.addr.replace(":", "")
         self._rx_sub = session.declare_subscriber(f"{self._prefix}/rx/{hexaddr}", self._on_sample)
         self._live_sub = session.liveliness().declare_subscriber(
@@ -206,8 +212,8 @@ class BluetoothDevice(ChannelSignalling):
 
     def poll(self) -> list[Event]:
         """Everything that happened since the last poll, in time order. In wall time this also runs the timers."""
-        if not self.timeline.virtual and not self.closed:
-            self._pump_wall()
+        if not self.closed:
+            self._pump_arrivals()
         events, self._events = self._events, []
         return events
 
@@ -259,7 +265,7 @@ class BluetoothDevice(ChannelSignalling):
             if env.dst != self.addr:
                 self.counters.wrong_destination += 1
                 return
-            if self.timeline.virtual:
+            if (self.realm, env.src) in self._locals:
                 self._inbox[(env.src, env.seq)] = env
                 self._cond.notify_all()
             else:
@@ -282,7 +288,7 @@ class BluetoothDevice(ChannelSignalling):
                 self._physical_present[addr] = name
             else:
                 self._physical_present.pop(addr, None)
-            if not self.timeline.virtual:
+            if (self.realm, addr) not in self._locals:
                 self._arrivals.append(("presence", addr, name, present))
             self._cond.notify_all()
 
@@ -314,15 +320,18 @@ class BluetoothDevice(ChannelSignalling):
             env = self._inbox.pop(key)
         self._handle_envelope(env)
 
-    def _pump_wall(self) -> None:
-        assert isinstance(self.timeline, WallTimeline)
+    def _pump_arrivals(self) -> None:
+        """Release what other processes sent: at arrival (wall) or now (virtual) + the sender's shaped delay."""
         with self._cond:
             arrivals = list(self._arrivals)
             self._arrivals.clear()
         for item in arrivals:
             if item[0] == "frame":
                 _kind, arrived_ns, env = item
-                at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
+                if isinstance(self.timeline, WallTimeline):
+                    at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
+                else:
+                    at = self.now_us() + env.delay_us
                 at = max(at, self._last_release_us.get(env.src, 0))  # a link delivers in order
                 self._last_release_us[env.src] = at
                 self.timeline.call_at(at, lambda env=env: self._handle_envelope(env))

@@ -2,8 +2,9 @@
 
     python -m bridge.l2cap.echo_peer --connect tcp/127.0.0.1:7447 --addr 00:00:00:00:00:02 --psm 0x1001
 
-Runs in wall time (its own process, its own clock) until killed, SIGTERM/SIGINT, or stdin closing. Prints one
-line `READY <addr>` on stdout once its presence is declared, then one `EVENT ...` line per event.
+Runs in wall time (its own process, its own clock) until killed, SIGTERM/SIGINT, or stdin closing; with
+`--virtual`, on a VirtualClock that this loop advances to follow wall time (like a process stepped by a world).
+Prints one line `READY <addr>` on stdout once its presence is declared, then one `EVENT ...` line per event.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import threading
 import time
 
 from bridge.zenoh_conf import EndpointError, check_endpoint, loopback_config, open_session
+from world.clock import VirtualClock
 
 from .channel import Connected, Disconnected, L2capError, PeerFound, PeerLost, SduReceived
 from .device import BluetoothDevice
@@ -29,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mtu", type=int, default=672)
     parser.add_argument("--realm", default="default")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--virtual", action="store_true", help="use a VirtualClock advanced along wall time")
     parser.add_argument("--lease-ms", type=int, default=None, help="Zenoh lease: how soon a frozen peer is noticed")
     args = parser.parse_args(argv)
     try:
@@ -46,14 +49,18 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     with open_session(listen=[], connect=args.connect, lease_ms=args.lease_ms) as session:
         try:
-            device = BluetoothDevice(args.name, args.addr, session, seed=args.seed, realm=args.realm)
+            clock = VirtualClock() if args.virtual else None
+            device = BluetoothDevice(args.name, args.addr, session, clock=clock, seed=args.seed, realm=args.realm)
             device.listen(args.psm, mtu=args.mtu)
         except L2capError as exc:
             print(f"ERROR {exc}", flush=True)
             return 2
         print(f"READY {device.addr}", flush=True)
+        started = time.monotonic_ns()
         try:
             while not stop.is_set():
+                if clock is not None:
+                    clock.run_until((time.monotonic_ns() - started) // 1000)
                 for event in device.poll():
                     if isinstance(event, SduReceived):
                         try:
