@@ -21,8 +21,7 @@ GUARD_S = 20.0
 def maslam(*args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
-        # Not `-m tools.cli`: as __main__ its UsageError would be a different class from tools.cli.UsageError.
-        [sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())", *args], cwd=REPO, env=env,
+        [sys.executable, "-m", "tools.cli", *args], cwd=REPO, env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
