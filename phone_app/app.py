@@ -63,6 +63,7 @@ class PhoneConfig:
     particles: int = 100
     policy: str = "paper"
     team_period_us: int = 1_000_000
+    look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
     # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
     # every landmark circle it crosses, so four clear looks erase a false landmark, while each re-sighting adds 16
@@ -105,6 +106,7 @@ class PhoneApp:
         self._seq = 0
         self._in_flight: Command | None = None
         self._fresh_frames = 0
+        self._still_since_us = 0
         self._bumped = False
         self._fallen = False
         self._fall_side = "front"
@@ -166,7 +168,8 @@ class PhoneApp:
         if now_us >= self._next_team_us:
             self._next_team_us = now_us + self.cfg.team_period_us
             self._send_team(now_us)
-        if self._in_flight is None and self._fresh_frames > 0 and self._pending is None:
+        if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
+                and now_us >= self._still_since_us + self.cfg.look_us):
             self._decide(now_us)
 
     def _decide(self, now_us: int) -> None:
@@ -205,6 +208,7 @@ class PhoneApp:
             page, result, steps = phonelink.struct.unpack("<HBH", msg.payload[:5])
             cmd = self._in_flight
             self._in_flight = None
+            self._still_since_us = now_us
             self.stats.motions_done += 1
             if cmd is not None and steps:
                 self.pf.predict(cmd.kind, steps)
