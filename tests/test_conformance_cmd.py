@@ -125,3 +125,8 @@ def test_cli_list_usage_errors_and_no_device(tmp_path, capsys) -> None:
     with emulator(tmp_path, "--servos", "2") as path:
         assert main(["conformance", "--port", path, "--ids", "5-6", "--no-progress"]) == 3
         assert "no servo answered" in capsys.readouterr().err
+
+
+def test_docs_describe_every_check() -> None:
+    doc = (REPO / "docs" / "tools.md").read_text()
+    assert [c.name for c in cf.CHECKS if f"| `{c.name}` |" not in doc] == []

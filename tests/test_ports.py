@@ -89,6 +89,16 @@ def test_running_controller_is_listed_and_withdrawn_at_exit(tmp_path, capsys, mo
             (path, "emulator", proc.pid, str(tmp_path / "s"))]
         assert main(["ports"]) == 0
         assert path in capsys.readouterr().out
+        motions = REPO / "motions" / "humanoid.json"
+        assert main(["deploy", str(motions), "--port", "auto", "--dry-run"]) == 0  # auto finds the emulator
+        out = capsys.readouterr().out
+        assert f"device 'maslam-cm5-emu' firmware 1.0 on {path}" in out and "nothing was written" in out
+        second = ports_cmd.announce_emulator(path, "controller")  # as if a second emulator ran (this process)
+        try:
+            assert main(["deploy", str(motions), "--port", "auto"]) == 2
+            assert "several candidates" in capsys.readouterr().err
+        finally:
+            ports_cmd.withdraw_emulator(second)
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
