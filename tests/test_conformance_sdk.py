@@ -236,6 +236,17 @@ def test_error_bits_a_client_can_provoke(shared) -> None:
         raw.close()
 
 
+def test_bulk_read_ignored_by_ax_bus_answered_in_mx_mode(shared) -> None:
+    port, ph = shared
+    params = [2, 1, ct.PRESENT_POSITION, 1, 3, ct.PRESENT_TEMPERATURE]  # (length, id, address) per servo
+    assert ph.bulkReadTx(port, params, len(params)) == COMM_SUCCESS
+    assert ph.readRx(port, 1, 2)[1] == COMM_RX_TIMEOUT  # an AX chain has no BULK READ: nothing answers
+    with server("--bulk-read", "mx") as srv, sdk(srv.path) as (mx_port, mx):
+        assert mx.bulkReadTx(mx_port, params, len(params)) == COMM_SUCCESS
+        assert mx.readRx(mx_port, 1, 2) == ([0, 2], COMM_SUCCESS, 0)
+        assert mx.readRx(mx_port, 3, 1) == ([32], COMM_SUCCESS, 0)
+
+
 MANUAL = [  # (sent, reply) from the ROBOTIS e-manual (protocol 1.0 / AX-12A), plus two derived
     ("FF FF 01 02 01 FB", "FF FF 01 02 00 FC"),
     ("FF FF 01 04 02 2B 01 CC", "FF FF 01 03 00 20 DB"),
@@ -294,7 +305,9 @@ def test_garbage_truncated_and_bad_packets_on_the_pty_never_break_the_server(sha
         chunks += [b"\xff\xff\x01\xf0\x02", b"\xff\xff\x01\x00\x01", b"\xff\xff\xff\xff\xff"]  # bad lengths
         for chunk in chunks:
             got = raw.exchange(chunk, 0, quiet_s=0.005)
-            for pkt in dx.PacketParser().feed(got):
+            replies = dx.PacketParser().feed(got)
+            assert sum(len(p) for p in replies) == len(got)  # whole status packets or nothing
+            for pkt in replies:
                 assert 1 <= pkt.id <= 18 and pkt.code & 0x80 == 0
         time.sleep(0.12)  # longer than the 100 ms gap: any partial packet is dropped
         assert raw.exchange(dx.instruction(1, dx.PING), 6) == dx.status(1, 0)
@@ -350,3 +363,19 @@ def test_1e5_random_packets_in_process() -> None:
                 assert r.code & dx.ERR_CHECKSUM
         bus.advance(1000)
     assert bus.parser.pending == 0
+
+
+# ------------------------------------------------------------------------------- a deliberately faulty emulator
+def test_sdk_notices_a_faulty_emulator() -> None:
+    """The fault options exist to prove conformance checks can fail; here the official client sees each fault."""
+    with server("--fault", "wrong_checksum") as srv, sdk(srv.path) as (port, ph):
+        assert ph.read2ByteTxRx(port, 1, ct.MODEL)[1] != COMM_SUCCESS
+    with server("--fault", "echo") as srv, sdk(srv.path) as (port, ph):
+        value, result, error = ph.read2ByteTxRx(port, 1, ct.PRESENT_POSITION)
+        assert (value, result, error) != (512, COMM_SUCCESS, 0)  # the echo is parsed as the status packet
+    with server("--fault", "reply_to_broadcast") as srv:
+        raw = Raw(srv.path)
+        try:
+            assert len(raw.exchange(dx.write(BCAST, ct.LED, b"\x01"), 6 * 18)) == 6 * 18
+        finally:
+            raw.close()
