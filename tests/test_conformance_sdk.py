@@ -148,6 +148,31 @@ def test_writes_in_and_out_of_range_and_read_only(shared) -> None:
     assert ph.write2ByteTxRx(port, 3, ct.PUNCH, 10)[1] & dx.ERR_RANGE
 
 
+def test_every_writable_register_at_its_limits(shared) -> None:
+    port, ph = shared
+    sid = 10
+    skip = {ct.ID, ct.BAUD, ct.LOCK}  # tested on their own: they change who answers, or lock the table
+    for reg in ct.REGISTERS:
+        if not reg.writable or reg.addr in skip:
+            continue
+        write = ph.write1ByteTxRx if reg.size == 1 else ph.write2ByteTxRx
+        read = ph.read1ByteTxRx if reg.size == 1 else ph.read2ByteTxRx
+        before = read(port, sid, reg.addr)[0]
+        hi = 1023 if reg.addr == ct.MOVING_SPEED else reg.hi  # joint mode
+        result, error = write(port, sid, reg.addr, hi)
+        assert result == COMM_SUCCESS and not error & dx.ERR_RANGE, reg.name
+        assert read(port, sid, reg.addr)[0] == (ct.snap_slope(hi) if reg.name.endswith("slope") else hi), reg.name
+        if hi + 1 < 1 << (8 * reg.size):
+            assert write(port, sid, reg.addr, hi + 1)[1] & dx.ERR_RANGE, reg.name
+        if reg.lo > 0:
+            assert write(port, sid, reg.addr, reg.lo - 1)[1] & dx.ERR_RANGE, reg.name
+        assert read(port, sid, reg.addr)[0] == (ct.snap_slope(hi) if reg.name.endswith("slope") else hi), reg.name
+        write(port, sid, reg.addr, before)
+        if reg.addr == ct.TORQUE_LIMIT or reg.name in ("temperature_limit", "min_voltage_limit", "max_voltage_limit"):
+            ph.write2ByteTxRx(port, sid, ct.TORQUE_LIMIT, 1023)  # a limit at its extreme may have caused a shutdown
+    assert ph.ping(port, sid) == (ct.MODEL_NUMBER, COMM_SUCCESS, 0)
+
+
 def test_status_return_levels(shared) -> None:
     port, ph = shared
     sid = 11
