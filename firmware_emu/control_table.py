@@ -78,7 +78,6 @@ EEPROM_END = 24  # addresses below are EEPROM (Lock protects them)
 RESERVED = tuple(a for a in range(TABLE_SIZE) if OWNER[a] is None)
 
 # Addresses, named for readers of servo.py and bus.py.
-A = {r.name: r.addr for r in REGISTERS}
 MODEL, FW, ID, BAUD, RETURN_DELAY = 0, 2, 3, 4, 5
 CW_LIMIT, CCW_LIMIT, TEMP_LIMIT, MIN_VOLT, MAX_VOLT, MAX_TORQUE = 6, 8, 11, 12, 13, 14
 STATUS_RETURN_LEVEL, ALARM_LED, ALARM_SHUTDOWN = 16, 17, 18

@@ -90,6 +90,10 @@ class AX12:
 
     def __init__(self, servo_id: int = 1, *, position: int = 512, supply: object | None = None,
                  eeprom: bytes | None = None, ambient_c: float = AMBIENT_C) -> None:
+        if not 0 <= servo_id <= 253:
+            raise ValueError(f"servo id {servo_id} outside 0..253")
+        if not 0 <= position <= 1023:
+            raise ValueError(f"servo position {position} outside 0..1023")
         self.supply = supply if supply is not None else FixedSupply()
         self.table = ct.defaults()
         self.table[ct.ID] = servo_id & 0xFF

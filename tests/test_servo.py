@@ -227,6 +227,13 @@ def test_wheel_mode_turns_continuously_both_ways() -> None:
     assert s.velocity < 0
 
 
+def test_constructor_rejects_impossible_id_and_position() -> None:
+    with pytest.raises(ValueError, match="id 254"):
+        AX12(254)
+    with pytest.raises(ValueError, match="position 2000"):
+        AX12(1, position=2000)
+
+
 @pytest.mark.parametrize("bad", [b"", bytes(5)])
 def test_eeprom_image_of_wrong_size_is_rejected(bad: bytes) -> None:
     with pytest.raises(ValueError, match="EEPROM image"):
