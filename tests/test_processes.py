@@ -1,0 +1,246 @@
+"""A mission split over OS processes: one `maslam world`, two `maslam robot`s, Zenoh on loopback, wall time.
+
+Every process is started with subprocess (never fork after zenoh.open) and killed in `finally`; the Zenoh sessions
+live inside them, so a process that exited has closed its session. Timeouts below are hang guards only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import pytest
+
+from tools.mission import Mission, MissionConfig
+from world.arena import load_arena
+
+REPO = Path(__file__).resolve().parents[1]
+GUARD_S = 90.0
+
+
+class Proc:
+    """A `maslam` subprocess whose stdout lines are collected by a reader thread (so pipes never fill up)."""
+
+    def __init__(self, *args: str) -> None:
+        env = dict(os.environ, PYTHONPATH=str(REPO))
+        self.args = args
+        self.popen = subprocess.Popen(
+            # Not `-m tools.cli`: as __main__ its UsageError would be a different class from tools.cli.UsageError.
+            [sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())", *args],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        self.lines: list[str] = []
+        self.err: list[str] = []
+        self._threads = [threading.Thread(target=self._read, args=(self.popen.stdout, self.lines), daemon=True),
+                         threading.Thread(target=self._read, args=(self.popen.stderr, self.err), daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    @staticmethod
+    def _read(stream, into: list[str]) -> None:
+        for line in stream:
+            into.append(line.rstrip("\n"))
+
+    def wait_line(self, prefix: str, timeout: float = GUARD_S) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            hits = [line for line in self.lines if line.startswith(prefix)]
+            if hits:
+                return hits[0]
+            if self.popen.poll() is not None and not any(t.is_alive() for t in self._threads):
+                break
+            time.sleep(0.01)
+        raise AssertionError(f"{self.args[0]}: no line {prefix!r}; stdout {self.lines}, stderr {self.err[-20:]}")
+
+    def wait(self, timeout: float = GUARD_S) -> int:
+        code = self.popen.wait(timeout=timeout)
+        for t in self._threads:
+            t.join(timeout=5)
+        return code
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.kill()
+        self.wait(timeout=10)
+        self.popen.stdout.close()
+        self.popen.stderr.close()
+
+
+@contextlib.contextmanager
+def launcher():
+    """`start(*args) -> Proc`; every process still running at the end is killed, and all are reaped."""
+    procs: list[Proc] = []
+
+    def start(*args: str) -> Proc:
+        p = Proc(*args)
+        procs.append(p)
+        return p
+
+    try:
+        yield start
+    finally:
+        for p in procs:
+            p.stop()
+    assert all(p.popen.returncode is not None for p in procs)
+
+
+@pytest.fixture
+def maslam():
+    with launcher() as start:
+        yield start
+
+
+@contextlib.contextmanager
+def short_socket_dir():
+    """Short paths: a unix socket path must fit in 108 bytes, pytest's tmp_path may not."""
+    path = Path(tempfile.mkdtemp(prefix="mw-"))
+    try:
+        yield path
+    finally:
+        for f in path.iterdir():
+            with contextlib.suppress(OSError):
+                f.unlink()
+        path.rmdir()
+
+
+@pytest.fixture
+def socket_dir():
+    with short_socket_dir() as path:
+        yield path
+
+
+@pytest.fixture(scope="module")
+def single_process_metrics() -> dict:
+    """What `maslam run` writes, for the key comparison (a short run: only the keys matter)."""
+    mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=2, minutes=0.02, seed=0))
+    try:
+        return mission.run()
+    finally:
+        mission.close()
+
+
+def key_set(metrics: dict) -> tuple[set, set]:
+    return set(metrics), {k for r in metrics["per_robot"] for k in r}
+
+
+@pytest.fixture(scope="module")
+def missions(tmp_path_factory):
+    """Two wall-time missions at once (they take real minutes, so they overlap to keep CI short), in two realms:
+
+    "full": a world, robots alpha and beta, and a third robot gamma that finds the mission full;
+    "kill": a world, robot doomed (SIGKILLed 4 s after it is deployed) and robot survivor.
+    """
+    out = tmp_path_factory.mktemp("missions")
+    with short_socket_dir() as sockets, launcher() as start:
+        full_ep, kill_ep = (f"unixsock-stream/{sockets / name}" for name in ("full.sock", "kill.sock"))
+        full = {"out": out / "full", "endpoint": full_ep}
+        kill = {"out": out / "kill", "endpoint": kill_ep}
+        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "0.5", "--seed", "0",
+                              "--out", str(full["out"]), "--no-video", "--realm", "full")
+        kill["world"] = start("world", "--listen", kill_ep, "--agents", "2", "--minutes", "0.25", "--seed", "1",
+                              "--out", str(kill["out"]), "--no-video", "--realm", "kill", "--deploy-interval", "2")
+        full["listening"] = full["world"].wait_line("unixsock-stream/", timeout=30)
+        kill["world"].wait_line("unixsock-stream/", timeout=30)
+        full["robots"] = [start("robot", "--name", n, "--connect", full_ep, "--realm", "full")
+                          for n in ("alpha", "beta")]
+        kill["doomed"] = start("robot", "--name", "doomed", "--connect", kill_ep, "--realm", "kill")
+        full["joined"] = {r.wait_line("JOINED", timeout=30).split()[1] for r in full["robots"]}
+        full["extra"] = start("robot", "--name", "gamma", "--connect", full_ep, "--realm", "full")
+        kill["doomed"].wait_line("DEPLOYED", timeout=30)
+        kill["survivor"] = start("robot", "--name", "survivor", "--connect", kill_ep, "--realm", "kill")
+        kill["survivor"].wait_line("JOINED", timeout=30)
+        time.sleep(4.0)  # the doomed robot walks and reports for a while
+        kill["doomed"].popen.send_signal(signal.SIGKILL)
+        yield full, kill
+
+
+def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, single_process_metrics):
+    full, _ = missions
+    world, robots, out = full["world"], full["robots"], full["out"]
+    assert full["listening"] == full["endpoint"]  # the world tells where it listens
+    assert full["joined"] == {"alpha", "beta"}
+    # The third robot found the mission full: refused with the reason, exit 1, and the world carried on.
+    assert full["extra"].wait(timeout=30) == 1
+    assert any("full" in line for line in full["extra"].err), full["extra"].err
+
+    assert world.wait() == 0, world.err[-20:]
+    for r in robots:
+        assert r.wait(timeout=30) == 0, r.err[-20:]  # END from the world: final report, BYE, clean exit
+        assert r.wait_line("DONE")
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert key_set(metrics) == key_set(single_process_metrics), "scored like `maslam run`"
+    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 30.0 and metrics["wall_seconds"] >= 30.0
+    assert 0 < metrics["accuracy_score"] <= metrics["accuracy_max"] == 256
+    assert 0 < metrics["coverage"] <= 1 and metrics["clusters_found"] >= 1
+    curve = metrics["coverage_curve"]
+    assert 25 <= len(curve) <= 30 and all(0 <= c <= 1 for _, c in curve)
+    per = {r["name"]: r for r in metrics["per_robot"]}
+    assert set(per) == {"alpha", "beta"}
+    for r in per.values():
+        assert r["deployed_at_s"] is not None, "both robots entered the arena"
+        assert r["commands"] > 0 and r["motions_done"] > 0, "the phone drove the controller over IrDA"
+        assert r["frames_processed"] > 0 and r["frames_offered"] >= r["frames_processed"]
+        assert r["team_bytes_sent"] > 0, "team messages went between the robot processes over L2CAP/Zenoh"
+        assert 0 <= r["accuracy_score"] <= 256 and r["cycles"]
+        assert r["pose_error_m"] is not None and r["pose_error_m"] < 1.0
+    first, second = sorted(per.values(), key=lambda r: r["deployed_at_s"])
+    assert first["deployed_at_s"] == 0.0 and second["deployed_at_s"] >= 5.0, "sequential deployment"
+    assert first["path_length_m"] > 0
+    image = cv2.imread(str(out / "map.png"))
+    assert image is not None and image.shape[1] > image.shape[0] * 2
+    assert "maslam, 2 robot(s), arena1" in "\n".join(world.lines)
+
+
+def test_a_killed_robot_does_not_stop_the_world(missions):
+    _, kill = missions
+    world, doomed, survivor = kill["world"], kill["doomed"], kill["survivor"]
+    assert doomed.wait(timeout=10) == -signal.SIGKILL
+    # Its body leaves the start cell free: the survivor enters, and the mission runs to its end.
+    survivor.wait_line("DEPLOYED", timeout=30)
+    assert world.wait() == 0, world.err[-20:]
+    assert survivor.wait(timeout=30) == 0, survivor.err[-20:]
+    assert any("doomed left the mission" in line for line in world.err)
+    metrics = json.loads((kill["out"] / "metrics.json").read_text())
+    per = {r["name"]: r for r in metrics["per_robot"]}
+    assert per["doomed"]["deployed_at_s"] == 0.0
+    assert per["doomed"]["frames_processed"] > 0, "its reports before dying still count"
+    assert per["survivor"]["deployed_at_s"] >= 4.0 and per["survivor"]["commands"] > 0
+    assert len(metrics["coverage_curve"]) >= 13
+
+
+def test_bad_arguments_exit_2(maslam):
+    cases = [
+        ("world", "--listen", "tcp/192.0.2.1:7447"),
+        ("world", "--listen", "carrier-pigeon/x"),
+        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
+        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
+        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
+    ]
+    procs = [maslam(*argv) for argv in cases]
+    for argv, p in zip(cases, procs, strict=True):
+        assert p.wait(timeout=30) == 2, (argv, p.err)
+        assert any("error" in line for line in p.err), (argv, p.err)
+
+
+def test_sigterm_stops_a_waiting_world_and_robot_cleanly(maslam, socket_dir, tmp_path):
+    endpoint = f"unixsock-stream/{socket_dir / 'world.sock'}"
+    world = maslam("world", "--listen", endpoint, "--realm", "ci3", "--no-video", "--out", str(tmp_path / "out"))
+    world.wait_line("unixsock-stream/", timeout=30)
+    robot = maslam("robot", "--name", "lonely", "--connect", f"unixsock-stream/{socket_dir / 'nobody.sock'}",
+                   "--realm", "ci3")
+    robot.wait_line("HELLO", timeout=30)
+    for p in (world, robot):
+        p.popen.send_signal(signal.SIGTERM)
+    assert world.wait(timeout=30) == 0, world.err
+    assert robot.wait(timeout=30) == 0, robot.err
+    assert world.wait_line("stopped before any robot joined")

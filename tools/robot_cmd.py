@@ -1,0 +1,90 @@
+"""`maslam robot`: one robot (controller, servos, IrDA link, phone app, radio) as its own OS process.
+
+Its body lives in `maslam world`, reached through Zenoh (`--connect`). SIGINT/SIGTERM switch the robot off
+cleanly: a BYE to the world, the radio's presence withdrawn, every Zenoh entity and the session closed.
+Exit status: 0 after the mission's end or a signal, 1 if the world refused it, never answered, or left.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tools.run_cmd import positive_float
+
+    parser.add_argument("--name", required=True, help="robot name (1-64 of A-Z a-z 0-9 _ . -)")
+    parser.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                        help="Zenoh endpoint of the world or a router (repeatable)")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on so teammates link directly (default tcp/127.0.0.1:0)")
+    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
+                        help="Zenoh mode (client: everything through the router at --connect)")
+    parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
+    parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the world's)")
+    parser.add_argument("--join-timeout", type=positive_float, default=60.0,
+                        help="seconds to wait for the world's welcome (default 60)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
+    from tools import world_link as wl
+    from tools.cli import UsageError
+    from tools.robot_proc import JoinError, RobotProcess
+
+    listen = args.listen
+    if args.mode == "client":
+        if listen:
+            raise UsageError("--mode client does not listen (drop --listen)")
+        listen = []
+    try:
+        for endpoint in (listen or []) + args.connect:
+            check_endpoint(endpoint, allow_remote=args.allow_remote)
+        wl.check_name(args.name)
+        wl.check_realm(args.realm)
+    except (EndpointError, wl.WireError) as exc:
+        raise UsageError(str(exc)) from None
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with open_session(listen=listen, connect=args.connect, mode=args.mode,
+                          allow_remote=args.allow_remote) as session:
+            robot = RobotProcess(session, args.name, realm=args.realm, seed=args.seed, stop=stop,
+                                 join_timeout_s=args.join_timeout)
+            try:
+                print(f"HELLO {args.name} waiting for the world in realm {args.realm}", flush=True)
+                welcome = robot.join()
+                print(f"JOINED {args.name} robot {welcome.index} {robot.addr}", flush=True)
+                if robot.wait_deployed():
+                    print(f"DEPLOYED {args.name} at {robot.deployed_at_us / 1e6:.3f} s", flush=True)
+                    robot.run()
+                robot.finish()
+                if robot.world_lost:
+                    print(f"maslam robot: error: {args.name}: the world left before the end", file=sys.stderr)
+                    return 1
+                stats = robot.phone.stats
+                print(f"DONE {args.name} commands={stats.commands_sent} frames={stats.frames_processed} "
+                      f"team_bytes={stats.team_bytes_sent}", flush=True)
+            except JoinError as exc:
+                if stop.is_set():
+                    return 0
+                print(f"maslam robot: error: {exc}", file=sys.stderr)
+                return 1
+            finally:
+                robot.close()
+    except zenoh.ZError as exc:
+        print(f"maslam robot: error: cannot open Zenoh to {', '.join(args.connect)}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0

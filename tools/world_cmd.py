@@ -1,0 +1,110 @@
+"""`maslam world`: the shared simulated world as its own OS process, for robots run by `maslam robot`.
+
+It prints the endpoints it really listens on (port 0 resolved) one per line, waits for the first robot, runs the
+mission in wall time, and writes metrics.json, map.png and coverage.png like `maslam run`. SIGINT/SIGTERM end the
+mission early (it is scored as far as it got) and close every Zenoh entity and the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tools.run_cmd import positive_float, positive_int
+
+    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+                        help="Zenoh endpoint robots connect to (repeatable), e.g. tcp/127.0.0.1:7447 or "
+                             "unixsock-stream/PATH")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="also connect to this endpoint (a `maslam router`; repeatable)")
+    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
+                        help="Zenoh mode (client: attach to a router given with --connect)")
+    parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
+    parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
+    parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
+    parser.add_argument("--agents", type=positive_int, default=2, help="robots expected (default 2)")
+    parser.add_argument("--minutes", type=positive_float, default=5.0, help="mission minutes, wall time (default 5)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--deploy-interval", type=positive_float, default=5.0,
+                        help="seconds between robots entering from the start cell (default 5)")
+    parser.add_argument("--join-timeout", type=positive_float, default=60.0,
+                        help="seconds to wait for the first robot (default 60)")
+    parser.add_argument("--frames", choices=("png", "raw"), default="png", help="camera frame encoding (default png)")
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>-world)")
+    parser.add_argument("--no-video", action="store_true", help="do not write map.mp4")
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
+    from tools import world_link as wl
+    from tools.cli import UsageError
+    from tools.mission import MissionConfig
+    from tools.report import summary_table
+    from tools.world_proc import NoRobotError, World, WorldOptions
+    from world.arena import ArenaFormatError, load_arena
+
+    try:
+        for endpoint in args.listen + args.connect:
+            check_endpoint(endpoint, allow_remote=args.allow_remote)
+        wl.check_realm(args.realm)
+    except (EndpointError, wl.WireError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.mode == "client" and not args.connect:
+        raise UsageError("--mode client needs a router to attach to (--connect ENDPOINT)")
+    if args.agents > 254:
+        raise UsageError(f"--agents {args.agents}: at most 254 robots")
+    try:
+        arena = load_arena(args.arena)
+    except ArenaFormatError as exc:
+        raise UsageError(str(exc)) from None
+    out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}-world"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create run folder {out}: {exc}") from None
+    cfg = MissionConfig(arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed,
+                        deploy_interval_s=args.deploy_interval, video_path=None if args.no_video else out / "map.mp4")
+    options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
+                           else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    try:
+        with open_session(listen=args.listen, connect=args.connect, mode=args.mode,
+                          allow_remote=args.allow_remote) as session:
+            for locator in listening_locators(session):
+                print(locator, flush=True)
+            world = World(cfg, session, options, stop)
+            try:
+                metrics = world.run()
+                if metrics is None:
+                    print("stopped before any robot joined: nothing to score", flush=True)
+                    return 0
+                metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+                world.write_outputs(out, metrics)
+            finally:
+                world.close()
+    except zenoh.ZError as exc:
+        print(f"maslam world: error: cannot open Zenoh on {', '.join(args.listen)}: {exc}", file=sys.stderr)
+        return 1
+    except NoRobotError as exc:
+        print(f"maslam world: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print(summary_table(metrics))
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
+    print(f"\nwrote {', '.join(str(out / f) for f in files)}", flush=True)
+    return 0

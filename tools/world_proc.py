@@ -1,0 +1,399 @@
+"""The shared world of a multi-process mission: arena, bodies, camera, accelerometer, deployment and scoring.
+
+The world owns what is physical and what is judged: each robot's body (moved by the joint positions its
+`maslam robot` process publishes every 8 ms tick), collisions between bodies, the camera frames it renders on
+request, the accelerometer, sequential deployment from the start cell, and the score. It never reaches into a
+robot's memory: the maps, targets and pose estimates it scores are the ones the robots report over the world link
+(`tools/world_link.py`).
+
+Scoring is `maslam run`'s own code: `World` presents the attributes `Mission.metrics`, `_sample`, `map_views`
+and `write_outputs` read (robots with `.phone.map.grid`, `.phone.pf.estimate()`, `.body`, ...), filled from the
+reports, so the two kinds of run give metrics.json files with the same keys computed the same way.
+
+Time is the wall clock (a `VirtualClock` paced by `world_link.run_paced`); the mission clock starts when the first
+robot joins. A robot that leaves (BYE) or dies (its Zenoh liveliness token ends) is switched off in the world —
+its body disappears, its last reported map still counts — and the mission goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, fields
+
+import numpy as np
+import zenoh
+
+from phone_app.app import PhoneStats
+from tools import report
+from tools import world_link as wl
+from tools.mission import (
+    ACCEL_PERIOD_US,
+    BLUR_PER_RAD_S,
+    SAMPLE_PERIOD_US,
+    TICK_US,
+    Mission,
+    MissionConfig,
+    to_phone_pose,
+)
+from world.accelerometer import Accelerometer
+from world.body import Body
+from world.clock import US_PER_S, VirtualClock
+from world.render import CameraModel, render
+
+log = logging.getLogger(__name__)
+
+NEIGHBOURS_PERIOD_US = 100_000  # how often each robot hears the distances to the others (radio link quality)
+
+
+class NoRobotError(RuntimeError):
+    """No robot joined within the join timeout."""
+
+
+# -- what the scoring code reads of a robot, rebuilt from its reports --------------------------------------------
+
+
+class _ReportedMap:
+    def __init__(self, rows: int, cols: int) -> None:
+        self.grid = np.zeros((rows, cols), dtype=np.uint8)
+
+
+class _ReportedPose:
+    def __init__(self, start: tuple[int, int, int]) -> None:
+        self._estimate = self._dead_reckoning = tuple(start)
+
+    def set(self, estimate, dead_reckoning) -> None:
+        self._estimate, self._dead_reckoning = tuple(estimate), tuple(dead_reckoning)
+
+    def estimate(self) -> tuple[int, int, int]:
+        return self._estimate
+
+    def dead_reckoning(self) -> tuple[int, int, int]:
+        return self._dead_reckoning
+
+
+class _ReportedBudget:
+    def __init__(self) -> None:
+        self.cycles: dict[str, int] = {}
+
+    def totals(self) -> dict[str, int]:
+        return dict(sorted(self.cycles.items()))
+
+
+class RemotePhone:
+    """A robot's phone as far as the world knows it: its last report and its last pose estimates."""
+
+    def __init__(self, rows: int, cols: int, start: tuple[int, int, int]) -> None:
+        self.map = _ReportedMap(rows, cols)
+        self.pf = _ReportedPose(start)
+        self.stats = PhoneStats()
+        self.budget = _ReportedBudget()
+        self.target: tuple[int, int, int] | None = None
+        self.reports = 0
+
+    def apply(self, rep: wl.Report) -> None:
+        if rep.grid.shape != self.map.grid.shape:
+            raise wl.WireError(f"REPORT: grid {rep.grid.shape}, the arena is {self.map.grid.shape}")
+        self.map.grid = rep.grid
+        self.target = rep.target
+        known = {f.name for f in fields(PhoneStats)}
+        for name, value in rep.stats.items():
+            if name in known and isinstance(getattr(self.stats, name), int):
+                setattr(self.stats, name, int(value))
+        self.budget.cycles = dict(rep.cycles)
+        self.reports += 1
+
+
+class RemoteRobot:
+    """The world's side of one robot process: its body, its link, and what it reported."""
+
+    def __init__(self, world: World, index: int, name: str) -> None:
+        cfg = world.cfg
+        self.world = world
+        self.index = index
+        self.name = name
+        self.addr = wl.robot_bdaddr(index)
+        self.rng = np.random.default_rng([cfg.seed, index, 7])  # as `maslam run`: same body and camera noise
+        self.accel = Accelerometer(self.rng)
+        self.body: Body | None = None
+        self.deployed_at_us: int | None = None
+        self.gone = False
+        self.path_length_m = 0.0
+        self.pose_errors: list[float] = []
+        self.dr_errors: list[float] = []
+        self.phone = RemotePhone(cfg.arena.rows, cfg.arena.cols, to_phone_pose(cfg.arena.start_pose()))
+        self.joints: list[int] | None = None  # latest present positions, index = servo id
+        self.frame_requests: list[int] = []
+        self.final_report = False
+        self.said_bye = False
+        self._last_torques: wl.Torques | None = None
+        self._seq = 0
+        self._publisher = world.session.declare_publisher(wl.down_key(world.realm, name))
+
+    @property
+    def active(self) -> bool:
+        return self.body is not None and not self.gone
+
+    def send(self, msg: wl.Message) -> None:
+        self._seq += 1
+        try:
+            self._publisher.put(wl.encode(msg, self._seq))
+        except zenoh.ZError as exc:  # pragma: no cover - session closing under us
+            log.debug("send to %s: %s", self.name, exc)
+
+    def send_torques(self, now_us: int) -> None:
+        """Only changes go out (most ticks nothing touches the robot); the robot holds the last values."""
+        msg = wl.Torques.from_dict(now_us, self.body.joint_torques())
+        if self._last_torques is None or msg.torques_nm != self._last_torques.torques_nm:
+            self.send(msg)
+            self._last_torques = msg
+
+    def deploy(self, now_us: int) -> None:
+        arena = self.world.cfg.arena
+        self.body = Body(self.name, arena, arena.start_pose(), self.rng)
+        self.deployed_at_us = now_us
+        self.send(wl.Deployed(now_us))
+        log.info("%s deployed at %.2f s", self.name, now_us / US_PER_S)
+
+    def switch_off(self, why: str) -> None:
+        if not self.gone:
+            self.gone = True
+            log.log(logging.INFO if self.world.ended else logging.WARNING, "%s left the mission (%s)", self.name, why)
+
+    def close(self) -> None:
+        try:
+            self._publisher.undeclare()
+        except zenoh.ZError:  # pragma: no cover
+            pass
+
+
+# -- the world ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class WorldOptions:
+    realm: str = "maslam"
+    frame_encoding: wl.FrameEncoding = wl.FrameEncoding.PNG
+    join_timeout_s: float = 60.0  # how long to wait for the first robot
+    final_wait_s: float = 3.0  # how long to wait for final reports after END
+
+
+class World:
+    """Duck-types `Mission` for its scoring methods (see the module docstring)."""
+
+    metrics = Mission.metrics
+    map_views = Mission.map_views
+    write_outputs = Mission.write_outputs
+    _sample = Mission._sample
+    _start_free = Mission._start_free
+
+    def __init__(self, cfg: MissionConfig, session: zenoh.Session, options: WorldOptions | None = None,
+                 stop: threading.Event | None = None) -> None:
+        if not 1 <= cfg.agents <= 254:
+            raise ValueError(f"agents must be 1..254, got {cfg.agents}")
+        self.cfg = cfg
+        self.options = options or WorldOptions()
+        self.realm = wl.check_realm(self.options.realm)
+        self.session = session
+        self.stop = stop or threading.Event()
+        self.clock = VirtualClock()
+        self.camera = CameraModel()
+        self.robots: list[RemoteRobot] = []
+        self.by_name: dict[str, RemoteRobot] = {}
+        self.video = report.MapVideo(cfg.video_path) if cfg.video_path is not None else None
+        self.coverage_curve: list[tuple[float, float]] = []
+        self.time_to_cover_s: float | None = None
+        self.frames_rendered = 0
+        self.worst_lag_us = 0
+        self.ended = False
+        self.inbox = wl.Inbox()
+        self._presence: deque[tuple[str, bool]] = deque()
+        prefix = f"maslam/mission/{self.realm}"
+        self._subscriber = session.declare_subscriber(f"{prefix}/up/*", self.inbox)
+        self._live = session.liveliness().declare_subscriber(f"{prefix}/robot/*", self._on_liveliness, history=True)
+        self._token = session.liveliness().declare_token(wl.world_token(self.realm))
+
+    # -- inputs (Zenoh threads file, the loop handles)
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            name = wl.name_from_key(str(sample.key_expr))
+        except wl.WireError:
+            return
+        self._presence.append((name, sample.kind == zenoh.SampleKind.PUT))
+
+    def _handle_inputs(self, now_us: int) -> None:
+        while self._presence:
+            name, present = self._presence.popleft()
+            robot = self.by_name.get(name)
+            if robot is not None and not present:
+                robot.switch_off("its process is gone")
+        for name, _seq, msg in self.inbox.drain():
+            try:
+                self._handle(now_us, name, msg)
+            except wl.WireError as exc:
+                self.inbox.counters.undecodable += 1
+                log.warning("from %s: %s", name, exc)
+
+    def _handle(self, now_us: int, name: str, msg: wl.Message) -> None:
+        if isinstance(msg, wl.Hello):
+            self._join(name, msg)
+            return
+        robot = self.by_name.get(name)
+        if robot is None:
+            return  # not (yet) one of ours
+        if isinstance(msg, wl.Joints):
+            if robot.active:
+                robot.joints = msg.as_bus_positions()
+                robot.phone.pf.set(msg.estimate, msg.dead_reckoning)
+        elif isinstance(msg, wl.FrameRequest):
+            if robot.active:
+                robot.frame_requests.append(msg.request_id)
+        elif isinstance(msg, wl.Report):
+            robot.phone.apply(msg)
+            robot.final_report = robot.final_report or msg.final
+        elif isinstance(msg, wl.Bye):
+            robot.said_bye = True
+            robot.switch_off("said goodbye")
+        else:
+            log.warning("%s sent a %s, which only the world sends", name, msg.KIND.name)
+
+    def _join(self, name: str, hello: wl.Hello) -> None:
+        if hello.name != name:
+            self._refuse(name, f"HELLO names {hello.name!r} on the key of {name!r}")
+            return
+        robot = self.by_name.get(name)
+        if robot is not None and not robot.gone:
+            robot.send(self._welcome(robot))  # a repeated HELLO: our WELCOME crossed it
+            return
+        if robot is not None:
+            self._refuse(name, f"the name {name!r} was already used in this mission")
+        elif self.ended:
+            self._refuse(name, "the mission is over")
+        elif len(self.robots) >= self.cfg.agents:
+            self._refuse(name, f"the mission is full ({self.cfg.agents} robots)")
+        else:
+            robot = RemoteRobot(self, len(self.robots), name)
+            self.robots.append(robot)
+            self.by_name[name] = robot
+            robot.send(self._welcome(robot))
+            log.info("%s joined as robot %d", name, robot.index)
+
+    def _welcome(self, robot: RemoteRobot) -> wl.Welcome:
+        arena = self.cfg.arena
+        return wl.Welcome(robot.index, self.cfg.seed, arena.rows, arena.cols, int(round(arena.cell_m * 1000)),
+                          to_phone_pose(arena.start_pose()), self.cfg.agents)
+
+    def _refuse(self, name: str, reason: str) -> None:
+        log.warning("refused %s: %s", name, reason)
+        self.session.put(wl.down_key(self.realm, name), wl.encode(wl.Refused(reason)))
+
+    # -- the schedule (the same periods as `Mission.run`)
+
+    def _tick(self) -> None:
+        now = self.clock.now_us
+        self._handle_inputs(now)
+        for robot in self.robots:
+            if robot.body is None and not robot.gone:
+                due = robot.index * self.cfg.deploy_interval_s * US_PER_S
+                if now >= due and self._start_free():
+                    robot.deploy(now)
+        active = [r for r in self.robots if r.active]
+        for robot in active:
+            others = [(o.body.pose[0], o.body.pose[1]) for o in active if o is not robot]
+            if robot.joints is not None:
+                x0, y0, _ = robot.body.pose
+                robot.body.update(now, robot.joints, others)
+                x1, y1, _ = robot.body.pose
+                robot.path_length_m += math.hypot(x1 - x0, y1 - y0)
+            robot.send_torques(now)
+        for robot in active:
+            for request_id in robot.frame_requests:
+                robot.send(wl.Frame.from_image(request_id, now, self._render(robot), self.options.frame_encoding))
+            robot.frame_requests.clear()
+
+    def _render(self, robot: RemoteRobot) -> np.ndarray:
+        others = [(o.body.pose[0], o.body.pose[1], report.ROBOT_COLOURS[o.index % len(report.ROBOT_COLOURS)])
+                  for o in self.robots if o.active and o is not robot]
+        x, y, z, yaw, pitch, roll = robot.body.camera_pose()
+        pose = (x, y, z, yaw, self.camera.pitch_rad + pitch, roll)  # mounting pitch + gait sway
+        blur = min(1.0, robot.body.camera_rate() * BLUR_PER_RAD_S)
+        self.frames_rendered += 1
+        return render(self.cfg.arena, pose, others, robot.rng, blur=blur, camera=self.camera)
+
+    def _accel_tick(self) -> None:
+        now = self.clock.now_us
+        for robot in self.robots:
+            if robot.active:
+                robot.send(wl.Accel(now, robot.accel.sample(robot.body.accel_g())))
+
+    def _neighbours_tick(self) -> None:
+        active = [r for r in self.robots if r.active]
+        for robot in active:
+            x, y, _ = robot.body.pose
+            robot.send(wl.Neighbours({o.addr: math.hypot(o.body.pose[0] - x, o.body.pose[1] - y)
+                                      for o in active if o is not robot}))
+
+    # -- the run
+
+    def wait_for_first_robot(self) -> None:
+        deadline = time.monotonic() + self.options.join_timeout_s
+        while not self.robots:
+            if self.stop.is_set():
+                return
+            if time.monotonic() > deadline:
+                raise NoRobotError(f"no robot joined realm {self.realm!r} within {self.options.join_timeout_s:g} s")
+            self._handle_inputs(0)
+            self.stop.wait(0.01)
+
+    def run(self) -> dict | None:
+        """Wait for the first robot, run the mission in wall time, collect final reports; returns metrics
+        (None if stopped before any robot joined: nothing to score)."""
+        self.wait_for_first_robot()
+        if not self.robots:
+            return None
+        end_us = int(self.cfg.minutes * 60 * US_PER_S)
+        self.clock.every(TICK_US, self._tick)
+        self.clock.every(ACCEL_PERIOD_US, self._accel_tick, start_us=ACCEL_PERIOD_US // 2)
+        self.clock.every(NEIGHBOURS_PERIOD_US, self._neighbours_tick, start_us=NEIGHBOURS_PERIOD_US // 4)
+        self.clock.every(SAMPLE_PERIOD_US, self._sample, start_us=SAMPLE_PERIOD_US)
+        if not self.stop.is_set():
+            self.worst_lag_us = wl.run_paced(self.clock, end_us, self.stop)
+        if self.clock.now_us < end_us:  # interrupted: score what was done
+            self.cfg.minutes = self.clock.now_us / US_PER_S / 60
+            log.warning("mission interrupted at %.1f s", self.clock.now_s)
+        self._finish()
+        if self.worst_lag_us > 50_000:
+            log.warning("the world ran up to %.0f ms behind the wall clock", self.worst_lag_us / 1000)
+        return self.metrics()
+
+    def _finish(self) -> None:
+        """END to every robot still here, then wait (bounded) for their final reports."""
+        self.ended = True
+        now = self.clock.now_us
+        for robot in self.robots:
+            if not robot.gone:
+                robot.send(wl.End(now))
+        deadline = time.monotonic() + self.options.final_wait_s
+        waiting: list[str] = []
+        while time.monotonic() < deadline:
+            self._handle_inputs(now)
+            waiting = [r.name for r in self.robots if not r.gone and not r.final_report]
+            if not waiting:
+                return
+            time.sleep(0.01)
+        log.warning("no final report from %s", ", ".join(waiting))
+
+    def close(self) -> None:
+        if self.video is not None:
+            self.video.close()
+        for robot in self.robots:
+            robot.close()
+        for entity in (self._token, self._live, self._subscriber):
+            try:
+                entity.undeclare()
+            except zenoh.ZError:  # pragma: no cover
+                pass
