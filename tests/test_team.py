@@ -331,3 +331,55 @@ def test_gate_classes_travel_with_landmarks():
     assert kb[2, 2] == team.GATE and kb[3, 3] == team.WALL and gb[2, 2] == 200
     plain = a.make_message(ga, (0, 0, 0))  # no kind given: no gate bits, receiver takes walls
     assert not decode(plain).gates
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_lossy_reordering_links_still_converge_to_the_cellwise_max(data):
+    """Loss, duplication and reordering on every link, maps growing meanwhile; after a few clean rounds every
+    robot holds the cell-wise max of all maps (the paper's merge), and no SDU ever exceeded the MTU."""
+    n_nodes = data.draw(st.integers(2, 3))
+    mtu = data.draw(st.sampled_from([48, 80, 672]))
+    snapshot_every = data.draw(st.sampled_from([0, 5]))
+    nodes = [TeamNode(i + 1, 8, 8, mtu=mtu, snapshot_every=snapshot_every) for i in range(n_nodes)]
+    grids = [np.zeros((8, 8), np.uint8) for _ in nodes]
+    truth = [np.zeros((8, 8), np.uint8) for _ in nodes]  # what each robot's own camera put in
+    delayed: list[tuple[int, bytes]] = []
+    t = 0
+    for _ in range(data.draw(st.integers(1, 40))):
+        t += 100_000
+        i = data.draw(st.integers(0, n_nodes - 1))
+        for _ in range(data.draw(st.integers(0, 3))):  # own observations only ever raise a cell here
+            cell = data.draw(st.integers(0, 63))
+            value = data.draw(st.integers(1, 255))
+            r, c = divmod(cell, 8)
+            truth[i][r, c] = max(truth[i][r, c], value)
+            grids[i][r, c] = max(grids[i][r, c], value)
+        sdu = nodes[i].make_message(grids[i], (0, 0, 0), None, now_us=t)
+        assert len(sdu) <= mtu
+        for j in range(n_nodes):
+            if j == i:
+                continue
+            fate = data.draw(st.sampled_from(["deliver", "lose", "duplicate", "delay"]))
+            if fate in ("deliver", "duplicate"):
+                nodes[j].receive(sdu, t, grids[j])
+            if fate == "duplicate":
+                nodes[j].receive(sdu, t, grids[j])
+            if fate == "delay":
+                delayed.append((j, sdu))
+        if delayed and data.draw(st.booleans()):
+            j, old = delayed.pop(0)
+            nodes[j].receive(old, t, grids[j])
+    expected = np.maximum.reduce(truth)
+    for _ in range(40):  # clean rounds, everybody talks in turn
+        t += 100_000
+        for i in range(n_nodes):
+            sdu = nodes[i].make_message(grids[i], (0, 0, 0), None, now_us=t)
+            assert len(sdu) <= mtu
+            for j in range(n_nodes):
+                if j != i:
+                    nodes[j].receive(sdu, t, grids[j])
+        if all(np.array_equal(g, expected) for g in grids):
+            break
+    for g in grids:
+        assert np.array_equal(g, expected)
