@@ -16,6 +16,7 @@ All arithmetic is integer: millimetres, binary angle units (65536 per turn), pat
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
@@ -71,6 +72,7 @@ class ExploreCounters:
     bumps: int = 0
     rule_relaxed: int = 0
     no_frontier: int = 0
+    walled_in: int = 0  # nothing reachable: planned through mapped walls (false landmarks?)
 
 
 def frontier_mask(
@@ -141,6 +143,7 @@ class Explorer:
         self._replan = True
         self._look_at: tuple[int, int] | None = None
         self._arrived = False
+        self._relaxed = False
         self.exhausted = np.zeros((rows, cols), dtype=bool)  # frontier cells we stood on and still saw nothing
 
     # -- geometry --
@@ -193,9 +196,13 @@ class Explorer:
 
     # -- decision --
 
-    def terrain(self, now_us: int, grid: np.ndarray, seen: np.ndarray, gates: np.ndarray | None = None) -> Terrain:
+    def terrain(self, now_us: int, grid: np.ndarray, seen: np.ndarray, gates: np.ndarray | None = None,
+                relaxed: bool = False) -> Terrain:
+        """`relaxed`: every mapped wall is soft (only bump evidence blocks) -- the way out when the map, false
+        landmarks included, walls the robot in."""
+        model = dataclasses.replace(self.cost_model, soft_below=256) if relaxed else self.cost_model
         return planner.build_terrain(grid, seen, cell_mm=self.cell_mm, gates=gates, obstacles=self.obstacles(now_us),
-                                     known_free=self.visited, model=self.cost_model)
+                                     known_free=self.visited, model=model)
 
     def update(
         self,
@@ -211,7 +218,7 @@ class Explorer:
             raise ValueError(f"map arrays {grid.shape}/{seen.shape}, explorer is {self.rows}x{self.cols}")
         self.mark_visited(pose)
         here = self.cell_of(pose[0], pose[1])
-        t = self.terrain(now_us, grid, seen, gates)
+        t = self.terrain(now_us, grid, seen, gates, relaxed=self._relaxed and self.target is not None)
         dist, parent = planner.dijkstra(t, here)
         frontiers = frontier_mask(grid, seen, self.visited, t.gate) & ~t.blocked & ~self.exhausted
 
@@ -251,7 +258,21 @@ class Explorer:
 
         if self.target is None:
             replanned = True
-            self._choose(now_us, grid, frontiers, dist, pose, others)
+            self._relaxed = False
+            self._choose(now_us, grid, frontiers, dist, pose, others, revisit=False)
+            if self.target is None and frontiers.any():
+                # Frontiers exist but none is reachable: walled in, most likely by false landmarks.
+                rt = self.terrain(now_us, grid, seen, gates, relaxed=True)
+                rdist, rparent = planner.dijkstra(rt, here)
+                rfrontiers = frontier_mask(grid, seen, self.visited, rt.gate) & ~rt.blocked & ~self.exhausted
+                self._choose(now_us, grid, rfrontiers, rdist, pose, others, revisit=False)
+                if self.target is not None:
+                    t, dist, parent = rt, rdist, rparent
+                    self._relaxed = True
+                    self._target_reason += " (through weak walls)"
+                    self.counters.walled_in += 1
+            if self.target is None:
+                self._choose(now_us, grid, frontiers, dist, pose, others)
         if self.target is None:
             return Plan(None, None, None, "look_around", replanned)
         path = planner.path_from(t, dist, parent, self.target)
@@ -261,7 +282,7 @@ class Explorer:
         self._replan = True
 
     def _choose(self, now_us: int, grid: np.ndarray, frontiers: np.ndarray, dist: np.ndarray,
-                pose: Sequence[int], others: Sequence[OtherRobot]) -> None:
+                pose: Sequence[int], others: Sequence[OtherRobot], revisit: bool = True) -> None:
         here = self.cell_of(pose[0], pose[1])
         reachable = dist < planner.UNREACHABLE
         candidates = [(int(r), int(c)) for r, c in np.argwhere(frontiers & reachable)
@@ -279,7 +300,7 @@ class Explorer:
             else:
                 choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose)
                                                            + self._crowding(cell, others, pose), cell))
-        else:
+        elif revisit:
             self.counters.no_frontier += 1
             choice = self._revisit(grid, dist, here)
             reason = "revisit"

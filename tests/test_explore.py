@@ -173,3 +173,21 @@ def test_coordinated_policy_leaves_a_frontier_to_the_robot_closer_to_it():
     closer = OtherRobot(pose=_pose_of(ex, 8, 6), target=None)  # right next to our nearest frontier
     plan = ex.update(0, grid, seen, _pose_of(ex, 8, 3), [closer])
     assert plan.target is not None and abs(plan.target[0] - 8) >= 3
+
+
+def test_walled_in_by_strong_landmarks_plans_through_them_rather_than_spinning():
+    grid, seen = _open_map(8, 8, 8)
+    seen[:, 5:] = False
+    grid[2:7, 1] = grid[2:7, 5] = 200  # a closed box of "walls" seen many times (false, perhaps)
+    grid[2, 1:6] = grid[6, 1:6] = 200
+    ex = Explorer(8, 8, CELL)
+    plan = ex.update(0, grid, seen, _pose_of(ex, 4, 3))
+    assert plan.target is not None and plan.reason.endswith("(through weak walls)")
+    assert ex.counters.walled_in == 1 and plan.path.cells[-1] == plan.target
+    plan = ex.update(1, grid, seen, _pose_of(ex, 4, 3))  # keeps that target (and the relaxed terrain)
+    assert plan.path is not None and not plan.replanned
+    bumped = Explorer(8, 8, CELL)  # bump evidence is never planned through
+    for cell in [(r, c) for r in range(2, 7) for c in range(1, 6) if r in (2, 6) or c in (1, 5)]:
+        bumped.obstacle_until_us[cell] = 10**9
+    stuck = bumped.update(0, grid, seen, _pose_of(bumped, 4, 3))
+    assert stuck.reason in ("revisit", "look_around") and bumped.counters.walled_in == 0
