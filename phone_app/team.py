@@ -638,6 +638,12 @@ class TeamNode:
             log.info("robot %d left the team (silent for more than %d us)", rid, self.expiry_us)
         return gone
 
+    def live_teammates(self, now_us: int) -> list[Teammate]:
+        """The robots heard within `expiry_us`, nearest-first order not implied (ids ascending). Expires the silent
+        ones first, so a robot that left stops steering our frontier choice even if we have nothing to send."""
+        self.expire(now_us)
+        return [self.teammates[rid] for rid in sorted(self.teammates)]
+
     def nearest(self, x_mm: int, y_mm: int) -> Teammate | None:
         """The nearest other robot (the paper tracks exactly this one); ties go to the lower id."""
         best = None

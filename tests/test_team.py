@@ -383,3 +383,12 @@ def test_lossy_reordering_links_still_converge_to_the_cellwise_max(data):
             break
     for g in grids:
         assert np.array_equal(g, expected)
+
+
+def test_live_teammates_expires_silent_robots_without_sending():
+    me = TeamNode(1, 16, 16, expiry_us=2_000_000)
+    g = np.zeros((16, 16), np.uint8)
+    me.receive(TeamNode(2, 16, 16).make_message(g, (100, 100, 0)), 0)
+    me.receive(TeamNode(3, 16, 16).make_message(g, (200, 100, 0)), 1_500_000)
+    assert [m.robot_id for m in me.live_teammates(1_900_000)] == [2, 3]
+    assert [m.robot_id for m in me.live_teammates(3_000_000)] == [3]
