@@ -639,7 +639,7 @@ class TeamNode:
         return gone
 
     def live_teammates(self, now_us: int) -> list[Teammate]:
-        """The robots heard within `expiry_us`, nearest-first order not implied (ids ascending). Expires the silent
+        """The robots heard within `expiry_us`, in id order. Expires the silent
         ones first, so a robot that left stops steering our frontier choice even if we have nothing to send."""
         self.expire(now_us)
         return [self.teammates[rid] for rid in sorted(self.teammates)]
