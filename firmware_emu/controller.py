@@ -6,7 +6,9 @@ straight back, so any Dynamixel client can talk to the servos through the contro
 phonelink messages (`A5 5A`, bridge/phonelink.py) are the phone's and the deploy tools' commands.
 
 Each `tick(now_us)` (every `tick_us`): serve the host, advance playback and send its goal positions as ONE SYNC
-WRITE, poll one servo for the load guard (one READ), and report MOTION_DONE / ALARM events. The bus must be a
+WRITE, poll one servo for the load guard (one READ), and report MOTION_DONE / ALARM events. Until the host has
+sent a phonelink message the controller is a transparent bus (no guard polls, no events): a plain Dynamixel
+client on the port never sees a byte it did not ask for. The bus must be a
 stream that answers synchronously (firmware_emu.bus.LocalBusPort without timing), as the controller reads a
 reply right after writing its instruction.
 """
@@ -164,9 +166,10 @@ class Controller:
         self.engine = PlaybackEngine(motion_set, tick_us=self.tick_us)
         self.guard.clear()
         self.alarm_active = False
-        self._staging = bytearray()
+        self._staging = bytearray(self.flash.staged())  # staged blocks survive a reboot, like erased flash
         self._play_seq = 0
         self._torque_on = False
+        self.phone_session = False  # set by the first phonelink message since boot
 
     # ------------------------------------------------------------------------------------------------- loop
     def tick(self, now_us: int) -> None:
@@ -176,7 +179,8 @@ class Controller:
         goals = self.engine.tick()
         if goals is not None:
             self._send_goals(goals)
-        self._poll_guard()
+        if self.phone_session:
+            self._poll_guard()
         for event in self.engine.pop_events():
             if event.kind == "done":
                 self._event(pl.motion_done(self._next_event_seq(), event.page, event.result, event.steps))
@@ -196,6 +200,7 @@ class Controller:
                     self.host.write(reply)
             else:
                 self.counters.messages += 1
+                self.phone_session = True
                 self._handle(item)  # type: ignore[arg-type]
 
     # --------------------------------------------------------------------------------------------- bus I/O
@@ -221,7 +226,10 @@ class Controller:
                 data[joint] = bytes((slope, slope)) + dx.u16(goal)
             packet = dx.sync_write(ct.CW_SLOPE, 4, data)
         else:
-            packet = dx.sync_write(ct.GOAL_POSITION, 2, {j: dx.u16(g) for j, g in goals.items()})
+            params = bytearray((ct.GOAL_POSITION, 2))
+            for joint, goal in goals.items():
+                params += bytes((joint, goal & 0xFF, goal >> 8))
+            packet = dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, bytes(params))
         self._bus_exchange(packet)
         self.counters.sync_writes += 1
 
@@ -242,7 +250,7 @@ class Controller:
             self._raise_alarm(alarm.servo_id, alarm.error_bits, alarm.load, alarm.reason)
 
     def _raise_alarm(self, servo_id: int, error_bits: int, load: int, reason: str) -> None:
-        log.warning("load guard alarm: %s", reason)
+        log.info("load guard alarm: %s", reason)
         self.alarm_active = True
         self.engine.halt()
         if self.guard.policy == "torque_off":
@@ -266,6 +274,8 @@ class Controller:
         return self._event_seq
 
     def _event(self, msg: Message) -> None:
+        if not self.phone_session:  # a plain Dynamixel client must never see an unsolicited byte
+            return
         self.counters.events_sent += 1
         self.host.write(msg.encode())
 
@@ -289,6 +299,9 @@ class Controller:
             handler(self, msg)
         except struct.error as exc:
             self._error(msg, ErrorCode.BAD_LENGTH, f"{msg.name()} payload of {len(msg.payload)} bytes: {exc}")
+        except (ValueError, KeyError, OSError) as exc:  # a request the firmware cannot serve must not stop it
+            log.warning("%s failed: %s", msg.name(), exc)
+            self._error(msg, ErrorCode.BAD_ARGUMENT, f"{msg.name()}: {exc}"[:200])
 
     def _expect_len(self, msg: Message, *sizes: int) -> bool:
         if len(msg.payload) not in sizes:
@@ -369,6 +382,7 @@ class Controller:
     def _on_flash_erase(self, msg: Message) -> None:
         if self._expect_len(msg, 0):
             self._staging = bytearray()
+            self.flash.stage_erase()
             self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_write(self, msg: Message) -> None:
@@ -384,12 +398,17 @@ class Controller:
         if offset > len(self._staging):
             self._staging += b"\xff" * (offset - len(self._staging))  # erased flash reads FF
         self._staging[offset : offset + len(data)] = data
+        self.flash.stage_write(offset, data)
         self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_verify(self, msg: Message) -> None:
-        if self._expect_len(msg, 0):
-            payload = struct.pack("<II", len(self._staging), zlib.crc32(bytes(self._staging)))
-            self._reply(Message(MsgType.VERIFY_REPLY, msg.seq, payload))
+        """Empty payload: the whole staged image; offset u32 + length u32: that range of it (so a deploy tool can
+        find which blocks an interrupted deploy already wrote). The reply's length is what the range holds."""
+        if not self._expect_len(msg, 0, 8):
+            return
+        offset, length = struct.unpack("<II", msg.payload) if msg.payload else (0, len(self._staging))
+        part = bytes(self._staging[offset : offset + length])
+        self._reply(Message(MsgType.VERIFY_REPLY, msg.seq, struct.pack("<II", len(part), zlib.crc32(part))))
 
     def _on_flash_commit(self, msg: Message) -> None:
         if not self._expect_len(msg, 0, 4):
@@ -415,6 +434,7 @@ class Controller:
             self._error(msg, ErrorCode.FLASH, str(exc)[:200])
             return
         self._staging = bytearray()
+        self.flash.stage_erase()
         self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_read(self, msg: Message) -> None:

@@ -16,6 +16,7 @@ All arithmetic is integer: millimetres, binary angle units (65536 per turn), pat
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
@@ -25,11 +26,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from phone_app import planner
+from phone_app.behaviour import atan2_bau as _bearing
+from phone_app.behaviour import wrap_bau as _wrap
 from phone_app.planner import CostModel, Path, Terrain
 
 log = logging.getLogger(__name__)
 
 BAU_PER_TURN = 65536
+_TURN_STEP_BAU = 2731  # 15 degrees, one turn step of the gait
 
 # Heading (bau) of the unit vector (dx east, dy north) for each of the 8 neighbour directions.
 _HEADING = {(1, 0): 0, (1, 1): 8192, (0, 1): 16384, (-1, 1): 24576,
@@ -56,7 +60,7 @@ class Plan:
     target: tuple[int, int] | None
     target_pose: tuple[int, int, int] | None  # x_mm, y_mm, theta_bau (facing the unknown)
     path: Path | None
-    reason: str  # "frontier", "frontier (rule relaxed)", "revisit", "look_around", "reached"
+    reason: str  # "frontier", "frontier (rule relaxed)", "revisit", "look_around"
     replanned: bool
 
 
@@ -68,15 +72,22 @@ class ExploreCounters:
     bumps: int = 0
     rule_relaxed: int = 0
     no_frontier: int = 0
+    walled_in: int = 0  # nothing reachable: planned through mapped walls (false landmarks?)
 
 
-def frontier_mask(grid: np.ndarray, seen: np.ndarray, known_free: np.ndarray | None = None) -> np.ndarray:
-    """Seen (or stood-on) landmark-free cells with at least one unseen 4-neighbour inside the map."""
+def frontier_mask(
+    grid: np.ndarray, seen: np.ndarray, known_free: np.ndarray | None = None, gates: np.ndarray | None = None
+) -> np.ndarray:
+    """Seen (or stood-on) landmark-free cells with at least one unseen, landmark-free 4-neighbour in the map.
+    Gate cells count as passable too: the unknown behind a gate has no seen free cell next to it, and the only
+    way to see it is to crawl under the gate."""
     known = seen.astype(bool)
     if known_free is not None:
         known = known | known_free.astype(bool)
     free = known & (grid == 0)
-    unseen = ~known
+    if gates is not None:
+        free = free | ((grid > 0) & gates.astype(bool))
+    unseen = ~(known | (grid > 0))  # a landmark cell is known (occupied) even if no ray was marked through it
     edge = np.zeros_like(free)
     edge[1:, :] |= unseen[:-1, :]
     edge[:-1, :] |= unseen[1:, :]
@@ -106,7 +117,9 @@ class Explorer:
         coord_target_radius_mm: int | None = None,
         coord_target_cost: int = 200,
         coord_pose_cost: int = 100,
+        coord_rank_cost: int = 100,
         cost_model: CostModel | None = None,
+        turn_cost: int = 3,
     ) -> None:
         self.rows, self.cols, self.cell_mm = rows, cols, cell_mm
         self.policy = Policy(policy)
@@ -116,7 +129,9 @@ class Explorer:
         self.coord_target_radius_mm = coord_target_radius_mm or sensor_range_mm
         self.coord_target_cost = coord_target_cost
         self.coord_pose_cost = coord_pose_cost
+        self.coord_rank_cost = coord_rank_cost
         self.cost_model = cost_model or CostModel()
+        self.turn_cost = turn_cost
         self.counters = ExploreCounters()
         self.visited = np.zeros((rows, cols), dtype=bool)
         self.obstacle_until_us = np.zeros((rows, cols), dtype=np.int64)  # bump evidence, expiring
@@ -127,6 +142,9 @@ class Explorer:
         self._last_progress_us = 0
         self._replan = True
         self._look_at: tuple[int, int] | None = None
+        self._arrived = False
+        self._relaxed = False
+        self.exhausted = np.zeros((rows, cols), dtype=bool)  # frontier cells we stood on and still saw nothing
 
     # -- geometry --
 
@@ -150,18 +168,22 @@ class Explorer:
         """The robot stands here: the cell is free, whatever the map says."""
         self.visited[self.cell_of(pose[0], pose[1])] = True
 
-    def report_bump(self, now_us: int, pose: Sequence[int], bearing_bau: int = 0) -> tuple[int, int]:
-        """A bump or load alarm while moving toward `bearing_bau` (relative to the heading): mark the cell just
-        ahead as an obstacle for `obstacle_ttl_us` and force a replan. Returns the marked cell."""
+    def report_bump(self, now_us: int, pose: Sequence[int], bearing_bau: int = 0) -> tuple[int, int] | None:
+        """A bump or load alarm while moving toward `bearing_bau` (relative to the heading; see
+        behaviour.MOTION_BEARING_BAU): mark the cell just that way as an obstacle for `obstacle_ttl_us` and force
+        a replan. Returns the marked cell, or None when that way lies the arena border (not an obstacle cell)."""
         here = self.cell_of(pose[0], pose[1])
         heading = (int(pose[2]) + int(bearing_bau)) % BAU_PER_TURN
         ux, uy = _unit_mm(heading)
-        cell = here
+        cell: tuple[int, int] | None = None
         for reach in (self.cell_mm // 2 + self.cell_mm // 4, self.cell_mm):
-            cell = self.cell_of(pose[0] + ux * reach // 1024, pose[1] + uy * reach // 1024)
-            if cell != here:
+            x, y = int(pose[0]) + ux * reach // 1024, int(pose[1]) + uy * reach // 1024
+            if not (0 <= x < self.cols * self.cell_mm and 0 <= y < self.rows * self.cell_mm):
+                break  # the border: robots cannot cross it, and it is not a map cell
+            if self.cell_of(x, y) != here:
+                cell = self.cell_of(x, y)
                 break
-        if cell != here:
+        if cell is not None:
             self.obstacle_until_us[cell] = now_us + self.obstacle_ttl_us
             self.visited[cell] = False
         self.counters.bumps += 1
@@ -174,9 +196,13 @@ class Explorer:
 
     # -- decision --
 
-    def terrain(self, now_us: int, grid: np.ndarray, seen: np.ndarray, gates: np.ndarray | None = None) -> Terrain:
+    def terrain(self, now_us: int, grid: np.ndarray, seen: np.ndarray, gates: np.ndarray | None = None,
+                relaxed: bool = False) -> Terrain:
+        """`relaxed`: every mapped wall is soft (only bump evidence blocks) -- the way out when the map, false
+        landmarks included, walls the robot in."""
+        model = dataclasses.replace(self.cost_model, soft_below=256) if relaxed else self.cost_model
         return planner.build_terrain(grid, seen, cell_mm=self.cell_mm, gates=gates, obstacles=self.obstacles(now_us),
-                                     known_free=self.visited, model=self.cost_model)
+                                     known_free=self.visited, model=model)
 
     def update(
         self,
@@ -192,16 +218,22 @@ class Explorer:
             raise ValueError(f"map arrays {grid.shape}/{seen.shape}, explorer is {self.rows}x{self.cols}")
         self.mark_visited(pose)
         here = self.cell_of(pose[0], pose[1])
-        t = self.terrain(now_us, grid, seen, gates)
+        t = self.terrain(now_us, grid, seen, gates, relaxed=self._relaxed and self.target is not None)
         dist, parent = planner.dijkstra(t, here)
-        frontiers = frontier_mask(grid, seen, self.visited) & ~t.blocked
+        frontiers = frontier_mask(grid, seen, self.visited, t.gate) & ~t.blocked & ~self.exhausted
 
         replanned = self._replan
         reason = ""
         if self.target is not None:
             tr = self.target
             if tr == here:
-                reason = "reached"
+                if self._target_reason.startswith("frontier") and frontiers[tr] and not self._arrived:
+                    self._arrived = True  # stay one more decision: behaviour turns to face the unknown
+                    reason = "arriving"
+                else:
+                    if frontiers[tr]:
+                        self.exhausted[tr] = True  # looked from here and it is still unknown: not again
+                    reason = "reached"
             elif self._target_reason.startswith("frontier") and not frontiers[tr]:
                 reason = "reached"  # its unknown neighbours got mapped on the way
             if reason == "reached":
@@ -210,7 +242,7 @@ class Explorer:
                 self.target = None
             elif dist[tr] >= planner.UNREACHABLE:
                 self.target = None
-            else:
+            elif reason == "":
                 remaining = int(dist[tr])
                 if remaining < self._best_remaining:
                     self._best_remaining = remaining
@@ -226,7 +258,21 @@ class Explorer:
 
         if self.target is None:
             replanned = True
-            self._choose(now_us, grid, frontiers, dist, here, others)
+            self._relaxed = False
+            self._choose(now_us, grid, frontiers, dist, pose, others, revisit=False)
+            if self.target is None and frontiers.any():
+                # Frontiers exist but none is reachable: walled in, most likely by false landmarks.
+                rt = self.terrain(now_us, grid, seen, gates, relaxed=True)
+                rdist, rparent = planner.dijkstra(rt, here)
+                rfrontiers = frontier_mask(grid, seen, self.visited, rt.gate) & ~rt.blocked & ~self.exhausted
+                self._choose(now_us, grid, rfrontiers, rdist, pose, others, revisit=False)
+                if self.target is not None:
+                    t, dist, parent = rt, rdist, rparent
+                    self._relaxed = True
+                    self._target_reason += " (through weak walls)"
+                    self.counters.walled_in += 1
+            if self.target is None:
+                self._choose(now_us, grid, frontiers, dist, pose, others)
         if self.target is None:
             return Plan(None, None, None, "look_around", replanned)
         path = planner.path_from(t, dist, parent, self.target)
@@ -236,7 +282,8 @@ class Explorer:
         self._replan = True
 
     def _choose(self, now_us: int, grid: np.ndarray, frontiers: np.ndarray, dist: np.ndarray,
-                here: tuple[int, int], others: Sequence[OtherRobot]) -> None:
+                pose: Sequence[int], others: Sequence[OtherRobot], revisit: bool = True) -> None:
+        here = self.cell_of(pose[0], pose[1])
         reachable = dist < planner.UNREACHABLE
         candidates = [(int(r), int(c)) for r, c in np.argwhere(frontiers & reachable)
                       if (int(r), int(c)) not in self.blacklist and (int(r), int(c)) != here]
@@ -249,30 +296,43 @@ class Explorer:
                     allowed = candidates
                     reason = "frontier (rule relaxed)"
                     self.counters.rule_relaxed += 1
-                choice = min(allowed, key=lambda cell: (int(dist[cell]), cell))
+                choice = min(allowed, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose), cell))
             else:
-                choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._crowding(cell, others), cell))
-        else:
+                choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose)
+                                                           + self._crowding(cell, others, pose), cell))
+        elif revisit:
             self.counters.no_frontier += 1
             choice = self._revisit(grid, dist, here)
             reason = "revisit"
         self.target = choice
         self._target_reason = reason
+        self._arrived = False
         if choice is not None:
             self.counters.targets_chosen += 1
             self._best_remaining = int(dist[choice])
             self._last_progress_us = now_us
             log.debug("target %s (%s), cost %d", choice, reason, int(dist[choice]))
 
+    def _turning(self, cell: tuple[int, int], pose: Sequence[int]) -> int:
+        """Cost of turning to face `cell`: a humanoid turns on the spot, 15 degrees a step, so among equally near
+        frontiers the one ahead is cheaper (and the robot stops dithering between two sides)."""
+        x, y = self.cell_center(*cell)
+        error = abs(_wrap(_bearing(y - int(pose[1]), x - int(pose[0])) - int(pose[2])))
+        return self.turn_cost * (error // _TURN_STEP_BAU)
+
     def _far_from_others(self, cell: tuple[int, int], others: Sequence[OtherRobot]) -> bool:
         """The paper's rule: farther than the maximum sensor range from the nearest other robot."""
         return all(self._dist_mm(cell, o.pose[0], o.pose[1]) > self.sensor_range_mm for o in others)
 
-    def _crowding(self, cell: tuple[int, int], others: Sequence[OtherRobot]) -> int:
-        """Coordinated policy: extra cost near others' targets (strong) and poses (weaker), falling linearly."""
+    def _crowding(self, cell: tuple[int, int], others: Sequence[OtherRobot], pose: Sequence[int]) -> int:
+        """Coordinated policy: extra cost near others' targets (strong) and poses (weaker), falling linearly, plus
+        a cost per robot that is closer to this frontier than we are (MinPos: leave it to them)."""
         cost = 0
         rt, rp = self.coord_target_radius_mm, self.sensor_range_mm
+        mine = self._dist_mm(cell, int(pose[0]), int(pose[1]))
         for o in others:
+            if self._dist_mm(cell, o.pose[0], o.pose[1]) < mine:
+                cost += self.coord_rank_cost
             if o.target is not None:
                 d = self._dist_mm(cell, o.target[0], o.target[1])
                 if d < rt:

@@ -34,7 +34,13 @@ class CostModel:
     crawl: int = 60
     wall_margin: int = 20
     robot_width_mm: int = 250
-    block_threshold: int = 1  # recency at or above which a non-gate landmark blocks
+    block_threshold: int = 1  # recency at or above which a non-gate landmark counts at all
+    # A wall seen only once or twice (recency below this) is passable at `soft_cost`: the camera makes false
+    # landmarks, and a robot boxed in by them would never move again. A real wall gets re-seen on approach (its
+    # recency rises and it hardens) or is bumped into (bump evidence blocks it). 0 = every landmark blocks.
+    soft_below: int = 130
+    soft_cost: int = 200
+    border_margin: bool = True  # cells along the arena border cost `wall_margin` too
 
 
 @dataclass
@@ -79,24 +85,31 @@ def build_terrain(
     """Classify cells from the recency grid (landmark = recency > 0), the `seen` mask, an optional `gates` mask
     (landmark cells believed to be gates), bump evidence `obstacles`, and `known_free` cells (where the robot
     has stood)."""
-    landmark = grid.astype(np.int64) >= model.block_threshold
+    recency = grid.astype(np.int64)
+    landmark = recency >= model.block_threshold
     gate = landmark & (gates.astype(bool) if gates is not None else np.zeros_like(landmark))
     wall = landmark & ~gate
+    soft = wall & (recency < model.soft_below)
     if obstacles is not None:
         wall |= obstacles.astype(bool)
         gate &= ~wall
+        soft &= ~obstacles.astype(bool)
     if known_free is not None:
         wall &= ~known_free.astype(bool)
         gate &= ~known_free.astype(bool)
     known = seen.astype(bool) | (known_free.astype(bool) if known_free is not None else False)
     half = model.robot_width_mm // 2
     hard = half // cell_mm  # cells fully inside the half-width: no room for the body at all
-    blocked = _dilate(wall, hard) if hard else wall.copy()
-    margin = _dilate(wall, hard + 1) & ~blocked
+    hard_wall = wall & ~soft
+    blocked = _dilate(hard_wall, hard) if hard else hard_wall.copy()
+    # The arena border pushes back like a wall (and the vision does not map it): pad with it for the margin.
+    padded = np.pad(wall, 1, constant_values=model.border_margin)
+    margin = _dilate(padded, hard + 1)[1:-1, 1:-1] & ~blocked & ~wall
     extra = np.zeros(grid.shape, dtype=np.int64)
     extra += np.where(known | landmark, 0, model.unknown)
     extra += np.where(margin, model.wall_margin, 0)
     extra += np.where(gate, model.crawl, 0)
+    extra += np.where(soft & ~blocked, model.soft_cost, 0)
     return Terrain(blocked, gate & ~blocked, extra)
 
 
@@ -113,31 +126,51 @@ def _step_ok(t: Terrain, r: int, c: int, dr: int, dc: int) -> bool:
     return True
 
 
+def _move_tables(t: Terrain) -> list[tuple[int, int, list[bool]]]:
+    """For each of the 8 moves: (flat index offset, step cost, per-cell 'this move is allowed from here'), built
+    with array shifts so that the search loop only does list lookups."""
+    rows, cols = t.shape
+    walk = ~t.blocked
+    plain = walk & ~t.gate
+    tables = []
+    for dr, dc, step in _MOVES:
+        ok = np.zeros((rows, cols), dtype=bool)
+        r0, r1 = max(0, -dr), rows - max(0, dr)
+        c0, c1 = max(0, -dc), cols - max(0, dc)
+        dest = walk[r0 + dr: r1 + dr, c0 + dc: c1 + dc]
+        if dr and dc:
+            dest = (plain[r0 + dr: r1 + dr, c0 + dc: c1 + dc] & ~t.gate[r0: r1, c0: c1]
+                    & plain[r0 + dr: r1 + dr, c0: c1] & plain[r0: r1, c0 + dc: c1 + dc])
+        ok[r0:r1, c0:c1] = dest
+        tables.append((dr * cols + dc, step, ok.reshape(-1).tolist()))
+    return tables
+
+
 def dijkstra(t: Terrain, start: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Costs from `start` to every cell (UNREACHABLE where there is no way) and the predecessor of each cell as
     a flat index (-1 = none). The start cell may be blocked on the map (a misplaced landmark): we leave it."""
     rows, cols = t.shape
-    dist = np.full((rows, cols), UNREACHABLE, dtype=np.int64)
-    parent = np.full((rows, cols), -1, dtype=np.int64)
-    sr, sc = start
-    dist[sr, sc] = 0
-    heap = [(0, sr * cols + sc)]
-    extra = t.extra
+    n = rows * cols
+    dist = [UNREACHABLE] * n
+    parent = [-1] * n
+    extra = t.extra.reshape(-1).tolist()
+    tables = _move_tables(t)
+    src = start[0] * cols + start[1]
+    dist[src] = 0
+    heap = [(0, src)]
     while heap:
         d, flat = heapq.heappop(heap)
-        r, c = divmod(flat, cols)
-        if d > dist[r, c]:
+        if d > dist[flat]:
             continue
-        for dr, dc, step in _MOVES:
-            if not _step_ok(t, r, c, dr, dc):
-                continue
-            nr, nc = r + dr, c + dc
-            nd = d + step + int(extra[nr, nc])
-            if nd < dist[nr, nc]:
-                dist[nr, nc] = nd
-                parent[nr, nc] = flat
-                heapq.heappush(heap, (nd, nr * cols + nc))
-    return dist, parent
+        for offset, step, ok in tables:
+            if ok[flat]:
+                nflat = flat + offset
+                nd = d + step + extra[nflat]
+                if nd < dist[nflat]:
+                    dist[nflat] = nd
+                    parent[nflat] = flat
+                    heapq.heappush(heap, (nd, nflat))
+    return (np.array(dist, dtype=np.int64).reshape(rows, cols), np.array(parent, dtype=np.int64).reshape(rows, cols))
 
 
 @dataclass(frozen=True)

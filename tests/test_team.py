@@ -22,12 +22,13 @@ def messages(draw):
     ncells = rows * cols
     cells = sorted(draw(st.sets(st.integers(0, ncells - 1), max_size=min(ncells, 200))))
     values = draw(st.lists(st.integers(0, 255), min_size=len(cells), max_size=len(cells)))
+    gates = draw(st.lists(st.booleans(), min_size=len(cells), max_size=len(cells)))
     acks = draw(st.lists(st.builds(Ack, st.integers(0, 254), st.integers(0, 65535), st.integers(0, 65535)),
                          max_size=team.MAX_ACKS))
     return TeamMessage(
         sender=draw(st.integers(0, 254)), seq=draw(st.integers(0, 65535)), rows=rows, cols=cols,
         pose=draw(poses), target=draw(st.none() | poses), acks=tuple(acks), cells=tuple(cells),
-        values=tuple(values), snapshot=draw(st.booleans()),
+        values=tuple(values), snapshot=draw(st.booleans()), gates=tuple(gates) if any(gates) else (),
     )
 
 
@@ -248,3 +249,146 @@ def test_node_counts_rejects_and_never_raises():
 def test_mtu_below_minimum_refused():
     with pytest.raises(ValueError, match="MTU"):
         TeamNode(1, 16, 16, mtu=20)
+
+
+def _pair(**kw):
+    a, b = TeamNode(1, 16, 16, **kw), TeamNode(2, 16, 16, **kw)
+    ga, gb = np.zeros((16, 16), np.uint8), np.zeros((16, 16), np.uint8)
+    return a, b, ga, gb
+
+
+def _exchange(a, b, ga, gb, t):
+    b.receive(a.make_message(ga, (0, 0, 0), now_us=t), t, gb)
+    a.receive(b.make_message(gb, (0, 0, 0), now_us=t), t, ga)
+
+
+def test_paper_rule_keeps_a_landmark_the_sender_dropped_retraction_option_follows_it():
+    for follow, expected in ((False, 128), (True, 0)):
+        a, b, ga, gb = _pair(follow_retractions=follow)
+        ga[2, 2] = 128
+        gb[5, 5] = 90
+        _exchange(a, b, ga, gb, 0)
+        assert gb[2, 2] == 128
+        ga[2, 2] = 0  # a's camera swept it away
+        _exchange(a, b, ga, gb, 1)
+        assert gb[2, 2] == expected
+        assert gb[5, 5] == 90  # b's own landmark is never touched by someone else's zero
+        assert b.counters.retracted == (1 if follow else 0)
+        if follow:  # and b does not echo it back to a
+            _exchange(a, b, ga, gb, 2)
+            assert ga[2, 2] == 0
+
+
+def test_retraction_ignored_when_our_camera_confirmed_the_landmark():
+    a, b, ga, gb = _pair(follow_retractions=True)
+    ga[2, 2] = 128
+    _exchange(a, b, ga, gb, 0)
+    gb[2, 2] += 1  # b saw it too
+    ga[2, 2] = 0
+    _exchange(a, b, ga, gb, 1)
+    assert gb[2, 2] == 129
+
+
+def test_restarted_peer_gets_everything_again():
+    a = TeamNode(1, 16, 16, snapshot_every=0)
+    ga = np.zeros((16, 16), np.uint8)
+    ga[1, 1] = ga[7, 7] = 128
+    b = TeamNode(2, 16, 16)
+    gb = np.zeros((16, 16), np.uint8)
+    for t in range(40):
+        _exchange(a, b, ga, gb, t)
+    assert decode(a.make_message(ga, (0, 0, 0))).cells == ()  # b has everything
+    rebooted = TeamNode(2, 16, 16)  # b rebooted: empty map, seq from 0 again (far behind 39)
+    a.receive(rebooted.make_message(np.zeros((16, 16), np.uint8), (0, 0, 0)), 50, ga)
+    assert a.counters.restarts == 1
+    assert set(decode(a.make_message(ga, (0, 0, 0))).cells) == {1 * 16 + 1, 7 * 16 + 7}
+
+
+def test_per_message_mtu_override_is_respected():
+    rng = np.random.default_rng(9)
+    node = TeamNode(1, 64, 64)
+    grid = _random_map(rng, 64, 64, 400)
+    kind = np.where(rng.random((64, 64)) < 0.5, team.GATE, team.WALL).astype(np.uint8)
+    for mtu in (48, 100, 672):
+        assert len(node.make_message(grid, (0, 0, 0), (0, 0, 0), mtu=mtu)) <= mtu
+        data = TeamNode(1, 64, 64).make_message(grid, (0, 0, 0), (0, 0, 0), mtu=mtu, kind=kind)
+        assert len(data) <= mtu and (mtu < 100 or any(decode(data).gates))
+    with pytest.raises(ValueError, match="MTU"):
+        node.make_message(grid, (0, 0, 0), mtu=47)
+
+
+def test_gate_classes_travel_with_landmarks():
+    a, b, ga, gb = _pair()
+    ka, kb = np.zeros((16, 16), np.uint8), np.zeros((16, 16), np.uint8)
+    ga[2, 2], ka[2, 2] = 128, team.GATE
+    ga[3, 3], ka[3, 3] = 140, team.WALL
+    gb[2, 2] = 200  # b has it stronger but never classified it
+    data = a.make_message(ga, (0, 0, 0), kind=ka)
+    msg = decode(data)
+    assert msg.gates == (True, False)
+    assert len(data) == team.encoded_size(msg)
+    b.receive(data, 0, gb, kind=kb)
+    assert kb[2, 2] == team.GATE and kb[3, 3] == team.WALL and gb[2, 2] == 200
+    plain = a.make_message(ga, (0, 0, 0))  # no kind given: no gate bits, receiver takes walls
+    assert not decode(plain).gates
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_lossy_reordering_links_still_converge_to_the_cellwise_max(data):
+    """Loss, duplication and reordering on every link, maps growing meanwhile; after a few clean rounds every
+    robot holds the cell-wise max of all maps (the paper's merge), and no SDU ever exceeded the MTU."""
+    n_nodes = data.draw(st.integers(2, 3))
+    mtu = data.draw(st.sampled_from([48, 80, 672]))
+    snapshot_every = data.draw(st.sampled_from([0, 5]))
+    nodes = [TeamNode(i + 1, 8, 8, mtu=mtu, snapshot_every=snapshot_every) for i in range(n_nodes)]
+    grids = [np.zeros((8, 8), np.uint8) for _ in nodes]
+    truth = [np.zeros((8, 8), np.uint8) for _ in nodes]  # what each robot's own camera put in
+    delayed: list[tuple[int, bytes]] = []
+    t = 0
+    for _ in range(data.draw(st.integers(1, 40))):
+        t += 100_000
+        i = data.draw(st.integers(0, n_nodes - 1))
+        for _ in range(data.draw(st.integers(0, 3))):  # own observations only ever raise a cell here
+            cell = data.draw(st.integers(0, 63))
+            value = data.draw(st.integers(1, 255))
+            r, c = divmod(cell, 8)
+            truth[i][r, c] = max(truth[i][r, c], value)
+            grids[i][r, c] = max(grids[i][r, c], value)
+        sdu = nodes[i].make_message(grids[i], (0, 0, 0), None, now_us=t)
+        assert len(sdu) <= mtu
+        for j in range(n_nodes):
+            if j == i:
+                continue
+            fate = data.draw(st.sampled_from(["deliver", "lose", "duplicate", "delay"]))
+            if fate in ("deliver", "duplicate"):
+                nodes[j].receive(sdu, t, grids[j])
+            if fate == "duplicate":
+                nodes[j].receive(sdu, t, grids[j])
+            if fate == "delay":
+                delayed.append((j, sdu))
+        if delayed and data.draw(st.booleans()):
+            j, old = delayed.pop(0)
+            nodes[j].receive(old, t, grids[j])
+    expected = np.maximum.reduce(truth)
+    for _ in range(40):  # clean rounds, everybody talks in turn
+        t += 100_000
+        for i in range(n_nodes):
+            sdu = nodes[i].make_message(grids[i], (0, 0, 0), None, now_us=t)
+            assert len(sdu) <= mtu
+            for j in range(n_nodes):
+                if j != i:
+                    nodes[j].receive(sdu, t, grids[j])
+        if all(np.array_equal(g, expected) for g in grids):
+            break
+    for g in grids:
+        assert np.array_equal(g, expected)
+
+
+def test_live_teammates_expires_silent_robots_without_sending():
+    me = TeamNode(1, 16, 16, expiry_us=2_000_000)
+    g = np.zeros((16, 16), np.uint8)
+    me.receive(TeamNode(2, 16, 16).make_message(g, (100, 100, 0)), 0)
+    me.receive(TeamNode(3, 16, 16).make_message(g, (200, 100, 0)), 1_500_000)
+    assert [m.robot_id for m in me.live_teammates(1_900_000)] == [2, 3]
+    assert [m.robot_id for m in me.live_teammates(3_000_000)] == [3]

@@ -23,14 +23,28 @@ import time
 import weakref
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from . import constants as c
 from . import frames as f
+from .channel import (
+    Channel,
+    Event,
+    L2capCounters,
+    L2capError,
+    Listener,
+    PeerFound,
+    PeerLost,
+    SduReceived,
+    VirtualSyncError,
+    validate_mtu,
+    validate_psm,
+)
 from .link_model import LinkModel
+from .signalling import ChannelSignalling
 from .timeline import Timeline, VirtualTimeline, WallTimeline
 
 log = logging.getLogger(__name__)
@@ -38,154 +52,18 @@ log = logging.getLogger(__name__)
 DistanceFn = Callable[[str, str], float]
 RELEASE_TIMEOUT_S = 2.0
 VIRTUAL_PRESENCE_LOSS_US = 50_000  # virtual-time delay between a device closing and peers noticing (liveliness)
+WALL_PRESENCE_GRACE_US = 20_000  # wall time: how long a liveliness loss waits for the leaver's last frames
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _REALM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 # clock -> {(realm, bdaddr): device}: how a sender in virtual time finds the receiver to schedule a release on.
 _VIRTUAL_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-class L2capError(Exception):
-    """A Symbian-style failure: `code` is the KErr value an S60 application would get."""
-
-    def __init__(self, code: int, message: str) -> None:
-        super().__init__(f"{message} ({c.error_name(code)} {code})")
-        self.code = code
-
-
-class VirtualSyncError(RuntimeError):
-    """In virtual time, a message due for delivery never physically arrived through Zenoh (sessions not linked?)."""
-
-
-def validate_psm(psm: int) -> int:
-    """User PSMs: 0x1001..0xFFFF, least significant octet odd and most significant octet even (Core Vol 3 A §4.2)."""
-    if not isinstance(psm, int) or isinstance(psm, bool):
-        raise L2capError(c.KErrArgument, f"PSM {psm!r}: expected an integer")
-    if not c.FIRST_USER_PSM <= psm <= c.LAST_PSM:
-        raise L2capError(c.KErrArgument, f"PSM 0x{psm:X}: user PSMs are 0x{c.FIRST_USER_PSM:04X}..0xFFFF")
-    if psm & 0x0001 == 0 or psm & 0x0100:
-        raise L2capError(c.KErrArgument, f"PSM 0x{psm:04X}: low octet must be odd and high octet even")
-    return psm
-
-
-def validate_mtu(mtu: int) -> int:
-    if not isinstance(mtu, int) or isinstance(mtu, bool) or not c.MIN_MTU <= mtu <= c.MAX_MTU:
-        raise L2capError(c.KErrArgument, f"MTU {mtu!r}: must be an integer {c.MIN_MTU}..{c.MAX_MTU}")
-    return mtu
-
-
-# --- events
-
-
-@dataclass(frozen=True)
-class PeerFound:
-    t_us: int
-    addr: str
-    name: str
-
-
-@dataclass(frozen=True)
-class PeerLost:
-    t_us: int
-    addr: str
-
-
-@dataclass(frozen=True)
-class Connected:
-    t_us: int
-    channel: Channel
-
-
-@dataclass(frozen=True)
-class ConnectFailed:
-    t_us: int
-    channel: Channel
-    error: int
-
-
-@dataclass(frozen=True)
-class SduReceived:
-    t_us: int
-    channel: Channel
-    data: bytes
-
-
-@dataclass(frozen=True)
-class Disconnected:
-    t_us: int
-    channel: Channel
-    reason: int
-
-
-Event = PeerFound | PeerLost | Connected | ConnectFailed | SduReceived | Disconnected
-
-
-@dataclass
-class L2capCounters:
-    """What went wrong (or had to wait), per device."""
-
-    malformed_envelopes: int = 0
-    wrong_destination: int = 0
-    from_unknown_peer: int = 0
-    malformed_frames: int = 0
-    unknown_cid: int = 0
-    oversize_sdus_dropped: int = 0
-    sdus_held_out_of_range: int = 0
-    sent_to_absent_peer: int = 0
-    signalling_timeouts: int = 0
-    sdus_sent: int = 0
-    sdus_received: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return {fl.name: getattr(self, fl.name) for fl in fields(self)}
-
-
-# --- channels and links
-
-
-class Channel:
-    """One L2CAP connection-oriented channel, seen from one end."""
-
-    def __init__(self, device: BluetoothDevice, peer: str, psm: int, local_cid: int, mtu: int, incoming: bool):
-        self.device = device
-        self.peer = peer
-        self.psm = psm
-        self.local_cid = local_cid
-        self.remote_cid: int | None = None
-        self.incoming_mtu = mtu  # the largest SDU we accept (announced to the peer)
-        self.outgoing_mtu: int | None = None  # the largest SDU the peer accepts (learned from its ConfigureReq)
-        self.incoming = incoming
-        self.state = "paging"  # paging -> connecting -> config -> open -> closed
-        self.error: int | None = None
-        self._local_configured = False
-        self._peer_configured = False
-
-    @property
-    def is_open(self) -> bool:
-        return self.state == "open"
-
-    def send(self, data: bytes) -> None:
-        """Send one SDU (boundaries are preserved); raises L2capError(KErrTooBig) over the peer's MTU."""
-        self.device._send_sdu(self, data)
-
-    def close(self) -> None:
-        self.device._close_channel(self)
-
-    def __repr__(self) -> str:
-        return (
-            f"Channel({self.device.addr}->{self.peer} psm=0x{self.psm:04X} cid=0x{self.local_cid:04X} "
-            f"rcid={self.remote_cid} {self.state} in_mtu={self.incoming_mtu} out_mtu={self.outgoing_mtu})"
-        )
-
-
-@dataclass
-class Listener:
-    device: BluetoothDevice
-    psm: int
-    mtu: int
-
-    def close(self) -> None:
-        self.device._listeners.pop(self.psm, None)
+# clock -> sequence counter: in virtual time a frame's number is unique in the run, so a device re-created with the
+# same address (a rebooted phone) can never have its frames taken for its predecessor's.
+_VIRTUAL_SEQUENCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# clock -> {(realm, bdaddr)} of every device ever on that clock: their frames and presence are released by clock
+# events; anything else heard on Zenoh comes from another process and is released when the app polls.
+_VIRTUAL_LOCALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @dataclass
@@ -203,7 +81,7 @@ class _AclLink:
 # --- the device
 
 
-class BluetoothDevice:
+class BluetoothDevice(ChannelSignalling):
     """A phone's Bluetooth radio. Create one per phone; `close()` it (peers then see it leave)."""
 
     def __init__(
@@ -251,15 +129,20 @@ class BluetoothDevice:
         # Shared with Zenoh callback threads:
         self._cond = threading.Condition()
         self._inbox: dict[tuple[str, int], f.Envelope] = {}
-        self._arrivals: deque[tuple[int, f.Envelope]] = deque()
         self._physical_present: dict[str, str] = {}
-        self._presence_changes: deque[tuple[str, str, bool]] = deque()
+        # Wall time: arrivals in arrival order, ("frame", arrived_ns, envelope) or ("presence", addr, name, present).
+        self._arrivals: deque[tuple] = deque()
+        self._last_scheduled_us: dict[str, int] = {}  # virtual: latest release scheduled at each peer
 
         self._network: dict | None = None
+        self._locals: set = set()
         if clock is not None:
             self._network = _VIRTUAL_NETWORKS.setdefault(clock, {})
+            self._sequence = _VIRTUAL_SEQUENCES.setdefault(clock, itertools.count())
+            self._locals = _VIRTUAL_LOCALS.setdefault(clock, set())
             if (realm, self.addr) in self._network:
                 raise L2capError(c.KErrInUse, f"Bluetooth address {self.addr} already exists in this run")
+            self._locals.add((realm, self.addr))  # before its token exists, so no peer takes it for a remote one
         hexaddr = self.addr.replace(":", "")
         self._rx_sub = session.declare_subscriber(f"{self._prefix}/rx/{hexaddr}", self._on_sample)
         self._live_sub = session.liveliness().declare_subscriber(
@@ -329,8 +212,8 @@ class BluetoothDevice:
 
     def poll(self) -> list[Event]:
         """Everything that happened since the last poll, in time order. In wall time this also runs the timers."""
-        if not self.timeline.virtual and not self.closed:
-            self._pump_wall()
+        if not self.closed:
+            self._pump_arrivals()
         events, self._events = self._events, []
         return events
 
@@ -355,9 +238,9 @@ class BluetoothDevice:
                 log.debug("undeclare on %s: %s", self.addr, exc)
         if self._network is not None:
             self._network.pop((self.realm, self.addr), None)
-            at = self.now_us() + VIRTUAL_PRESENCE_LOSS_US
             for other in list(self._network.values()):
                 if other.realm == self.realm:
+                    at = max(self.now_us() + VIRTUAL_PRESENCE_LOSS_US, self._last_scheduled_us.get(other.addr, 0))
                     self.timeline.call_at(at, lambda o=other: o._release_presence(self.addr, self.name, False))
 
     def __enter__(self) -> BluetoothDevice:
@@ -382,11 +265,11 @@ class BluetoothDevice:
             if env.dst != self.addr:
                 self.counters.wrong_destination += 1
                 return
-            if self.timeline.virtual:
+            if (self.realm, env.src) in self._locals:
                 self._inbox[(env.src, env.seq)] = env
                 self._cond.notify_all()
             else:
-                self._arrivals.append((arrived_ns, env))
+                self._arrivals.append(("frame", arrived_ns, env))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
@@ -405,7 +288,8 @@ class BluetoothDevice:
                 self._physical_present[addr] = name
             else:
                 self._physical_present.pop(addr, None)
-            self._presence_changes.append((addr, name, present))
+            if (self.realm, addr) not in self._locals:
+                self._arrivals.append(("presence", addr, name, present))
             self._cond.notify_all()
 
     # --- releases: where physical arrivals become events
@@ -436,21 +320,43 @@ class BluetoothDevice:
             env = self._inbox.pop(key)
         self._handle_envelope(env)
 
-    def _pump_wall(self) -> None:
-        assert isinstance(self.timeline, WallTimeline)
+    def _pump_arrivals(self) -> None:
+        """Release what other processes sent: at arrival (wall) or now (virtual) + the sender's shaped delay."""
         with self._cond:
-            changes = list(self._presence_changes)
-            self._presence_changes.clear()
             arrivals = list(self._arrivals)
             self._arrivals.clear()
-        for addr, name, present in changes:
-            self._apply_presence(addr, name, present)
-        for arrived_ns, env in arrivals:
-            at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
-            at = max(at, self._last_release_us.get(env.src, 0))  # a link delivers in order
-            self._last_release_us[env.src] = at
-            self.timeline.call_at(at, lambda env=env: self._handle_envelope(env))
+        for item in arrivals:
+            if item[0] == "frame":
+                _kind, arrived_ns, env = item
+                if isinstance(self.timeline, WallTimeline):
+                    at = self.timeline.from_monotonic_ns(arrived_ns) + env.delay_us
+                else:
+                    at = self.now_us() + env.delay_us
+                at = max(at, self._last_release_us.get(env.src, 0))  # a link delivers in order
+                self._last_release_us[env.src] = at
+                self.timeline.call_at(at, lambda env=env: self._handle_envelope(env))
+            else:
+                _kind, addr, name, present = item
+                if present:
+                    self._apply_presence(addr, name, True)
+                else:
+                    self._wall_loss(addr, name, self.now_us() + WALL_PRESENCE_GRACE_US)
         self.timeline.run_due()
+
+    def _wall_loss(self, addr: str, name: str, not_before_us: int) -> None:
+        """A leaver's last frames (its disconnection requests) may still be in flight or in the shaper when its
+        liveliness ends (Zenoh sends declarations ahead of data): report it gone only after they are delivered."""
+        at = max(not_before_us, self._last_release_us.get(addr, 0))
+
+        def fire() -> None:
+            if addr in self._physical_present:
+                return  # it came back
+            if self._last_release_us.get(addr, 0) > self.now_us():
+                self._wall_loss(addr, name, self.now_us())
+            else:
+                self._apply_presence(addr, name, False)
+
+        self.timeline.call_at(at, fire)
 
     def _apply_presence(self, addr: str, name: str, present: bool) -> None:
         if present:
@@ -475,8 +381,11 @@ class BluetoothDevice:
     def _put(self, peer: str, kind: int, body: bytes, delay_us: int) -> None:
         if self.closed and kind != f.KIND_RADIO:
             return
-        seq = self._tx_seq.get(peer, 0)
-        self._tx_seq[peer] = seq + 1
+        if self._network is not None:
+            seq = next(self._sequence) & 0xFFFFFFFF
+        else:
+            seq = self._tx_seq.get(peer, 0)
+            self._tx_seq[peer] = (seq + 1) & 0xFFFFFFFF
         env = f.Envelope(kind, self.addr, peer, seq, delay_us, body)
         self.session.put(
             f"{self._prefix}/rx/{peer.replace(':', '')}", env.encode(), congestion_control=zenoh.CongestionControl.BLOCK
@@ -484,7 +393,9 @@ class BluetoothDevice:
         if self._network is not None:
             target = self._network.get((self.realm, peer))
             if target is not None:
-                self.timeline.call_at(self.now_us() + delay_us, lambda: target._release(self.addr, seq))
+                at = self.now_us() + delay_us
+                self._last_scheduled_us[peer] = max(at, self._last_scheduled_us.get(peer, 0))
+                self.timeline.call_at(at, lambda: target._release(self.addr, seq))
 
     def _transmit(self, peer: str, frame: bytes) -> None:
         """Send one L2CAP frame over the ACL link: air time, retransmissions, latency; held if out of range."""
@@ -495,7 +406,7 @@ class BluetoothDevice:
         distance = self._distance(peer)
         if not self.model.in_range(distance) or acl.held:
             acl.held.append(frame)
-            self.counters.sdus_held_out_of_range += 1
+            self.counters.frames_held_out_of_range += 1
             return
         now = self.now_us()
         acl.last_heard_us = now
@@ -506,34 +417,6 @@ class BluetoothDevice:
         deliver = max(deliver, acl.last_delivery_us)
         acl.last_delivery_us = deliver
         self._put(peer, f.KIND_RADIO, frame, deliver - now)
-
-    def _signal(self, peer: str, cmd: f.SignalCommand) -> None:
-        self._transmit(peer, f.basic_frame(c.SIGNALLING_CID, f.encode_command(cmd)))
-
-    def _request(self, ch: Channel, make: Callable[[int], f.SignalCommand]) -> None:
-        """Send a signalling request with a fresh identifier and an RTX timer."""
-        ident = next(self._idents)
-        while ident in self._pending:
-            ident = next(self._idents)
-        timer = self.timeline.call_at(self.now_us() + self.model.signalling_timeout_us,
-                                      lambda: self._request_timeout(ident))
-        self._pending[ident] = (ch, timer)
-        self._signal(ch.peer, make(ident))
-
-    def _request_timeout(self, ident: int) -> None:
-        entry = self._pending.pop(ident, None)
-        if entry is None:
-            return
-        self.counters.signalling_timeouts += 1
-        self._fail(entry[0], c.KErrL2CAPRequestTimeout)
-
-    def _answered(self, ident: int, peer: str) -> Channel | None:
-        entry = self._pending.get(ident)
-        if entry is None or entry[0].peer != peer:
-            return None
-        del self._pending[ident]
-        entry[1].cancel()
-        return entry[0]
 
     def _send_sdu(self, ch: Channel, data: bytes) -> None:
         data = bytes(data)
@@ -624,41 +507,21 @@ class BluetoothDevice:
             if ch.peer == peer and ch.state != "closed":
                 self._fail(ch, reason)
 
-    def _fail(self, ch: Channel, reason: int) -> None:
-        """End a channel: an open one reports Disconnected, an outgoing one being set up ConnectFailed."""
-        if ch.state == "closed":
-            return
-        was_open = ch.state == "open"
-        ch.state = "closed"
-        ch.error = reason
-        if was_open:
-            self._emit(Disconnected(self.now_us(), ch, reason))
-        elif not ch.incoming:
-            self._emit(ConnectFailed(self.now_us(), ch, reason))
-
-    def _close_channel(self, ch: Channel) -> None:
-        if ch.state == "closed":
-            return
-        if ch.remote_cid is not None and ch.state in ("config", "open"):
-            local, remote = ch.local_cid, ch.remote_cid
-            self._request(ch, lambda ident: f.DisconnectionReq(ident, remote, local))
-        ch.state = "closed"
-        ch.error = c.KErrNone
-
-    def _start_connection(self, ch: Channel) -> None:
-        ch.state = "connecting"
-        self._request(ch, lambda ident: f.ConnectionReq(ident, ch.psm, ch.local_cid))
-
-    def _send_config(self, ch: Channel) -> None:
-        remote, mtu = ch.remote_cid, ch.incoming_mtu
-        self._request(ch, lambda ident: f.ConfigureReq(ident, remote, mtu))
-
-    def _maybe_open(self, ch: Channel) -> None:
-        if ch.state == "config" and ch._local_configured and ch._peer_configured:
-            ch.state = "open"
-            self._emit(Connected(self.now_us(), ch))
-
     # --- receive path
+
+    def feed(self, data: bytes) -> None:
+        """Process one raw envelope now, as if it had just been released: for replay and fuzzing. Malformed
+        input is counted in `counters`, never raised."""
+        try:
+            env = f.Envelope.decode(bytes(data))
+        except f.FrameError as exc:
+            self.counters.malformed_envelopes += 1
+            log.warning("%s: dropped a malformed envelope: %s", self.addr, exc)
+            return
+        if env.dst != self.addr:
+            self.counters.wrong_destination += 1
+            return
+        self._handle_envelope(env)
 
     def _handle_envelope(self, env: f.Envelope) -> None:
         if self.closed:
@@ -713,74 +576,3 @@ class BluetoothDevice:
         self.counters.sdus_received += 1
         self._emit(SduReceived(self.now_us(), ch, payload))
 
-    def _channel_for(self, peer: str, local_cid: int) -> Channel | None:
-        ch = self._channels.get(local_cid)
-        return ch if ch is not None and ch.peer == peer and ch.state != "closed" else None
-
-    def _on_command(self, peer: str, cmd: f.SignalCommand) -> None:
-        if isinstance(cmd, f.ConnectionReq):
-            listener = self._listeners.get(cmd.psm)
-            if listener is None:
-                self._signal(peer, f.ConnectionRsp(cmd.ident, 0, cmd.scid, c.CONN_REFUSED_PSM))
-                return
-            ch = Channel(self, peer, cmd.psm, self._alloc_cid(), listener.mtu, incoming=True)
-            ch.remote_cid = cmd.scid
-            ch.state = "config"
-            self._channels[ch.local_cid] = ch
-            self._signal(peer, f.ConnectionRsp(cmd.ident, ch.local_cid, cmd.scid, c.CONN_SUCCESS))
-            self._send_config(ch)
-        elif isinstance(cmd, f.ConnectionRsp):
-            if cmd.result == c.CONN_PENDING:
-                return
-            ch = self._answered(cmd.ident, peer)
-            if ch is None or ch.local_cid != cmd.scid or ch.state != "connecting":
-                return
-            if cmd.result != c.CONN_SUCCESS:
-                self._fail(ch, c.KErrCouldNotConnect if cmd.result == c.CONN_REFUSED_PSM
-                           else c.KErrL2CAPAccessRequestDenied)
-                return
-            ch.remote_cid = cmd.dcid
-            ch.state = "config"
-            self._send_config(ch)
-        elif isinstance(cmd, f.ConfigureReq):
-            ch = self._channel_for(peer, cmd.dcid)
-            if ch is None:
-                self._signal(peer, f.CommandReject(cmd.ident, c.REJECT_INVALID_CID))
-                return
-            mtu = c.DEFAULT_MTU if cmd.mtu is None else cmd.mtu
-            if mtu < c.MIN_MTU:
-                self._signal(peer, f.ConfigureRsp(cmd.ident, ch.remote_cid or 0, c.CONF_UNACCEPTABLE, c.MIN_MTU))
-                return
-            ch.outgoing_mtu = mtu
-            ch._peer_configured = True
-            self._signal(peer, f.ConfigureRsp(cmd.ident, ch.remote_cid or 0, c.CONF_SUCCESS))
-            self._maybe_open(ch)
-        elif isinstance(cmd, f.ConfigureRsp):
-            ch = self._answered(cmd.ident, peer)
-            if ch is None or ch.state != "config":
-                return
-            if cmd.result == c.CONF_SUCCESS:
-                ch._local_configured = True
-                self._maybe_open(ch)
-            elif cmd.result == c.CONF_UNACCEPTABLE and cmd.mtu is not None and c.MIN_MTU <= cmd.mtu <= c.MAX_MTU:
-                ch.incoming_mtu = cmd.mtu
-                self._send_config(ch)
-            else:
-                self._fail(ch, c.KErrL2CAPBadResponse)
-        elif isinstance(cmd, f.DisconnectionReq):
-            ch = self._channel_for(peer, cmd.dcid)
-            if ch is None or ch.remote_cid != cmd.scid:
-                self._signal(peer, f.CommandReject(cmd.ident, c.REJECT_INVALID_CID))
-                return
-            self._signal(peer, f.DisconnectionRsp(cmd.ident, cmd.dcid, cmd.scid))
-            for ident, (pch, timer) in list(self._pending.items()):
-                if pch is ch:
-                    timer.cancel()
-                    del self._pending[ident]
-            self._fail(ch, c.KErrL2PeerDisconnected)
-        elif isinstance(cmd, f.DisconnectionRsp):
-            self._answered(cmd.ident, peer)
-        elif isinstance(cmd, f.CommandReject):
-            ch = self._answered(cmd.ident, peer)
-            if ch is not None:
-                self._fail(ch, c.KErrL2CAPBadResponse)
