@@ -7,7 +7,6 @@ Start-up code (table building in __init__, bau_from_rad, ...) may use floats and
 
 import ast
 import inspect
-import math
 import textwrap
 import types
 

@@ -174,8 +174,9 @@ def render(
 
     camera_pose: (x, y, z, yaw, pitch, roll) in metres/radians, as `world.body.Body.camera_pose()` gives it: pitch
     and roll are the torso's sway only (0 standing upright); the camera's own mounting pitch (20 deg down) is
-    added here. pitch > 0 = nose down; roll > 0 = leaning right, so the scene turns counter-clockwise. blur: 0..1, motion blur strength while stepping (kernel
-    up to 9 px in a random direction). rng drives noise, exposure and blur direction; None = noise-free frame.
+    added here. pitch > 0 = nose down; roll > 0 = leaning right, so the scene turns counter-clockwise.
+    blur: 0..1, motion blur strength while stepping (kernel up to 9 px in a random direction).
+    rng drives noise, exposure and blur direction; None = noise-free frame.
     robots: other robots (x, y, bgr); a robot at the camera's own position is skipped.
     """
     if len(camera_pose) != 6:
