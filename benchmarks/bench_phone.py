@@ -39,7 +39,7 @@ def run() -> list[dict]:
     rng = np.random.default_rng(0)
     poses = _poses(arena)
     t0 = time.perf_counter()
-    frames = [render(arena, (x, y, 0.32, th, 0.0, 0.0), [], rng, blur=0.2) for x, y, th in poses]
+    frames = [render(arena, (x, y, 0.32, th, math.radians(20), 0.0), [], rng, blur=0.2) for x, y, th in poses]
     render_ms = (time.perf_counter() - t0) * 1000 / len(frames)
 
     cmap = RecencyMap(arena.rows, arena.cols, int(round(arena.cell_m * 1000)))

@@ -7,6 +7,7 @@ Start-up code (table building in __init__, bau_from_rad, ...) may use floats and
 
 import ast
 import inspect
+import math
 import textwrap
 import types
 
@@ -81,7 +82,7 @@ def test_runtime_dtypes_stay_integer():
     g[2:14, 9] = render.WALL
     g[4, 4] = render.GATE
     arena = types.SimpleNamespace(grid=g, cell_m=0.25)
-    frame = render.render(arena, (1.0, 2.0, 0.32, 0.2, 0.0, 0.01), [], np.random.default_rng(0), 0.3)
+    frame = render.render(arena, (1.0, 2.0, 0.32, 0.2, math.radians(20), 0.01), [], np.random.default_rng(0), 0.3)
     res = vision.Vision(render.DEFAULT_CAMERA).process(frame)
     assert res.detections and res.free_rays is not None
     m = recency_map.RecencyMap(16, 16, 250)

@@ -23,7 +23,7 @@ def wall_line_arena(col=8, kind=R.WALL):
     return types.SimpleNamespace(grid=g, cell_m=0.25)
 
 
-POSE_PITCH = 0.0  # sway only: the camera model adds its 20 deg mount pitch
+POSE_PITCH = math.radians(20)
 
 
 @pytest.mark.parametrize("dist", [0.5, 1.0, 1.5])

@@ -11,7 +11,7 @@ from phone_app.vision import Vision, VisionResult, classify_motion
 from world import render as R
 
 VISION = Vision(R.DEFAULT_CAMERA)
-PITCH = 0.0  # sway only: the camera model adds its 20 deg mount pitch
+PITCH = math.radians(20)
 
 
 def wall_line(kind=R.WALL, col=8):

@@ -172,19 +172,18 @@ def render(
 ) -> np.ndarray:
     """Draw one BGR uint8 frame (camera.height, camera.width, 3).
 
-    camera_pose: (x, y, z, yaw, pitch, roll) in metres/radians, as `world.body.Body.camera_pose()` gives it: pitch
-    and roll are the torso's sway only (0 standing upright); the camera's own mounting pitch (20 deg down) is
-    added here. pitch > 0 = nose down; roll > 0 = leaning right, so the scene turns counter-clockwise.
+    camera_pose: (x, y, z, yaw, pitch, roll) in metres/radians; pitch is the camera's absolute nose-down pitch (the
+    mission passes CameraModel.pitch_rad + the body's sway); roll > 0 = leaning right (Body.camera_pose), so the
+    scene turns counter-clockwise.
     blur: 0..1, motion blur strength while stepping (kernel up to 9 px in a random direction).
     rng drives noise, exposure and blur direction; None = noise-free frame.
     robots: other robots (x, y, bgr); a robot at the camera's own position is skipped.
     """
     if len(camera_pose) != 6:
         raise ValueError(f"render: camera_pose must be (x, y, z, yaw, pitch, roll), got {camera_pose!r}")
-    x, y, z, yaw, sway_pitch, roll = (float(v) for v in camera_pose)
-    if not all(math.isfinite(v) for v in (x, y, z, yaw, sway_pitch, roll)):
+    x, y, z, yaw, pitch, roll = (float(v) for v in camera_pose)
+    if not all(math.isfinite(v) for v in (x, y, z, yaw, pitch, roll)):
         raise ValueError(f"render: camera_pose must be finite, got {camera_pose!r}")
-    pitch = camera.pitch_rad + sway_pitch
     grid = np.asarray(arena.grid)
     cell = float(arena.cell_m)
     W, H = camera.width, camera.height
