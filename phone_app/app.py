@@ -13,6 +13,7 @@ accelerometer tells, and they are skipped), predict the particles by the steps d
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,6 +64,7 @@ class PhoneConfig:
     particles: int = 100
     policy: str = "paper"
     team_period_us: int = 1_000_000
+    map_max_spread_mm: int = 120  # map a frame only when the particles agree on the pose this well (1 sd, mm)
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
     # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
@@ -78,6 +80,7 @@ class PhoneStats:
     frames_processed: int = 0
     frames_dropped_busy: int = 0
     frames_skipped_stepping: int = 0
+    frames_not_mapped: int = 0  # processed, but the pose was too uncertain to put landmarks on the map
     commands_sent: int = 0
     motions_done: int = 0
     alarms: int = 0
@@ -122,6 +125,16 @@ class PhoneApp:
         if len(self._accel) > ACCEL_WINDOW:
             del self._accel[0]
 
+    def pose_spread_mm(self) -> int:
+        """One weighted standard deviation of the particles' positions (integer, mm): how much the filter agrees."""
+        pf = self.pf
+        w = pf.w
+        total = int(w.sum()) or 1
+        mx = int((pf.x * w).sum()) // total
+        my = int((pf.y * w).sum()) // total
+        var = int((((pf.x - mx) ** 2 + (pf.y - my) ** 2) * w).sum()) // total
+        return math.isqrt(var)
+
     def stepping(self) -> bool:
         """Body moving: the spread of the vertical axis over the window (integer, in counts)."""
         if len(self._accel) < 4:
@@ -162,7 +175,10 @@ class PhoneApp:
             _, result = self._pending
             self._pending = None
             self.pf.update(result, self.map)
-            self.map.observe(self.pf.estimate(), result)
+            if self.pose_spread_mm() <= self.cfg.map_max_spread_mm:
+                self.map.observe(self.pf.estimate(), result)
+            else:
+                self.stats.frames_not_mapped += 1
             self.stats.frames_processed += 1
             self._fresh_frames += 1
         if now_us >= self._next_team_us:

@@ -347,8 +347,13 @@ def test_malformed_network_input_is_counted_not_fatal(net):
     clock, make, sessions = net
     a = make("alpha", A, 0)
     inbox = "maslam/bt/default/rx/" + A.replace(":", "")
+    publisher = sessions[1].declare_publisher(inbox)
+    deadline = time.monotonic() + 5  # the subscriber's declaration reaches the other session asynchronously
+    while not publisher.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)
     for junk in (b"", b"MB", b"XX" + bytes(20), b"MB\x09" + bytes(20)):
-        sessions[1].put(inbox, junk)
+        publisher.put(junk)
+    publisher.undeclare()
     deadline = time.monotonic() + 5
     while a.counters.malformed_envelopes < 4 and time.monotonic() < deadline:
         time.sleep(0.01)
