@@ -2,6 +2,7 @@
 
 import json
 import threading
+import time
 
 import pytest
 import zenoh
@@ -87,6 +88,15 @@ def test_team_messages_go_through_zenoh():
 
             sub = spy.declare_subscriber("maslam/bt/**", on_sample)
             zenoh_conf.wait_linked([spy, mission.robots[0].session])
+            for i, robot in enumerate(mission.robots):  # until every robot's session routes to the spy
+                probe = f"maslam/bt/probe/{i}".encode()
+                deadline = time.monotonic() + 5
+                while probe not in seen and time.monotonic() < deadline:
+                    robot.session.put(probe.decode(), probe)
+                    time.sleep(0.02)
+                assert probe in seen
+            with lock:
+                seen.clear()
             metrics = mission.run()
             sub.undeclare()
     finally:
