@@ -587,13 +587,16 @@ class TeamNode:
         if self.follow_retractions:
             # Cells we hold only because this sender told us, untouched by our own camera since: follow its value
             # down (decay, or 0 = it no longer believes in the landmark) instead of keeping the old maximum.
-            mine = (self._merged_from[cells] == sender) & (flat[cells].astype(np.int64) == self._merged_val[cells])
+            # "Untouched" allows our own empty rays to have worn it down: that is evidence against it, not for it.
+            held = flat[cells].astype(np.int64)
+            mine = (self._merged_from[cells] == sender) & (held <= self._merged_val[cells]) & (held > 0)
             lower = mine & (values < self._merged_val[cells])
             if np.any(lower):
                 idx = cells[lower]
-                flat[idx] = values[lower]
-                self._merged_val[idx] = values[lower]
-                gone = idx[values[lower] == 0]
+                new = np.minimum(values[lower], held[lower])
+                flat[idx] = new
+                self._merged_val[idx] = new
+                gone = idx[new == 0]
                 self._merged_from[gone] = -1
                 self.counters.retracted += len(gone)
         old = flat[cells].astype(np.int64)

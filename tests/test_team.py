@@ -392,3 +392,13 @@ def test_live_teammates_expires_silent_robots_without_sending():
     me.receive(TeamNode(3, 16, 16).make_message(g, (200, 100, 0)), 1_500_000)
     assert [m.robot_id for m in me.live_teammates(1_900_000)] == [2, 3]
     assert [m.robot_id for m in me.live_teammates(3_000_000)] == [3]
+
+
+def test_retraction_applies_when_our_camera_only_wore_the_landmark_down():
+    a, b, ga, gb = _pair(follow_retractions=True)
+    ga[2, 2] = 128
+    _exchange(a, b, ga, gb, 0)
+    gb[2, 2] -= 3  # b's empty rays crossed it: evidence against
+    ga[2, 2] = 0
+    _exchange(a, b, ga, gb, 1)
+    assert gb[2, 2] == 0
