@@ -482,6 +482,7 @@ class TeamNode:
         expiry_us: int = 10_000_000,
         log_window: int = 32,
         follow_retractions: bool = False,
+        share_min_recency: int = 1,
     ) -> None:
         if not 0 <= robot_id < NO_ID:
             raise ValueError(f"robot id {robot_id} outside 0..{NO_ID - 1}")
@@ -499,6 +500,7 @@ class TeamNode:
         self.expiry_us = expiry_us
         self.log_window = log_window
         self.follow_retractions = follow_retractions
+        self.share_min_recency = share_min_recency
         margin = 4 * cell_mm
         self.bounds_mm = (-margin, -margin, cols * cell_mm + margin, rows * cell_mm + margin)
         self.counters = TeamCounters()
@@ -686,6 +688,8 @@ class TeamNode:
             self.expire(now_us)
         seq = self._seq
         current = grid.reshape(-1).astype(np.int64)
+        if self.share_min_recency > 1:  # unconfirmed landmarks stay home (sent as "none here")
+            current = np.where(current >= self.share_min_recency, current, 0)
         if kind is not None and kind.shape != grid.shape:
             raise ValueError(f"kind of shape {kind.shape}, the grid is {grid.shape}")
         gate_flat = None if kind is None else (kind.reshape(-1) == GATE)

@@ -402,3 +402,14 @@ def test_retraction_applies_when_our_camera_only_wore_the_landmark_down():
     ga[2, 2] = 0
     _exchange(a, b, ga, gb, 1)
     assert gb[2, 2] == 0
+
+
+def test_share_min_recency_keeps_unconfirmed_landmarks_home():
+    a, b, ga, gb = _pair(share_min_recency=130)
+    ga[1, 1] = 128  # seen once
+    ga[2, 2] = 140  # confirmed
+    _exchange(a, b, ga, gb, 0)
+    assert gb[1, 1] == 0 and gb[2, 2] == 140
+    ga[1, 1] = 131  # now confirmed: it goes out
+    _exchange(a, b, ga, gb, 1)
+    assert gb[1, 1] == 131
