@@ -390,6 +390,8 @@ def test_accelerometer_reads_gravity_at_rest_gait_while_walking_and_the_fall() -
     s = np.array(samples)
     assert s[:, 1].std() > 0.05 and s[:, 2].std() > 0.01  # lateral sway and vertical bounce
     assert np.all(np.abs(s) < 2.0)
+    body.knock_over(run.t, face_down=False)
+    assert body.accel_g()[0] > 0.9  # lying on the back: gravity's reaction on +x
     body.knock_over(run.t, face_down=True)
     assert body.accel_g()[0] < -0.9
     x, y, z, _, pitch, _ = body.camera_pose()
