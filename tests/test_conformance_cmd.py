@@ -20,6 +20,7 @@ from tools.cli import main
 from tools.serial_client import sdk_port
 
 REPO = Path(__file__).resolve().parents[1]
+LATENCY = "25"  # ms: the emulator shares a small CI box with the SDK's busy-polling client; replies can lag
 READ_ONLY = {c.name for c in cf.CHECKS if not c.writes}
 ALL = {c.name for c in cf.CHECKS}
 
@@ -40,7 +41,7 @@ def emulator(tmp_path: Path, *extra: str):
 
 def settings(path: str, ids: list[int]) -> dict[int, bytes]:
     """EEPROM and the RAM registers the write checks touch, to prove they were restored."""
-    port = sdk_port(path)
+    port = sdk_port(path, latency_ms=float(LATENCY))
     try:
         from dynamixel_sdk import PacketHandler
 
@@ -56,7 +57,8 @@ def settings(path: str, ids: list[int]) -> dict[int, bytes]:
 
 
 def conformance(path: str, report: Path, *extra: str) -> tuple[int, dict]:
-    code = main(["conformance", "--port", path, "--no-progress", "--json", str(report), *extra])
+    code = main(["conformance", "--port", path, "--no-progress", "--latency-ms", LATENCY, "--retries", "3",
+                 "--json", str(report), *extra])
     return code, json.loads(report.read_text())
 
 

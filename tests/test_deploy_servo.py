@@ -19,6 +19,7 @@ from tools.cli import main
 from tools.serial_client import sdk_port
 
 REPO = Path(__file__).resolve().parents[1]
+LATENCY = "25"  # ms: the emulator shares a small CI box with the SDK's busy-polling client; replies can lag
 
 
 @contextmanager
@@ -37,7 +38,7 @@ def emulator(state: Path):
 
 @contextmanager
 def sdk(path: str):
-    port = sdk_port(path)
+    port = sdk_port(path, latency_ms=float(LATENCY))
     try:
         yield port, PacketHandler(1.0)
     finally:
@@ -60,7 +61,8 @@ def config(tmp_path: Path, servos: list[dict], defaults: dict | None = None, nam
 
 
 def deploy(cfg: str, port: str, *extra: str) -> int:
-    return main(["deploy", "--servo-config", cfg, "--port", port, "--scan", "1-24", "--no-progress", *extra])
+    return main(["deploy", "--servo-config", cfg, "--port", port, "--scan", "1-24", "--no-progress",
+                 "--latency-ms", LATENCY, *extra])
 
 
 def test_servo_config_is_written_read_back_and_persists(tmp_path, capsys) -> None:

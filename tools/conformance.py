@@ -45,15 +45,30 @@ class Result:
 class Bus:
     """The device under test: SDK port + packet handler, and raw exchanges for byte-level checks."""
 
-    def __init__(self, port: object, latency_ms: float = 16.0, quiet_ms: float = 8.0) -> None:
+    def __init__(self, port: object, latency_ms: float = 16.0, quiet_ms: float = 8.0, retries: int = 0) -> None:
         from dynamixel_sdk import PacketHandler
 
         self.port = port
         self.ph = PacketHandler(1.0)
+        self.retries = retries  # resends of a request whose reply did not come in time (0 = strict)
+        self.retried = 0
         self.timeout_s = (2 * latency_ms + 10) / 1000  # how long silence must last to count as "no reply"
         self.quiet_s = quiet_ms / 1000  # after a reply: how long to keep listening for stray bytes
 
     # ------------------------------------------------------------------------------------------- SDK helpers
+    def sdk(self, op: Callable[..., tuple], *args: object) -> tuple:
+        """`op(port, *args)` (a PacketHandler method), resent on a reply timeout up to `retries` times."""
+        from dynamixel_sdk import COMM_RX_TIMEOUT
+
+        for attempt in range(self.retries + 1):
+            self.port.is_using = False
+            out = op(self.port, *args)
+            if out[0 if len(out) == 2 else 1] != COMM_RX_TIMEOUT:
+                break
+            if attempt < self.retries:
+                self.retried += 1
+        return out
+
     def result_text(self, result: int, error: int = 0) -> str:
         from dynamixel_sdk import COMM_SUCCESS
 
@@ -65,7 +80,7 @@ class Bus:
         from dynamixel_sdk import COMM_SUCCESS
 
         op = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx}[size]
-        value, result, error = op(self.port, servo_id, addr)
+        value, result, error = self.sdk(op, servo_id, addr)
         if result != COMM_SUCCESS or error & (ERR_RANGE | ERR_CHECKSUM | ERR_INSTRUCTION):
             raise CheckFailed(f"READ {addr}/{size}: {self.result_text(result, error)}")
         return value
@@ -75,19 +90,29 @@ class Bus:
         from dynamixel_sdk import COMM_SUCCESS
 
         op = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx}[size]
-        result, error = op(self.port, servo_id, addr, value)
+        result, error = self.sdk(op, servo_id, addr, value)
         if result != COMM_SUCCESS:
             raise CheckFailed(f"WRITE {value} at {addr}: {self.result_text(result)}")
         return error
 
-    def write_quiet(self, servo_id: int, addr: int, data: bytes) -> None:
-        """A WRITE whose reply (if any) is not wanted: at status return level < 2, or to restore a setting."""
-        self.exchange(dx.write(servo_id, addr, data))
+    def write_quiet(self, servo_id: int, addr: int, data: bytes, answered: bool = True) -> None:
+        """A WRITE whose reply is not judged (restoring a setting); `answered=False` at status return level < 2.
+        An expected reply is still waited for, so that it cannot arrive during the next transaction."""
+        self.exchange(dx.write(servo_id, addr, data), expect_reply=answered)
 
     # ------------------------------------------------------------------------------------------- raw bytes
-    def exchange(self, packet: bytes, expect_reply: bool = True) -> bytes:
+    def exchange(self, packet: bytes, expect_reply: bool = False) -> bytes:
         """Send raw bytes; collect everything that comes back until `quiet_s` passes without a byte after a
-        reply started, or `timeout_s` passes with none."""
+        reply started, or `timeout_s` passes with none. `expect_reply`: resend (up to `retries`) on silence."""
+        for attempt in range(self.retries + 1):
+            reply = self._exchange_once(packet)
+            if reply or not expect_reply:
+                break
+            if attempt < self.retries:
+                self.retried += 1
+        return reply
+
+    def _exchange_once(self, packet: bytes) -> bytes:
         self.port.clearPort()
         self.port.writePort(packet)
         out = bytearray()
@@ -151,7 +176,7 @@ class Context:
 def _ping(bus: Bus, sid: int, ctx: Context) -> str:
     from dynamixel_sdk import COMM_SUCCESS
 
-    model, result, error = bus.ph.ping(bus.port, sid)
+    model, result, error = bus.sdk(bus.ph.ping, sid)
     if result != COMM_SUCCESS or error:
         raise CheckFailed(f"ping: {bus.result_text(result, error)}")
     return f"model {model}"
@@ -166,7 +191,7 @@ def _model(bus: Bus, sid: int, ctx: Context) -> str:
 
 def _raw_read_reply(bus: Bus, sid: int) -> tuple[bytes, bytes, list[bytes], bytes]:
     packet = dx.read(sid, ADDR_MODEL, 2)
-    reply = bus.exchange(packet)
+    reply = bus.exchange(packet, expect_reply=True)
     frames, rest = split_packets(reply)
     return packet, reply, frames, rest
 
@@ -202,7 +227,7 @@ def _one_packet(bus: Bus, sid: int, ctx: Context) -> str:
 def _read_length(bus: Bus, sid: int, ctx: Context) -> str:
     from dynamixel_sdk import COMM_SUCCESS
 
-    data, result, error = bus.ph.readTxRx(bus.port, sid, 0, TABLE_SIZE)
+    data, result, error = bus.sdk(bus.ph.readTxRx, sid, 0, TABLE_SIZE)
     if result != COMM_SUCCESS or error & ~0x27:
         raise CheckFailed(f"READ 0/{TABLE_SIZE}: {bus.result_text(result, error)}")
     if len(data) != TABLE_SIZE:
@@ -211,7 +236,7 @@ def _read_length(bus: Bus, sid: int, ctx: Context) -> str:
 
 
 def _read_out_of_range(bus: Bus, sid: int, ctx: Context) -> str:
-    reply = bus.exchange(dx.read(sid, 40, 20))  # 40..59 passes the end of the table
+    reply = bus.exchange(dx.read(sid, 40, 20), expect_reply=True)  # 40..59 passes the end of the table
     frames, _rest = split_packets(reply)
     if not frames or not checksum_ok(frames[-1]) or not frames[-1][4] & ERR_RANGE:
         raise CheckFailed(f"READ 40/20 (past address 49): want a status with the range bit, got {hexs(reply)}")
@@ -219,7 +244,7 @@ def _read_out_of_range(bus: Bus, sid: int, ctx: Context) -> str:
 
 
 def _unknown_instruction(bus: Bus, sid: int, ctx: Context) -> str:
-    reply = bus.exchange(dx.instruction(sid, UNKNOWN_INSTRUCTION))
+    reply = bus.exchange(dx.instruction(sid, UNKNOWN_INSTRUCTION), expect_reply=True)
     frames, _rest = split_packets(reply)
     if not frames or not checksum_ok(frames[-1]) or not frames[-1][4] & ERR_INSTRUCTION:
         raise CheckFailed(f"instruction 0x07: want a status with the instruction bit, got {hexs(reply)}")
@@ -240,7 +265,7 @@ def _bad_checksum(bus: Bus, sid: int, ctx: Context) -> str:
 def _control_table_sane(bus: Bus, sid: int, ctx: Context) -> str:
     from dynamixel_sdk import COMM_SUCCESS
 
-    data, result, error = bus.ph.readTxRx(bus.port, sid, 0, 19)
+    data, result, error = bus.sdk(bus.ph.readTxRx, sid, 0, 19)
     if result != COMM_SUCCESS or len(data) != 19:
         raise CheckFailed(f"READ 0/19: {bus.result_text(result, error)}")
     servo_id, delay, srl = data[ADDR_ID], data[ADDR_RETURN_DELAY], data[ADDR_SRL]
@@ -316,13 +341,13 @@ def _write_out_of_range(bus: Bus, sid: int, ctx: Context) -> str:
 def _reg_write_action(bus: Bus, sid: int, ctx: Context) -> str:
     old = bus.read(sid, ADDR_LED, 1)
     try:
-        reply = bus.exchange(dx.instruction(sid, dx.REG_WRITE, bytes((ADDR_LED, 1 - old))))
+        reply = bus.exchange(dx.instruction(sid, dx.REG_WRITE, bytes((ADDR_LED, 1 - old))), expect_reply=True)
         frames, _ = split_packets(reply)
         if not frames or frames[-1][4] & ~0x27:
             raise CheckFailed(f"REG_WRITE: want a clean status, got {hexs(reply)}")
         if bus.read(sid, ADDR_LED, 1) != old or bus.read(sid, ADDR_REGISTERED, 1) != 1:
             raise CheckFailed("after REG_WRITE: LED must be unchanged and Registered (44) = 1")
-        reply = bus.exchange(dx.instruction(sid, dx.ACTION))
+        reply = bus.exchange(dx.instruction(sid, dx.ACTION), expect_reply=True)
         if bus.read(sid, ADDR_LED, 1) != 1 - old or bus.read(sid, ADDR_REGISTERED, 1) != 0:
             raise CheckFailed(f"after ACTION ({hexs(reply)}): LED must be {1 - old} and Registered 0")
     finally:
@@ -335,7 +360,7 @@ def _reg_write_action(bus: Bus, sid: int, ctx: Context) -> str:
 def _action_without_reg(bus: Bus, sid: int, ctx: Context) -> str:
     if bus.read(sid, ADDR_REGISTERED, 1):
         raise CheckFailed("a REG_WRITE is pending on this servo: ACTION would apply it")
-    reply = bus.exchange(dx.instruction(sid, dx.ACTION))
+    reply = bus.exchange(dx.instruction(sid, dx.ACTION), expect_reply=True)
     frames, _ = split_packets(reply)
     if not frames or not frames[-1][4] & ERR_INSTRUCTION:
         raise CheckFailed(f"ACTION with nothing registered: want the instruction bit, got {hexs(reply)}")
@@ -348,20 +373,21 @@ def _status_return_level(bus: Bus, sid: int, ctx: Context) -> str:
     old = bus.read(sid, ADDR_SRL, 1)
     led = bus.read(sid, ADDR_LED, 1)
     try:
-        bus.write_quiet(sid, ADDR_SRL, b"\x01")
+        bus.write_quiet(sid, ADDR_SRL, b"\x01")  # answered: level 2 on arrival
         if bus.exchange(dx.write(sid, ADDR_LED, bytes((led,)))):
             raise CheckFailed("level 1: a WRITE was answered")
         if bus.read(sid, ADDR_SRL, 1) != 1:
             raise CheckFailed("level 1: READ did not answer 1")
-        bus.write_quiet(sid, ADDR_SRL, b"\x00")
+        bus.write_quiet(sid, ADDR_SRL, b"\x00", answered=False)
         if bus.exchange(dx.read(sid, ADDR_SRL, 1)):
             raise CheckFailed("level 0: a READ was answered")
-        reply = bus.exchange(dx.instruction(sid, dx.PING))  # raw: the SDK's ping() also READs the model number
+        # raw PING: the SDK's ping() also READs the model number, which level 0 does not answer
+        reply = bus.exchange(dx.instruction(sid, dx.PING), expect_reply=True)
         if not split_packets(reply)[0]:
             raise CheckFailed("level 0: PING was not answered")
     finally:
-        bus.write_quiet(sid, ADDR_SRL, bytes((old,)))
-    value, result, error = bus.ph.read1ByteTxRx(bus.port, sid, ADDR_SRL)
+        bus.write_quiet(sid, ADDR_SRL, bytes((old,)), answered=False)
+    value, result, error = bus.sdk(bus.ph.read1ByteTxRx, sid, ADDR_SRL)
     if result != COMM_SUCCESS or value != old:
         raise CheckFailed(f"could not restore status return level {old}: {bus.result_text(result, error)}")
     return f"levels 1 and 0 behave; restored {old}"

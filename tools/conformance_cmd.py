@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baud", type=int, default=1_000_000, help="bus speed (default 1000000)")
     parser.add_argument("--latency-ms", type=float, default=16.0,
                         help="USB latency allowance per reply (default 16 as in the SDK; 1-4 for a pty)")
+    parser.add_argument("--retries", type=int, default=0,
+                        help="resend a request whose reply is late (default 0: strict; the report counts retries)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -50,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
     ids = parse_ids(args.ids, "--ids")
     if not 0 <= args.absent_id <= 253:
         raise UsageError(f"--absent-id {args.absent_id}: must be 0..253")
-    if args.latency_ms <= 0:
-        raise UsageError("--latency-ms must be positive")
+    if args.latency_ms <= 0 or args.retries < 0:
+        raise UsageError("--latency-ms must be positive and --retries at least 0")
     try:
         checks = cf.select_checks(args.write, args.check)
     except ValueError as exc:
@@ -63,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"maslam conformance: {exc}", file=sys.stderr)
         return EXIT_NO_DEVICE
     try:
-        bus = cf.Bus(port, latency_ms=args.latency_ms)
+        bus = cf.Bus(port, latency_ms=args.latency_ms, retries=args.retries)
         present = [sid for sid in ids if bus.ph.ping(port, sid)[1] == 0]  # COMM_SUCCESS
         if not present:  # replies the SDK cannot parse (bad checksums...) still mean a servo is there to judge
             present = [sid for sid in ids if bus.exchange(cf.dx.instruction(sid, cf.dx.PING))]
@@ -79,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         port.closePort()
     report = cf.report(results, port_name, present, args.write)
     report["not_answering"] = absent
+    report["retries"] = bus.retried
     if args.json == "-":
         print(json.dumps(report, indent=2))
     else:

@@ -421,21 +421,35 @@ class ServoResult:
 class ServoConfigurator:
     """EEPROM settings through the official dynamixel_sdk (PacketHandler 1.0) on any port."""
 
-    def __init__(self, port: object, config: ServoConfig, scan_ids: list[int], port_name: str = "the port") -> None:
+    def __init__(self, port: object, config: ServoConfig, scan_ids: list[int], port_name: str = "the port",
+                 retries: int = 2) -> None:
         from dynamixel_sdk import PacketHandler
 
         self.port = port
         self.ph = PacketHandler(1.0)
+        self.retries = retries  # READ/WRITE/PING of a configured servo are idempotent: resend on a timeout
         self.config = config
         self.scan_ids = sorted(set(scan_ids) | set(config.ids()))
         self.port_name = port_name
+
+    def _sdk(self, op: Callable[..., tuple], *args: object, retries: int | None = None) -> tuple:
+        from dynamixel_sdk import COMM_RX_TIMEOUT
+
+        for _attempt in range((self.retries if retries is None else retries) + 1):
+            self.port.is_using = False
+            out = op(self.port, *args)
+            if out[0 if len(out) == 2 else 1] != COMM_RX_TIMEOUT:
+                break
+        return out
 
     def scan(self) -> BusScan:
         from dynamixel_sdk import COMM_SUCCESS
 
         found: dict[int, int] = {}
-        for servo_id in self.scan_ids:
-            model, result, _error = self.ph.ping(self.port, servo_id)
+        configured = set(self.config.ids()) | {s.settings["new_id"] for s in self.config.servos
+                                               if "new_id" in s.settings}
+        for servo_id in self.scan_ids:  # only the ids the config names are worth a second try
+            model, result, _error = self._sdk(self.ph.ping, servo_id, retries=None if servo_id in configured else 0)
             if result == COMM_SUCCESS:
                 found[servo_id] = model
         log.info("scan of %d ids: found %s", len(self.scan_ids), sorted(found))
@@ -502,7 +516,7 @@ class ServoConfigurator:
         from dynamixel_sdk import COMM_SUCCESS
 
         op = self.ph.read1ByteTxRx if size == 1 else self.ph.read2ByteTxRx
-        value, result, error = op(self.port, servo_id, addr)
+        value, result, error = self._sdk(op, servo_id, addr)
         if result != COMM_SUCCESS or error & ~0x27:  # condition bits (voltage, angle, heat, overload) are not ours
             raise self._fail(servo_id, f"read of address {addr}", result, error)
         return value
@@ -512,7 +526,7 @@ class ServoConfigurator:
 
         if level >= 2:
             op = self.ph.write1ByteTxRx if size == 1 else self.ph.write2ByteTxRx
-            result, error = op(self.port, servo_id, addr, value)
+            result, error = self._sdk(op, servo_id, addr, value)
             if result != COMM_SUCCESS or error & ~0x27:
                 raise self._fail(servo_id, f"write of {value} at address {addr}", result, error)
         else:  # level 1: writes are not answered
@@ -547,10 +561,10 @@ class ServoConfigurator:
             self.ph.write1ByteTxOnly(self.port, sid, ADDR_ID, new_id)
             from dynamixel_sdk import COMM_SUCCESS
 
-            _model, result, _error = self.ph.ping(self.port, new_id)
+            _model, result, _error = self._sdk(self.ph.ping, new_id)
             if result != COMM_SUCCESS or self._read(new_id, ADDR_ID, 1) != new_id:
                 raise DeployError(f"{self.port_name}: servo {sid}: does not answer as id {new_id} after the change")
-            _model, result, _error = self.ph.ping(self.port, sid)
+            _model, result, _error = self._sdk(self.ph.ping, sid, retries=0)
             if result == COMM_SUCCESS:
                 raise DeployError(f"{self.port_name}: servo {sid}: still answers at its old id after the change")
             out.written["new_id"] = new_id

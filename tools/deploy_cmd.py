@@ -179,7 +179,7 @@ def deploy_servo_config(args: argparse.Namespace) -> int:
     except ClientError as exc:
         raise dp.NoDevice(f"{exc}; {dp.START_EMULATOR_HINT}") from None
     try:
-        engine = dp.ServoConfigurator(port, config, scan_ids, port_name)
+        engine = dp.ServoConfigurator(port, config, scan_ids, port_name, retries=args.retries)
         scan = engine.scan()
         if not scan.found:
             raise dp.NoDevice(f"{port_name}: no servo answered a ping on ids {args.scan} at {args.baud} bps")

@@ -152,6 +152,13 @@ def sdk_port(url: str, baudrate: int = 1_000_000, latency_ms: float | None = Non
             self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
             return True
 
+        def readPort(self, length: int) -> bytes:  # noqa: N802 - the SDK's name
+            # The SDK polls this in a tight loop while it waits for a reply; yielding the CPU for a moment when
+            # nothing is there lets the device (an emulator on the same small machine) run and answer sooner.
+            if not self.ser.in_waiting:
+                time.sleep(0.0002)
+            return self.ser.read(length)
+
         def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - the SDK's name
             if latency_ms is None:
                 super().setPacketTimeout(packet_length)
