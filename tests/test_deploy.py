@@ -255,3 +255,28 @@ def test_motion512_with_mx_positions_is_refused_clearly() -> None:
     ms, _ = load_motion_file(DATA / "darwin_motion_4096.bin")
     with pytest.raises(ValueError, match="0..4095"):
         dp.image_sections(ms)
+
+
+def test_client_pairs_replies_by_seq_keeps_events_and_raises_device_errors() -> None:
+    from tools.serial_client import DeviceError
+
+    device, tool = pty_pair("device", "tool")
+    try:
+        with PhonelinkClient.open(tool.path, timeout_s=0.5, retries=0) as client:
+            # queued before the requests: a late reply to an older request, an event, garbage, then the answers
+            device.write(pl.ack(200, MsgType.FLASH_ERASE).encode() + pl.motion_done(1, 5, 0, 2).encode() + b"\x00\x01"
+                         + pl.ack(1, MsgType.FLASH_ERASE).encode()
+                         + pl.error(2, MsgType.FLASH_COMMIT, pl.ErrorCode.FLASH, "CRC mismatch").encode())
+            client.ack(MsgType.FLASH_ERASE)
+            assert client.counters.stale_replies == 1 and [e.type for e in client.events] == [MsgType.MOTION_DONE]
+            with pytest.raises(DeviceError, match="FLASH_COMMIT refused: FLASH \\(CRC mismatch\\)"):
+                client.request(MsgType.FLASH_COMMIT)
+            parser, sent = pl.MessageParser(), []
+            for _ in range(100):
+                sent += parser.feed(device.read(timeout=0.01))
+                if len(sent) >= 2:
+                    break
+            assert [(m.type, m.seq) for m in sent] == [(MsgType.FLASH_ERASE, 1), (MsgType.FLASH_COMMIT, 2)]
+    finally:
+        device.close()
+        tool.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from bridge import phonelink as pl
@@ -55,6 +56,7 @@ class PhonelinkClient:
         self.retries = retries
         self.parser = pl.MessageParser()
         self.events: list[Message] = []
+        self._pending: deque[Message] = deque()
         self.counters = ClientCounters()
         self._seq = 0
 
@@ -102,7 +104,9 @@ class PhonelinkClient:
             self.port.write(frame)
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                for reply in self.parser.feed(self._read_some(deadline)):
+                self._pending.extend(self.parser.feed(self._read_some(deadline)))
+                while self._pending:  # what arrived after the reply stays queued for the next request
+                    reply = self._pending.popleft()
                     if reply.type in EVENT_TYPES:
                         self.counters.events += 1
                         self.events.append(reply)
