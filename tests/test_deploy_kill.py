@@ -2,7 +2,8 @@
 
 After every kill the controller is restarted on the same state: it must boot the old or the new motion set, never
 a mix, and the new one exactly when the deploy got past COMMIT. A deploy after an interruption resumes (keeps the
-blocks already staged). Both programs are real subprocesses on a real pty.
+blocks already staged) and rewrites a staged block that was corrupted while the controller was down. Both programs
+are real subprocesses on a real pty.
 """
 
 from __future__ import annotations
@@ -102,6 +103,12 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
             proc.wait(10)
             proc.stderr.close()
             ctl.stop()
+            if point == points[-1]:  # a torn block in what the killed deploy staged: found by CRC, rewritten
+                staging = state / fl.STAGING_NAME
+                torn = bytearray(staging.read_bytes())
+                assert len(torn) >= 2 * 256
+                torn[256 + 17] ^= 0x5A
+                staging.write_bytes(bytes(torn))
             ctl = ControllerProc(state, env)
             motion, playable = booted_motion(ctl.path)
             assert motion in (old, new), f"killed after {lines[-1]!r}: the booted motion set is neither"
@@ -116,8 +123,9 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
                               timeout=60)
         assert last.returncode == 0, last.stderr
         assert "resuming:" in last.stderr
+        assert "wrote block 2/" in last.stderr and "kept block 1/" in last.stderr  # block 2 was torn
         kept = int(last.stdout.split("kept ")[1].split()[0])
-        assert kept >= points[-1] - 3  # every block whose "wrote" line was seen, at least
+        assert kept >= points[-1] - 4  # every block whose "wrote" line was seen, but the torn one
         assert booted_motion(ctl.path) == (new, True)
     finally:
         ctl.stop()
