@@ -280,3 +280,36 @@ def test_client_pairs_replies_by_seq_keeps_events_and_raises_device_errors() -> 
     finally:
         device.close()
         tool.close()
+
+
+class BusWire:
+    """A bare servo bus as the deploy tool's port: Dynamixel packets are answered, phonelink is not understood."""
+
+    def __init__(self) -> None:
+        self.bus, self.out = ServoBus.humanoid(), bytearray()
+
+    def write(self, data: bytes) -> int:
+        self.out += self.bus.feed(data)
+        return len(data)
+
+    def read(self, size: int = -1) -> bytes:
+        size = len(self.out) if size < 0 else size
+        data = bytes(self.out[:size])
+        del self.out[:size]
+        return data
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.out)
+
+    def close(self) -> None:
+        pass
+
+
+def test_bare_servo_bus_is_told_apart_from_a_controller() -> None:
+    sections = dp.image_sections(motion_set("new", 500))
+    engine = dp.FlashDeployer(PhonelinkClient(BusWire(), timeout_s=0.02, retries=0), dp.build_image(sections),
+                              sections, port_name="/dev/ttyUSB0")
+    with pytest.raises(dp.WrongDevice, match="bare servo bus .*--servo-config") as err:
+        engine.run()
+    assert err.value.exit_code == dp.EXIT_WRONG_DEVICE

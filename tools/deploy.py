@@ -163,8 +163,10 @@ class FlashDeployer:
         try:
             ident = self.client.hello()
         except NoReply as exc:
-            raise NoDevice(f"{self.port_name}: no controller answered HELLO ({exc}); is this a bare servo bus "
-                           f"(then use --servo-config) or nothing at all? To test without a board, "
+            if self._answers_dynamixel_ping():
+                raise WrongDevice(f"{self.port_name}: a Dynamixel servo answers but no controller answered HELLO: "
+                                  "this is a bare servo bus (use --servo-config FILE for servo settings)") from None
+            raise NoDevice(f"{self.port_name}: no controller answered HELLO ({exc}). To test without a board, "
                            f"{START_EMULATOR_HINT}") from None
         except (ClientError, pl.PayloadError) as exc:
             raise WrongDevice(f"{self.port_name}: unexpected answer to HELLO: {exc}") from None
@@ -186,6 +188,23 @@ class FlashDeployer:
             raise WrongDevice(f"{self.port_name}: motion set drives joint(s) {beyond}; the device has joints "
                               f"1..{ident.joints}")
         return ident
+
+    def _answers_dynamixel_ping(self, servo_id: int = 1, wait_s: float = 0.1) -> bool:
+        """Tell a bare servo bus from a dead port: PING servo 1 (the factory id) and look for a status header."""
+        import time
+
+        from bridge import dynamixel as dx
+
+        port = self.client.port
+        try:
+            port.write(dx.instruction(servo_id, dx.PING))
+            deadline, got = time.monotonic() + wait_s, b""
+            while time.monotonic() < deadline and b"\xff\xff" not in got:
+                got += port.read(port.in_waiting or 1) if port.in_waiting else b""
+                time.sleep(0.001)
+        except OSError:
+            return False
+        return b"\xff\xff" in got
 
     def _range_crc(self, offset: int, length: int) -> tuple[int, int]:
         reply = self.client.request(MsgType.FLASH_VERIFY, struct.pack("<II", offset, length))
