@@ -313,3 +313,21 @@ def test_bare_servo_bus_is_told_apart_from_a_controller() -> None:
     with pytest.raises(dp.WrongDevice, match="bare servo bus .*--servo-config") as err:
         engine.run()
     assert err.value.exit_code == dp.EXIT_WRONG_DEVICE
+
+
+def test_controller_without_range_verify_is_erased_and_written_from_the_start() -> None:
+    ctl, phone = controller()
+
+    def old_firmware(frame: bytes) -> bytes:  # an 8-byte VERIFY reaches it as a payload it rejects (BAD_LENGTH)
+        msgs = pl.MessageParser().feed(frame)
+        if len(msgs) == 1 and msgs[0].type == MsgType.FLASH_VERIFY and len(msgs[0].payload) == 8:
+            return pl.Message(MsgType.FLASH_VERIFY, msgs[0].seq, b"\x00\x00\x00").encode()
+        return frame
+
+    new = motion_set("new", 510)
+    with pytest.raises(OSError):
+        deployer(Wire(ctl, phone, cut_after_writes=3), new).run()
+    engine = deployer(Wire(ctl, phone, mangle=old_firmware), new)
+    assert engine.plan().erase
+    result = engine.run()
+    assert result.skipped == 0 and result.written == engine.plan().blocks and ctl.motion_set.name == "new"
