@@ -97,8 +97,8 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
             while len(lines) < point:
                 line = proc.stderr.readline()
                 assert line, f"deploy ended before line {point}: {lines}"
-                if line.startswith("INFO tools.deploy:"):
-                    lines.append(line.split(": ", 1)[1].strip())
+                if "tools.deploy: " in line and "WARNING" not in line:
+                    lines.append(line.split("tools.deploy: ", 1)[1].strip())
             proc.kill()
             proc.wait(10)
             proc.stderr.close()
