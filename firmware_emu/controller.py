@@ -157,7 +157,7 @@ class Controller:
             try:
                 from firmware_emu.motion.project_format import parse_project
 
-                motion_set, warnings = parse_project(raw.decode("utf-8"), source=f"flash slot {report.slot}")
+                motion_set, warnings = parse_project(fl.motion_text(raw), source=f"flash slot {report.slot}")
                 for w in warnings:
                     log.info("flash motion set: %s", w)
             except (ValueError, UnicodeDecodeError) as exc:
@@ -426,7 +426,7 @@ class Controller:
             if motion:
                 from firmware_emu.motion.project_format import parse_project
 
-                parse_project(motion.decode("utf-8"), source="staged image")
+                parse_project(fl.motion_text(motion), source="staged image")
             merged = dict(self.flash.sections)
             merged.update(sections)
             self.flash.commit(merged)

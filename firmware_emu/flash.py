@@ -36,7 +36,7 @@ SLOT_SIZE = 64 * 1024
 MAX_IMAGE = SLOT_SIZE
 
 SECTION_SERVOS = "servo_eeprom"  # (id byte + 24 EEPROM bytes) per servo, in bus order
-SECTION_MOTION = "motion_set"  # the motion set as project-format JSON (UTF-8)
+SECTION_MOTION = "motion_set"  # the motion set as project-format JSON (UTF-8), plain or zlib-compressed
 
 
 class FlashError(ValueError):
@@ -226,6 +226,17 @@ class FlashStore:
         sections = dict(self.sections)
         sections.update(changes)
         return self.commit(sections)
+
+
+def motion_text(data: bytes) -> str:
+    """The project JSON held by a motion_set section. Deploy tools store it zlib-compressed (a full RoboPlus set is
+    ~330 KB of JSON but ~21 KB compressed, so it fits a slot); plain JSON (starting with `{`) is accepted too."""
+    if data[:1] != b"{":
+        try:
+            data = zlib.decompress(data)
+        except zlib.error as exc:
+            raise FlashError(f"motion_set section of {len(data)} bytes is neither JSON nor zlib data ({exc})") from None
+    return data.decode("utf-8")
 
 
 def pack_servo_eeproms(eeproms: list[tuple[int, bytes]]) -> bytes:

@@ -113,7 +113,7 @@ def test_deploy_writes_verifies_commits_reboots_and_reads_back() -> None:
     assert result.committed and result.rebooted and result.verified
     assert ctl.motion_set.name == "new" and sorted(ctl.motion_set.pages) == list(range(1, 10))
     assert json.loads(ctl.flash.sections[dp.SECTION_CONFIG]) == {"alarm_policy": "reduced", "name": "robot-a"}
-    assert json.loads(ctl.flash.sections[fl.SECTION_MOTION]) == to_document(new)
+    assert json.loads(fl.motion_text(ctl.flash.sections[fl.SECTION_MOTION])) == to_document(new)
 
 
 def test_interrupted_deploy_resumes_and_rewrites_a_corrupted_staged_block(tmp_path) -> None:
@@ -243,8 +243,11 @@ def test_roboplus_files_convert_to_the_project_format(name) -> None:
         pytest.skip(f"{name} not in shared/data")
     ms, _ = load_motion_file(DATA / name)
     sections = dp.image_sections(ms)
-    again, _ = parse_project(sections[fl.SECTION_MOTION].decode(), "section")
+    again, _ = parse_project(fl.motion_text(sections[fl.SECTION_MOTION]), "section")
     assert again.pages == ms.pages and again.commands == ms.commands and again.joints == ms.joints
+    ctl, phone = controller()  # a whole RoboPlus set (~340 KB as JSON) fits the 64 KB slot compressed
+    assert deployer(Wire(ctl, phone), ms).run().verified
+    assert ctl.motion_set.pages == ms.pages and ctl.motion_set.name == ms.name
 
 
 def test_motion512_with_mx_positions_is_refused_clearly() -> None:
@@ -331,3 +334,18 @@ def test_controller_without_range_verify_is_erased_and_written_from_the_start() 
     assert engine.plan().erase
     result = engine.run()
     assert result.skipped == 0 and result.written == engine.plan().blocks and ctl.motion_set.name == "new"
+
+
+def test_motion_section_may_be_plain_or_compressed_json() -> None:
+    text = json.dumps(to_document(motion_set("x", 500)))
+    assert fl.motion_text(text.encode()) == text
+    assert fl.motion_text(zlib.compress(text.encode())) == text
+    with pytest.raises(fl.FlashError, match="neither JSON nor zlib"):
+        fl.motion_text(b"\x00garbage")
+    ctl, phone = controller()
+    client = PhonelinkClient(Wire(ctl, phone), timeout_s=0.05, retries=0)
+    bad = fl.encode_image({fl.SECTION_MOTION: b"\x78garbage"}, 0)
+    client.ack(MsgType.FLASH_WRITE, struct.pack("<I", 0) + bad)
+    with pytest.raises(Exception, match="FLASH .*neither JSON nor zlib"):
+        client.ack(MsgType.FLASH_COMMIT, struct.pack("<I", zlib.crc32(bad)))
+    assert ctl.motion_set.name == "factory"

@@ -59,10 +59,12 @@ def booted_motion(path: str) -> tuple[bytes, bool]:
         return sections[fl.SECTION_MOTION], playable
 
 
-def motion_file(tmp: Path, name: str, pages: int, value: int) -> tuple[Path, bytes]:
-    ms = MotionSet(name, JOINTS, {n: MotionPage(n, [MotionStep({j: value + n for j in JOINTS}, 0, 10)] * 3,
-                                                 name=f"{name}{n}") for n in range(1, pages + 1)},
-                   commands={"stand": 1})
+def motion_file(tmp: Path, name: str, pages: int, seed: int) -> tuple[Path, bytes]:
+    """Random key frames (seeded) so the compressed image still spans tens of blocks."""
+    rng = random.Random(seed)
+    ms = MotionSet(name, JOINTS, {n: MotionPage(n, [MotionStep({j: rng.randrange(1024) for j in JOINTS}, 0, 10)
+                                                     for _ in range(3)], name=f"{name}{n}")
+                                  for n in range(1, pages + 1)}, commands={"stand": 1})
     path = tmp / f"{name}.json"
     path.write_text(json.dumps(to_document(ms)))
     return path, dp.image_sections(ms)[fl.SECTION_MOTION]

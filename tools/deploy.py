@@ -97,7 +97,8 @@ def image_sections(motion_set: MotionSet, config: dict | None = None) -> dict[st
     if motion_set.position_max != 1023:
         raise ValueError(f"motion set {motion_set.name!r} uses positions 0..{motion_set.position_max} (an MX/DARwIn "
                          "file); the project format and an AX-12 controller take 0..1023")
-    sections = {fl.SECTION_MOTION: json.dumps(to_document(motion_set), separators=(",", ":")).encode("utf-8")}
+    text = json.dumps(to_document(motion_set), separators=(",", ":"))
+    sections = {fl.SECTION_MOTION: zlib.compress(text.encode("utf-8"), 9)}  # flash.motion_text reads it back
     if config is not None:
         sections[SECTION_CONFIG] = json.dumps(config, separators=(",", ":"), sort_keys=True).encode("utf-8")
     return sections
