@@ -349,3 +349,15 @@ def test_motion_section_may_be_plain_or_compressed_json() -> None:
     with pytest.raises(Exception, match="FLASH .*neither JSON nor zlib"):
         client.ack(MsgType.FLASH_COMMIT, struct.pack("<I", zlib.crc32(bad)))
     assert ctl.motion_set.name == "factory"
+
+
+def test_loopback_port_is_no_device_not_a_controller_or_a_bus() -> None:
+    import serial
+
+    sections = dp.image_sections(motion_set("new", 500))
+    loop = serial.serial_for_url("loop://", timeout=0)
+    client = PhonelinkClient(loop, timeout_s=0.02, retries=0)
+    with pytest.raises(dp.NoDevice, match="no controller answered HELLO"):
+        dp.FlashDeployer(client, dp.build_image(sections), sections, port_name="loop://").run()
+    assert client.counters.echoes == 1
+    loop.close()

@@ -197,15 +197,16 @@ class FlashDeployer:
         from bridge import dynamixel as dx
 
         port = self.client.port
+        ping = dx.instruction(servo_id, dx.PING)
         try:
-            port.write(dx.instruction(servo_id, dx.PING))
+            port.write(ping)
             deadline, got = time.monotonic() + wait_s, b""
-            while time.monotonic() < deadline and b"\xff\xff" not in got:
-                got += port.read(port.in_waiting or 1) if port.in_waiting else b""
+            while time.monotonic() < deadline and b"\xff\xff" not in got.replace(ping, b""):
+                got += port.read(port.in_waiting) if port.in_waiting else b""
                 time.sleep(0.001)
         except OSError:
             return False
-        return b"\xff\xff" in got
+        return b"\xff\xff" in got.replace(ping, b"")  # our own PING echoed (a loopback) is not a servo
 
     def _range_crc(self, offset: int, length: int) -> tuple[int, int]:
         reply = self.client.request(MsgType.FLASH_VERIFY, struct.pack("<II", offset, length))

@@ -44,6 +44,7 @@ class ClientCounters:
     retries: int = 0
     timeouts: int = 0
     stale_replies: int = 0
+    echoes: int = 0
     events: int = 0
 
 
@@ -107,7 +108,9 @@ class PhonelinkClient:
                 self._pending.extend(self.parser.feed(self._read_some(deadline)))
                 while self._pending:  # what arrived after the reply stays queued for the next request
                     reply = self._pending.popleft()
-                    if reply.type in EVENT_TYPES:
+                    if reply.type < MsgType.ERROR:  # a request type: our own frame echoed by a loopback/adapter
+                        self.counters.echoes += 1
+                    elif reply.type in EVENT_TYPES:
                         self.counters.events += 1
                         self.events.append(reply)
                     elif reply.seq != seq:
