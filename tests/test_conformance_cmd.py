@@ -132,3 +132,20 @@ def test_cli_list_usage_errors_and_no_device(tmp_path, capsys) -> None:
 def test_docs_describe_every_check() -> None:
     doc = (REPO / "docs" / "tools.md").read_text()
     assert [c.name for c in cf.CHECKS if f"| `{c.name}` |" not in doc] == []
+
+
+def test_reply_splitter_accounts_for_every_byte_and_never_raises() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.binary(max_size=80))
+    def check(data: bytes) -> None:
+        frames, rest = cf.split_packets(data)
+        assert sum(map(len, frames)) + len(rest) == len(data)
+        assert all(f[:2] == b"\xff\xff" and len(f) == f[3] + 4 for f in frames)
+
+    check()
+    status = bytes.fromhex("FF FF 01 03 00 20 DB")  # e-manual: present temperature 32 degrees C
+    assert cf.split_packets(b"\x00" + status + b"\x00") == ([status], b"\x00\x00") and cf.checksum_ok(status)
+    assert not cf.checksum_ok(status[:-1] + b"\xdc")
