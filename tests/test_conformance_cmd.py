@@ -20,6 +20,7 @@ from tools.cli import main
 from tools.serial_client import sdk_port
 
 REPO = Path(__file__).resolve().parents[1]
+LATENCY = "25"  # ms: the emulator shares a small CI box with the SDK's busy-polling client; replies can lag
 READ_ONLY = {c.name for c in cf.CHECKS if not c.writes}
 ALL = {c.name for c in cf.CHECKS}
 
@@ -40,7 +41,7 @@ def emulator(tmp_path: Path, *extra: str):
 
 def settings(path: str, ids: list[int]) -> dict[int, bytes]:
     """EEPROM and the RAM registers the write checks touch, to prove they were restored."""
-    port = sdk_port(path)
+    port = sdk_port(path, latency_ms=float(LATENCY))
     try:
         from dynamixel_sdk import PacketHandler
 
@@ -56,7 +57,8 @@ def settings(path: str, ids: list[int]) -> dict[int, bytes]:
 
 
 def conformance(path: str, report: Path, *extra: str) -> tuple[int, dict]:
-    code = main(["conformance", "--port", path, "--no-progress", "--json", str(report), *extra])
+    code = main(["conformance", "--port", path, "--no-progress", "--latency-ms", LATENCY, "--retries", "3",
+                 "--json", str(report), *extra])
     return code, json.loads(report.read_text())
 
 
@@ -130,3 +132,20 @@ def test_cli_list_usage_errors_and_no_device(tmp_path, capsys) -> None:
 def test_docs_describe_every_check() -> None:
     doc = (REPO / "docs" / "tools.md").read_text()
     assert [c.name for c in cf.CHECKS if f"| `{c.name}` |" not in doc] == []
+
+
+def test_reply_splitter_accounts_for_every_byte_and_never_raises() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.binary(max_size=80))
+    def check(data: bytes) -> None:
+        frames, rest = cf.split_packets(data)
+        assert sum(map(len, frames)) + len(rest) == len(data)
+        assert all(f[:2] == b"\xff\xff" and len(f) == f[3] + 4 for f in frames)
+
+    check()
+    status = bytes.fromhex("FF FF 01 03 00 20 DB")  # e-manual: present temperature 32 degrees C
+    assert cf.split_packets(b"\x00" + status + b"\x00") == ([status], b"\x00\x00") and cf.checksum_ok(status)
+    assert not cf.checksum_ok(status[:-1] + b"\xdc")

@@ -97,7 +97,8 @@ def image_sections(motion_set: MotionSet, config: dict | None = None) -> dict[st
     if motion_set.position_max != 1023:
         raise ValueError(f"motion set {motion_set.name!r} uses positions 0..{motion_set.position_max} (an MX/DARwIn "
                          "file); the project format and an AX-12 controller take 0..1023")
-    sections = {fl.SECTION_MOTION: json.dumps(to_document(motion_set), separators=(",", ":")).encode("utf-8")}
+    text = json.dumps(to_document(motion_set), separators=(",", ":"))
+    sections = {fl.SECTION_MOTION: zlib.compress(text.encode("utf-8"), 9)}  # flash.motion_text reads it back
     if config is not None:
         sections[SECTION_CONFIG] = json.dumps(config, separators=(",", ":"), sort_keys=True).encode("utf-8")
     return sections
@@ -163,8 +164,10 @@ class FlashDeployer:
         try:
             ident = self.client.hello()
         except NoReply as exc:
-            raise NoDevice(f"{self.port_name}: no controller answered HELLO ({exc}); is this a bare servo bus "
-                           f"(then use --servo-config) or nothing at all? To test without a board, "
+            if self._answers_dynamixel_ping():
+                raise WrongDevice(f"{self.port_name}: a Dynamixel servo answers but no controller answered HELLO: "
+                                  "this is a bare servo bus (use --servo-config FILE for servo settings)") from None
+            raise NoDevice(f"{self.port_name}: no controller answered HELLO ({exc}). To test without a board, "
                            f"{START_EMULATOR_HINT}") from None
         except (ClientError, pl.PayloadError) as exc:
             raise WrongDevice(f"{self.port_name}: unexpected answer to HELLO: {exc}") from None
@@ -186,6 +189,24 @@ class FlashDeployer:
             raise WrongDevice(f"{self.port_name}: motion set drives joint(s) {beyond}; the device has joints "
                               f"1..{ident.joints}")
         return ident
+
+    def _answers_dynamixel_ping(self, servo_id: int = 1, wait_s: float = 0.1) -> bool:
+        """Tell a bare servo bus from a dead port: PING servo 1 (the factory id) and look for a status header."""
+        import time
+
+        from bridge import dynamixel as dx
+
+        port = self.client.port
+        ping = dx.instruction(servo_id, dx.PING)
+        try:
+            port.write(ping)
+            deadline, got = time.monotonic() + wait_s, b""
+            while time.monotonic() < deadline and b"\xff\xff" not in got.replace(ping, b""):
+                got += port.read(port.in_waiting) if port.in_waiting else b""
+                time.sleep(0.001)
+        except OSError:
+            return False
+        return b"\xff\xff" in got.replace(ping, b"")  # our own PING echoed (a loopback) is not a servo
 
     def _range_crc(self, offset: int, length: int) -> tuple[int, int]:
         reply = self.client.request(MsgType.FLASH_VERIFY, struct.pack("<II", offset, length))
@@ -421,21 +442,35 @@ class ServoResult:
 class ServoConfigurator:
     """EEPROM settings through the official dynamixel_sdk (PacketHandler 1.0) on any port."""
 
-    def __init__(self, port: object, config: ServoConfig, scan_ids: list[int], port_name: str = "the port") -> None:
+    def __init__(self, port: object, config: ServoConfig, scan_ids: list[int], port_name: str = "the port",
+                 retries: int = 2) -> None:
         from dynamixel_sdk import PacketHandler
 
         self.port = port
         self.ph = PacketHandler(1.0)
+        self.retries = retries  # READ/WRITE/PING of a configured servo are idempotent: resend on a timeout
         self.config = config
         self.scan_ids = sorted(set(scan_ids) | set(config.ids()))
         self.port_name = port_name
+
+    def _sdk(self, op: Callable[..., tuple], *args: object, retries: int | None = None) -> tuple:
+        from dynamixel_sdk import COMM_RX_TIMEOUT
+
+        for _attempt in range((self.retries if retries is None else retries) + 1):
+            self.port.is_using = False
+            out = op(self.port, *args)
+            if out[0 if len(out) == 2 else 1] != COMM_RX_TIMEOUT:
+                break
+        return out
 
     def scan(self) -> BusScan:
         from dynamixel_sdk import COMM_SUCCESS
 
         found: dict[int, int] = {}
-        for servo_id in self.scan_ids:
-            model, result, _error = self.ph.ping(self.port, servo_id)
+        configured = set(self.config.ids()) | {s.settings["new_id"] for s in self.config.servos
+                                               if "new_id" in s.settings}
+        for servo_id in self.scan_ids:  # only the ids the config names are worth a second try
+            model, result, _error = self._sdk(self.ph.ping, servo_id, retries=None if servo_id in configured else 0)
             if result == COMM_SUCCESS:
                 found[servo_id] = model
         log.info("scan of %d ids: found %s", len(self.scan_ids), sorted(found))
@@ -502,7 +537,7 @@ class ServoConfigurator:
         from dynamixel_sdk import COMM_SUCCESS
 
         op = self.ph.read1ByteTxRx if size == 1 else self.ph.read2ByteTxRx
-        value, result, error = op(self.port, servo_id, addr)
+        value, result, error = self._sdk(op, servo_id, addr)
         if result != COMM_SUCCESS or error & ~0x27:  # condition bits (voltage, angle, heat, overload) are not ours
             raise self._fail(servo_id, f"read of address {addr}", result, error)
         return value
@@ -512,7 +547,7 @@ class ServoConfigurator:
 
         if level >= 2:
             op = self.ph.write1ByteTxRx if size == 1 else self.ph.write2ByteTxRx
-            result, error = op(self.port, servo_id, addr, value)
+            result, error = self._sdk(op, servo_id, addr, value)
             if result != COMM_SUCCESS or error & ~0x27:
                 raise self._fail(servo_id, f"write of {value} at address {addr}", result, error)
         else:  # level 1: writes are not answered
@@ -547,10 +582,10 @@ class ServoConfigurator:
             self.ph.write1ByteTxOnly(self.port, sid, ADDR_ID, new_id)
             from dynamixel_sdk import COMM_SUCCESS
 
-            _model, result, _error = self.ph.ping(self.port, new_id)
+            _model, result, _error = self._sdk(self.ph.ping, new_id)
             if result != COMM_SUCCESS or self._read(new_id, ADDR_ID, 1) != new_id:
                 raise DeployError(f"{self.port_name}: servo {sid}: does not answer as id {new_id} after the change")
-            _model, result, _error = self.ph.ping(self.port, sid)
+            _model, result, _error = self._sdk(self.ph.ping, sid, retries=0)
             if result == COMM_SUCCESS:
                 raise DeployError(f"{self.port_name}: servo {sid}: still answers at its old id after the change")
             out.written["new_id"] = new_id
