@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds between robots entering from the start cell (default 5)")
     parser.add_argument("--join-timeout", type=positive_float, default=60.0,
                         help="seconds to wait for the first robot (default 60)")
-    parser.add_argument("--frames", choices=("png", "raw"), default="png", help="camera frame encoding (default png)")
+    parser.add_argument("--frames", choices=("raw", "png"), default="raw",
+                        help="camera frame encoding: raw (76 KB, no CPU) or png (~1/3 smaller; default raw)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>-world)")
     parser.add_argument("--no-video", action="store_true", help="do not write map.mp4")
 

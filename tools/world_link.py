@@ -266,7 +266,7 @@ class FrameRequest:
 
 class FrameEncoding(IntEnum):
     RAW = 0  # 176 x 144 x 3 bytes, row-major BGR
-    PNG = 1  # cv2.imencode(".png"): lossless, ~5-10x smaller for rendered scenes
+    PNG = 1  # cv2.imencode(".png"): lossless; only ~1/3 smaller (sensor noise), for slow links between hosts
 
 
 @dataclass

@@ -176,7 +176,7 @@ class RemoteRobot:
 @dataclass
 class WorldOptions:
     realm: str = "maslam"
-    frame_encoding: wl.FrameEncoding = wl.FrameEncoding.PNG
+    frame_encoding: wl.FrameEncoding = wl.FrameEncoding.RAW
     join_timeout_s: float = 60.0  # how long to wait for the first robot
     final_wait_s: float = 3.0  # how long to wait for final reports after END
 
