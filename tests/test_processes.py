@@ -136,30 +136,35 @@ def key_set(metrics: dict) -> tuple[set, set]:
 def missions(tmp_path_factory):
     """Two wall-time missions at once (they take real minutes, so they overlap to keep CI short), in two realms:
 
-    "full": a world, robots alpha and beta, and a third robot gamma that finds the mission full;
-    "kill": a world, robot doomed (SIGKILLed 4 s after it is deployed) and robot survivor.
+    "full": peers on a unix socket: a world, robots alpha and beta, and a third robot gamma that finds the
+    mission full. 45 s, because the second robot enters only when the first has left the start cell (~20-28 s).
+    "kill": the multi-host layout on loopback, everything a Zenoh client of one `maslam router`: a world, robot
+    doomed (SIGKILLed 4 s after it is deployed) and robot survivor.
     """
     out = tmp_path_factory.mktemp("missions")
     with short_socket_dir() as sockets, launcher() as start:
-        full_ep, kill_ep = (f"unixsock-stream/{sockets / name}" for name in ("full.sock", "kill.sock"))
+        full_ep = f"unixsock-stream/{sockets / 'full.sock'}"
         full = {"out": out / "full", "endpoint": full_ep}
-        kill = {"out": out / "kill", "endpoint": kill_ep}
-        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "0.5", "--seed", "0",
+        kill = {"out": out / "kill"}
+        router = start("router", "--listen", "tcp/127.0.0.1:0")
+        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "0.75", "--seed", "0",
                               "--out", str(full["out"]), "--no-video", "--realm", "full")
-        kill["world"] = start("world", "--listen", kill_ep, "--agents", "2", "--minutes", "0.25", "--seed", "1",
-                              "--out", str(kill["out"]), "--no-video", "--realm", "kill", "--deploy-interval", "2")
+        kill_ep = kill["endpoint"] = router.wait_line("tcp/127.0.0.1:", timeout=30)
+        client = ("--mode", "client", "--connect", kill_ep, "--realm", "kill")
+        kill["world"] = start("world", "--agents", "2", "--minutes", "0.25", "--seed", "1", "--out", str(kill["out"]),
+                              "--no-video", "--deploy-interval", "2", *client)
         full["listening"] = full["world"].wait_line("unixsock-stream/", timeout=30)
-        kill["world"].wait_line("unixsock-stream/", timeout=30)
         full["robots"] = [start("robot", "--name", n, "--connect", full_ep, "--realm", "full")
                           for n in ("alpha", "beta")]
-        kill["doomed"] = start("robot", "--name", "doomed", "--connect", kill_ep, "--realm", "kill")
+        kill["doomed"] = start("robot", "--name", "doomed", *client)
         full["joined"] = {r.wait_line("JOINED", timeout=30).split()[1] for r in full["robots"]}
         full["extra"] = start("robot", "--name", "gamma", "--connect", full_ep, "--realm", "full")
         kill["doomed"].wait_line("DEPLOYED", timeout=30)
-        kill["survivor"] = start("robot", "--name", "survivor", "--connect", kill_ep, "--realm", "kill")
+        kill["survivor"] = start("robot", "--name", "survivor", *client)
         kill["survivor"].wait_line("JOINED", timeout=30)
         time.sleep(4.0)  # the doomed robot walks and reports for a while
         kill["doomed"].popen.send_signal(signal.SIGKILL)
+        kill["router"] = router
         yield full, kill
 
 
@@ -179,11 +184,11 @@ def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, sin
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert key_set(metrics) == key_set(single_process_metrics), "scored like `maslam run`"
-    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 30.0 and metrics["wall_seconds"] >= 30.0
+    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 45.0 and metrics["wall_seconds"] >= 45.0
     assert 0 < metrics["accuracy_score"] <= metrics["accuracy_max"] == 256
     assert 0 < metrics["coverage"] <= 1 and metrics["clusters_found"] >= 1
     curve = metrics["coverage_curve"]
-    assert 25 <= len(curve) <= 30 and all(0 <= c <= 1 for _, c in curve)
+    assert 40 <= len(curve) <= 45 and all(0 <= c <= 1 for _, c in curve)
     per = {r["name"]: r for r in metrics["per_robot"]}
     assert set(per) == {"alpha", "beta"}
     for r in per.values():
@@ -201,7 +206,7 @@ def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, sin
     assert "maslam, 2 robot(s), arena1" in "\n".join(world.lines)
 
 
-def test_a_killed_robot_does_not_stop_the_world(missions):
+def test_a_killed_robot_does_not_stop_the_world_and_all_runs_through_a_router(missions):
     _, kill = missions
     world, doomed, survivor = kill["world"], kill["doomed"], kill["survivor"]
     assert doomed.wait(timeout=10) == -signal.SIGKILL
@@ -216,6 +221,7 @@ def test_a_killed_robot_does_not_stop_the_world(missions):
     assert per["doomed"]["frames_processed"] > 0, "its reports before dying still count"
     assert per["survivor"]["deployed_at_s"] >= 4.0 and per["survivor"]["commands"] > 0
     assert len(metrics["coverage_curve"]) >= 13
+    assert kill["router"].popen.poll() is None, "the router routed for every client and is still up"
 
 
 def test_bad_arguments_exit_2(maslam):

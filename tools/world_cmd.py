@@ -21,9 +21,9 @@ log = logging.getLogger(__name__)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tools.run_cmd import positive_float, positive_int
 
-    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
-                        help="Zenoh endpoint robots connect to (repeatable), e.g. tcp/127.0.0.1:7447 or "
-                             "unixsock-stream/PATH")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint robots connect to (repeatable; required in peer mode), e.g. "
+                             "tcp/127.0.0.1:7447 or unixsock-stream/PATH")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="also connect to this endpoint (a `maslam router`; repeatable)")
     parser.add_argument("--mode", choices=("peer", "client"), default="peer",
@@ -61,8 +61,10 @@ def run(args: argparse.Namespace) -> int:
         wl.check_realm(args.realm)
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
-    if args.mode == "client" and not args.connect:
-        raise UsageError("--mode client needs a router to attach to (--connect ENDPOINT)")
+    if args.mode == "client" and (not args.connect or args.listen):
+        raise UsageError("--mode client attaches to a router (--connect ENDPOINT) and does not listen")
+    if args.mode == "peer" and not args.listen:
+        raise UsageError("--listen ENDPOINT is required (where robots connect), e.g. --listen tcp/127.0.0.1:7447")
     if args.agents > 254:
         raise UsageError(f"--agents {args.agents}: at most 254 robots")
     try:
@@ -97,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             finally:
                 world.close()
     except zenoh.ZError as exc:
-        print(f"maslam world: error: cannot open Zenoh on {', '.join(args.listen)}: {exc}", file=sys.stderr)
+        where = ", ".join(args.listen + args.connect)
+        print(f"maslam world: error: cannot open Zenoh on {where}: {exc}", file=sys.stderr)
         return 1
     except NoRobotError as exc:
         print(f"maslam world: error: {exc}", file=sys.stderr)
