@@ -168,6 +168,49 @@ def missions(tmp_path_factory):
         yield full, kill
 
 
+# The quick tests come first and take `missions`: they run while the two long missions play in the background.
+
+
+def test_bad_arguments_exit_2(missions, maslam):
+    cases = [
+        ("world", "--listen", "tcp/192.0.2.1:7447"),
+        ("world", "--listen", "carrier-pigeon/x"),
+        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
+        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
+        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
+    ]
+    procs = [maslam(*argv) for argv in cases]
+    for argv, p in zip(cases, procs, strict=True):
+        assert p.wait(timeout=30) == 2, (argv, p.err)
+        assert any("error" in line for line in p.err), (argv, p.err)
+
+
+def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tmp_path):
+    """A world waiting for robots, a world mid-mission (scored as far as it got) and a robot waiting for a world
+    all stop on SIGTERM with exit 0; the mid-mission world's robot is sent END and stops too."""
+    idle_ep, busy_ep = (f"unixsock-stream/{socket_dir / n}" for n in ("idle.sock", "busy.sock"))
+    idle = maslam("world", "--listen", idle_ep, "--realm", "idle", "--no-video", "--out", str(tmp_path / "idle"))
+    busy = maslam("world", "--listen", busy_ep, "--realm", "busy", "--no-video", "--out", str(tmp_path / "busy"),
+                  "--agents", "1")
+    lonely = maslam("robot", "--name", "lonely", "--connect", f"unixsock-stream/{socket_dir / 'nobody.sock'}",
+                    "--realm", "idle")
+    idle.wait_line("unixsock-stream/", timeout=30)
+    busy.wait_line("unixsock-stream/", timeout=30)
+    worker = maslam("robot", "--name", "worker", "--connect", busy_ep, "--realm", "busy")
+    worker.wait_line("DEPLOYED", timeout=30)
+    lonely.wait_line("HELLO", timeout=30)
+    time.sleep(2.0)
+    for p in (idle, busy, lonely):
+        p.popen.send_signal(signal.SIGTERM)
+    for p in (idle, busy, lonely, worker):
+        assert p.wait(timeout=30) == 0, (p.args, p.err[-10:])
+    assert idle.wait_line("stopped before any robot joined")
+    assert worker.wait_line("DONE")
+    metrics = json.loads((tmp_path / "busy" / "metrics.json").read_text())
+    assert 1.0 < metrics["sim_seconds"] < 60.0, "scored as far as it got, not the 5 minutes asked for"
+    assert metrics["per_robot"][0]["name"] == "worker" and metrics["per_robot"][0]["frames_offered"] > 0
+
+
 def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, single_process_metrics):
     full, _ = missions
     world, robots, out = full["world"], full["robots"], full["out"]
@@ -222,31 +265,3 @@ def test_a_killed_robot_does_not_stop_the_world_and_all_runs_through_a_router(mi
     assert per["survivor"]["deployed_at_s"] >= 4.0 and per["survivor"]["commands"] > 0
     assert len(metrics["coverage_curve"]) >= 13
     assert kill["router"].popen.poll() is None, "the router routed for every client and is still up"
-
-
-def test_bad_arguments_exit_2(maslam):
-    cases = [
-        ("world", "--listen", "tcp/192.0.2.1:7447"),
-        ("world", "--listen", "carrier-pigeon/x"),
-        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
-        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
-        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
-    ]
-    procs = [maslam(*argv) for argv in cases]
-    for argv, p in zip(cases, procs, strict=True):
-        assert p.wait(timeout=30) == 2, (argv, p.err)
-        assert any("error" in line for line in p.err), (argv, p.err)
-
-
-def test_sigterm_stops_a_waiting_world_and_robot_cleanly(maslam, socket_dir, tmp_path):
-    endpoint = f"unixsock-stream/{socket_dir / 'world.sock'}"
-    world = maslam("world", "--listen", endpoint, "--realm", "ci3", "--no-video", "--out", str(tmp_path / "out"))
-    world.wait_line("unixsock-stream/", timeout=30)
-    robot = maslam("robot", "--name", "lonely", "--connect", f"unixsock-stream/{socket_dir / 'nobody.sock'}",
-                   "--realm", "ci3")
-    robot.wait_line("HELLO", timeout=30)
-    for p in (world, robot):
-        p.popen.send_signal(signal.SIGTERM)
-    assert world.wait(timeout=30) == 0, world.err
-    assert robot.wait(timeout=30) == 0, robot.err
-    assert world.wait_line("stopped before any robot joined")
