@@ -136,31 +136,79 @@ def key_set(metrics: dict) -> tuple[set, set]:
 def missions(tmp_path_factory):
     """Two wall-time missions at once (they take real minutes, so they overlap to keep CI short), in two realms:
 
-    "full": a world, robots alpha and beta, and a third robot gamma that finds the mission full;
-    "kill": a world, robot doomed (SIGKILLed 4 s after it is deployed) and robot survivor.
+    "full": peers on a unix socket: a world, robots alpha and beta, and a third robot gamma that finds the
+    mission full. 45 s, because the second robot enters only when the first has left the start cell (~20-28 s).
+    "kill": the multi-host layout on loopback, everything a Zenoh client of one `maslam router`: a world, robot
+    doomed (SIGKILLed 4 s after it is deployed) and robot survivor.
     """
     out = tmp_path_factory.mktemp("missions")
     with short_socket_dir() as sockets, launcher() as start:
-        full_ep, kill_ep = (f"unixsock-stream/{sockets / name}" for name in ("full.sock", "kill.sock"))
+        full_ep = f"unixsock-stream/{sockets / 'full.sock'}"
         full = {"out": out / "full", "endpoint": full_ep}
-        kill = {"out": out / "kill", "endpoint": kill_ep}
-        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "0.5", "--seed", "0",
+        kill = {"out": out / "kill"}
+        router = start("router", "--listen", "tcp/127.0.0.1:0")
+        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "0.75", "--seed", "0",
                               "--out", str(full["out"]), "--no-video", "--realm", "full")
-        kill["world"] = start("world", "--listen", kill_ep, "--agents", "2", "--minutes", "0.25", "--seed", "1",
-                              "--out", str(kill["out"]), "--no-video", "--realm", "kill", "--deploy-interval", "2")
+        kill_ep = kill["endpoint"] = router.wait_line("tcp/127.0.0.1:", timeout=30)
+        client = ("--mode", "client", "--connect", kill_ep, "--realm", "kill")
+        kill["world"] = start("world", "--agents", "2", "--minutes", "0.25", "--seed", "1", "--out", str(kill["out"]),
+                              "--no-video", "--deploy-interval", "2", *client)
         full["listening"] = full["world"].wait_line("unixsock-stream/", timeout=30)
-        kill["world"].wait_line("unixsock-stream/", timeout=30)
         full["robots"] = [start("robot", "--name", n, "--connect", full_ep, "--realm", "full")
                           for n in ("alpha", "beta")]
-        kill["doomed"] = start("robot", "--name", "doomed", "--connect", kill_ep, "--realm", "kill")
+        kill["doomed"] = start("robot", "--name", "doomed", *client)
         full["joined"] = {r.wait_line("JOINED", timeout=30).split()[1] for r in full["robots"]}
         full["extra"] = start("robot", "--name", "gamma", "--connect", full_ep, "--realm", "full")
         kill["doomed"].wait_line("DEPLOYED", timeout=30)
-        kill["survivor"] = start("robot", "--name", "survivor", "--connect", kill_ep, "--realm", "kill")
+        kill["survivor"] = start("robot", "--name", "survivor", *client)
         kill["survivor"].wait_line("JOINED", timeout=30)
         time.sleep(4.0)  # the doomed robot walks and reports for a while
         kill["doomed"].popen.send_signal(signal.SIGKILL)
+        kill["router"] = router
         yield full, kill
+
+
+# The quick tests come first and take `missions`: they run while the two long missions play in the background.
+
+
+def test_bad_arguments_exit_2(missions, maslam):
+    cases = [
+        ("world", "--listen", "tcp/192.0.2.1:7447"),
+        ("world", "--listen", "carrier-pigeon/x"),
+        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
+        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
+        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
+    ]
+    procs = [maslam(*argv) for argv in cases]
+    for argv, p in zip(cases, procs, strict=True):
+        assert p.wait(timeout=30) == 2, (argv, p.err)
+        assert any("error" in line for line in p.err), (argv, p.err)
+
+
+def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tmp_path):
+    """A world waiting for robots, a world mid-mission (scored as far as it got) and a robot waiting for a world
+    all stop on SIGTERM with exit 0; the mid-mission world's robot is sent END and stops too."""
+    idle_ep, busy_ep = (f"unixsock-stream/{socket_dir / n}" for n in ("idle.sock", "busy.sock"))
+    idle = maslam("world", "--listen", idle_ep, "--realm", "idle", "--no-video", "--out", str(tmp_path / "idle"))
+    busy = maslam("world", "--listen", busy_ep, "--realm", "busy", "--no-video", "--out", str(tmp_path / "busy"),
+                  "--agents", "1")
+    lonely = maslam("robot", "--name", "lonely", "--connect", f"unixsock-stream/{socket_dir / 'nobody.sock'}",
+                    "--realm", "idle")
+    idle.wait_line("unixsock-stream/", timeout=30)
+    busy.wait_line("unixsock-stream/", timeout=30)
+    worker = maslam("robot", "--name", "worker", "--connect", busy_ep, "--realm", "busy")
+    worker.wait_line("DEPLOYED", timeout=30)
+    lonely.wait_line("HELLO", timeout=30)
+    time.sleep(2.0)
+    for p in (idle, busy, lonely):
+        p.popen.send_signal(signal.SIGTERM)
+    for p in (idle, busy, lonely, worker):
+        assert p.wait(timeout=30) == 0, (p.args, p.err[-10:])
+    assert idle.wait_line("stopped before any robot joined")
+    assert worker.wait_line("DONE")
+    metrics = json.loads((tmp_path / "busy" / "metrics.json").read_text())
+    assert 1.0 < metrics["sim_seconds"] < 60.0, "scored as far as it got, not the 5 minutes asked for"
+    assert metrics["per_robot"][0]["name"] == "worker" and metrics["per_robot"][0]["frames_offered"] > 0
 
 
 def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, single_process_metrics):
@@ -179,11 +227,11 @@ def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, sin
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert key_set(metrics) == key_set(single_process_metrics), "scored like `maslam run`"
-    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 30.0 and metrics["wall_seconds"] >= 30.0
+    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 45.0 and metrics["wall_seconds"] >= 45.0
     assert 0 < metrics["accuracy_score"] <= metrics["accuracy_max"] == 256
     assert 0 < metrics["coverage"] <= 1 and metrics["clusters_found"] >= 1
     curve = metrics["coverage_curve"]
-    assert 25 <= len(curve) <= 30 and all(0 <= c <= 1 for _, c in curve)
+    assert 40 <= len(curve) <= 45 and all(0 <= c <= 1 for _, c in curve)
     per = {r["name"]: r for r in metrics["per_robot"]}
     assert set(per) == {"alpha", "beta"}
     for r in per.values():
@@ -201,7 +249,7 @@ def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, sin
     assert "maslam, 2 robot(s), arena1" in "\n".join(world.lines)
 
 
-def test_a_killed_robot_does_not_stop_the_world(missions):
+def test_a_killed_robot_does_not_stop_the_world_and_all_runs_through_a_router(missions):
     _, kill = missions
     world, doomed, survivor = kill["world"], kill["doomed"], kill["survivor"]
     assert doomed.wait(timeout=10) == -signal.SIGKILL
@@ -216,31 +264,4 @@ def test_a_killed_robot_does_not_stop_the_world(missions):
     assert per["doomed"]["frames_processed"] > 0, "its reports before dying still count"
     assert per["survivor"]["deployed_at_s"] >= 4.0 and per["survivor"]["commands"] > 0
     assert len(metrics["coverage_curve"]) >= 13
-
-
-def test_bad_arguments_exit_2(maslam):
-    cases = [
-        ("world", "--listen", "tcp/192.0.2.1:7447"),
-        ("world", "--listen", "carrier-pigeon/x"),
-        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
-        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
-        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
-    ]
-    procs = [maslam(*argv) for argv in cases]
-    for argv, p in zip(cases, procs, strict=True):
-        assert p.wait(timeout=30) == 2, (argv, p.err)
-        assert any("error" in line for line in p.err), (argv, p.err)
-
-
-def test_sigterm_stops_a_waiting_world_and_robot_cleanly(maslam, socket_dir, tmp_path):
-    endpoint = f"unixsock-stream/{socket_dir / 'world.sock'}"
-    world = maslam("world", "--listen", endpoint, "--realm", "ci3", "--no-video", "--out", str(tmp_path / "out"))
-    world.wait_line("unixsock-stream/", timeout=30)
-    robot = maslam("robot", "--name", "lonely", "--connect", f"unixsock-stream/{socket_dir / 'nobody.sock'}",
-                   "--realm", "ci3")
-    robot.wait_line("HELLO", timeout=30)
-    for p in (world, robot):
-        p.popen.send_signal(signal.SIGTERM)
-    assert world.wait(timeout=30) == 0, world.err
-    assert robot.wait(timeout=30) == 0, robot.err
-    assert world.wait_line("stopped before any robot joined")
+    assert kill["router"].popen.poll() is None, "the router routed for every client and is still up"
