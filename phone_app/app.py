@@ -34,22 +34,6 @@ log = logging.getLogger(__name__)
 
 TEAM_PSM = 0x1001
 ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
-FRONT_MARGIN_MM = 150  # the part of a view ray this far short of a detected obstacle is seen empty
-
-
-def with_front_rays(result):
-    """Add, for every wall or gate detection, the empty stretch of its view ray in front of it.
-
-    The paper decrements landmarks crossed by an empty view ray; the floor seen in front of an obstacle is just as
-    empty, and without this a landmark misplaced in front of a wall (a range error, a stale pose) is never cleared.
-    """
-    extra = [(d.bearing_bau, d.range_mm - FRONT_MARGIN_MM) for d in result.landmarks()
-             if d.range_mm > FRONT_MARGIN_MM + 100]
-    if extra:
-        result.free_rays = list(result.free_rays) + extra
-    return result
-
-
 @dataclass
 class PhoneConfig:
     robot_id: int
@@ -69,9 +53,10 @@ class PhoneConfig:
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
     # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
     # every landmark circle it crosses, so four clear looks erase a false landmark, while each re-sighting adds 16
-    # (eight sightings saturate a real one). The depth offset moves a ground contact 50 mm into the obstacle's cell.
+    # (eight sightings saturate a real one). The floor seen in front of a detected obstacle counts as an empty ray
+    # too, or a landmark misplaced in front of a wall would never be cleared.
     recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=32,
-                                                                          depth_offset_mm=50))
+                                                                          clear_before_hits=True))
 
 
 @dataclass
@@ -160,7 +145,7 @@ class PhoneApp:
             self.frame_not_taken(now_us)
             return
         self.stats.frames_offered += 1
-        result = with_front_rays(self.vision.process(frame, stepping=self.stepping()))
+        result = self.vision.process(frame, stepping=self.stepping())
         cycles = self.budget.frame_cycles(result, self.pf, self.map)
         self.busy_until_us = now_us + self.budget.us_for(cycles)
         self._pending = (self.busy_until_us, result)
