@@ -113,7 +113,7 @@ def test_deploy_writes_verifies_commits_reboots_and_reads_back() -> None:
     assert result.committed and result.rebooted and result.verified
     assert ctl.motion_set.name == "new" and sorted(ctl.motion_set.pages) == list(range(1, 10))
     assert json.loads(ctl.flash.sections[dp.SECTION_CONFIG]) == {"alarm_policy": "reduced", "name": "robot-a"}
-    assert json.loads(ctl.flash.sections[fl.SECTION_MOTION]) == to_document(new)
+    assert json.loads(fl.motion_text(ctl.flash.sections[fl.SECTION_MOTION])) == to_document(new)
 
 
 def test_interrupted_deploy_resumes_and_rewrites_a_corrupted_staged_block(tmp_path) -> None:
@@ -243,8 +243,11 @@ def test_roboplus_files_convert_to_the_project_format(name) -> None:
         pytest.skip(f"{name} not in shared/data")
     ms, _ = load_motion_file(DATA / name)
     sections = dp.image_sections(ms)
-    again, _ = parse_project(sections[fl.SECTION_MOTION].decode(), "section")
+    again, _ = parse_project(fl.motion_text(sections[fl.SECTION_MOTION]), "section")
     assert again.pages == ms.pages and again.commands == ms.commands and again.joints == ms.joints
+    ctl, phone = controller()  # a whole RoboPlus set (~340 KB as JSON) fits the 64 KB slot compressed
+    assert deployer(Wire(ctl, phone), ms).run().verified
+    assert ctl.motion_set.pages == ms.pages and ctl.motion_set.name == ms.name
 
 
 def test_motion512_with_mx_positions_is_refused_clearly() -> None:
@@ -255,3 +258,106 @@ def test_motion512_with_mx_positions_is_refused_clearly() -> None:
     ms, _ = load_motion_file(DATA / "darwin_motion_4096.bin")
     with pytest.raises(ValueError, match="0..4095"):
         dp.image_sections(ms)
+
+
+def test_client_pairs_replies_by_seq_keeps_events_and_raises_device_errors() -> None:
+    from tools.serial_client import DeviceError
+
+    device, tool = pty_pair("device", "tool")
+    try:
+        with PhonelinkClient.open(tool.path, timeout_s=0.5, retries=0) as client:
+            # queued before the requests: a late reply to an older request, an event, garbage, then the answers
+            device.write(pl.ack(200, MsgType.FLASH_ERASE).encode() + pl.motion_done(1, 5, 0, 2).encode() + b"\x00\x01"
+                         + pl.ack(1, MsgType.FLASH_ERASE).encode()
+                         + pl.error(2, MsgType.FLASH_COMMIT, pl.ErrorCode.FLASH, "CRC mismatch").encode())
+            client.ack(MsgType.FLASH_ERASE)
+            assert client.counters.stale_replies == 1 and [e.type for e in client.events] == [MsgType.MOTION_DONE]
+            with pytest.raises(DeviceError, match="FLASH_COMMIT refused: FLASH \\(CRC mismatch\\)"):
+                client.request(MsgType.FLASH_COMMIT)
+            parser, sent = pl.MessageParser(), []
+            for _ in range(100):
+                sent += parser.feed(device.read(timeout=0.01))
+                if len(sent) >= 2:
+                    break
+            assert [(m.type, m.seq) for m in sent] == [(MsgType.FLASH_ERASE, 1), (MsgType.FLASH_COMMIT, 2)]
+    finally:
+        device.close()
+        tool.close()
+
+
+class BusWire:
+    """A bare servo bus as the deploy tool's port: Dynamixel packets are answered, phonelink is not understood."""
+
+    def __init__(self) -> None:
+        self.bus, self.out = ServoBus.humanoid(), bytearray()
+
+    def write(self, data: bytes) -> int:
+        self.out += self.bus.feed(data)
+        return len(data)
+
+    def read(self, size: int = -1) -> bytes:
+        size = len(self.out) if size < 0 else size
+        data = bytes(self.out[:size])
+        del self.out[:size]
+        return data
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.out)
+
+    def close(self) -> None:
+        pass
+
+
+def test_bare_servo_bus_is_told_apart_from_a_controller() -> None:
+    sections = dp.image_sections(motion_set("new", 500))
+    engine = dp.FlashDeployer(PhonelinkClient(BusWire(), timeout_s=0.02, retries=0), dp.build_image(sections),
+                              sections, port_name="/dev/ttyUSB0")
+    with pytest.raises(dp.WrongDevice, match="bare servo bus .*--servo-config") as err:
+        engine.run()
+    assert err.value.exit_code == dp.EXIT_WRONG_DEVICE
+
+
+def test_controller_without_range_verify_is_erased_and_written_from_the_start() -> None:
+    ctl, phone = controller()
+
+    def old_firmware(frame: bytes) -> bytes:  # an 8-byte VERIFY reaches it as a payload it rejects (BAD_LENGTH)
+        msgs = pl.MessageParser().feed(frame)
+        if len(msgs) == 1 and msgs[0].type == MsgType.FLASH_VERIFY and len(msgs[0].payload) == 8:
+            return pl.Message(MsgType.FLASH_VERIFY, msgs[0].seq, b"\x00\x00\x00").encode()
+        return frame
+
+    new = motion_set("new", 510)
+    with pytest.raises(OSError):
+        deployer(Wire(ctl, phone, cut_after_writes=3), new).run()
+    engine = deployer(Wire(ctl, phone, mangle=old_firmware), new)
+    assert engine.plan().erase
+    result = engine.run()
+    assert result.skipped == 0 and result.written == engine.plan().blocks and ctl.motion_set.name == "new"
+
+
+def test_motion_section_may_be_plain_or_compressed_json() -> None:
+    text = json.dumps(to_document(motion_set("x", 500)))
+    assert fl.motion_text(text.encode()) == text
+    assert fl.motion_text(zlib.compress(text.encode())) == text
+    with pytest.raises(fl.FlashError, match="neither JSON nor zlib"):
+        fl.motion_text(b"\x00garbage")
+    ctl, phone = controller()
+    client = PhonelinkClient(Wire(ctl, phone), timeout_s=0.05, retries=0)
+    bad = fl.encode_image({fl.SECTION_MOTION: b"\x78garbage"}, 0)
+    client.ack(MsgType.FLASH_WRITE, struct.pack("<I", 0) + bad)
+    with pytest.raises(Exception, match="FLASH .*neither JSON nor zlib"):
+        client.ack(MsgType.FLASH_COMMIT, struct.pack("<I", zlib.crc32(bad)))
+    assert ctl.motion_set.name == "factory"
+
+
+def test_loopback_port_is_no_device_not_a_controller_or_a_bus() -> None:
+    import serial
+
+    sections = dp.image_sections(motion_set("new", 500))
+    loop = serial.serial_for_url("loop://", timeout=0)
+    client = PhonelinkClient(loop, timeout_s=0.02, retries=0)
+    with pytest.raises(dp.NoDevice, match="no controller answered HELLO"):
+        dp.FlashDeployer(client, dp.build_image(sections), sections, port_name="loop://").run()
+    assert client.counters.echoes == 1
+    loop.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from bridge import phonelink as pl
@@ -43,6 +44,7 @@ class ClientCounters:
     retries: int = 0
     timeouts: int = 0
     stale_replies: int = 0
+    echoes: int = 0
     events: int = 0
 
 
@@ -55,6 +57,7 @@ class PhonelinkClient:
         self.retries = retries
         self.parser = pl.MessageParser()
         self.events: list[Message] = []
+        self._pending: deque[Message] = deque()
         self.counters = ClientCounters()
         self._seq = 0
 
@@ -102,8 +105,12 @@ class PhonelinkClient:
             self.port.write(frame)
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                for reply in self.parser.feed(self._read_some(deadline)):
-                    if reply.type in EVENT_TYPES:
+                self._pending.extend(self.parser.feed(self._read_some(deadline)))
+                while self._pending:  # what arrived after the reply stays queued for the next request
+                    reply = self._pending.popleft()
+                    if reply.type < MsgType.ERROR:  # a request type: our own frame echoed by a loopback/adapter
+                        self.counters.echoes += 1
+                    elif reply.type in EVENT_TYPES:
                         self.counters.events += 1
                         self.events.append(reply)
                     elif reply.seq != seq:
@@ -151,6 +158,13 @@ def sdk_port(url: str, baudrate: int = 1_000_000, latency_ms: float | None = Non
             self.ser.reset_input_buffer()
             self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
             return True
+
+        def readPort(self, length: int) -> bytes:  # noqa: N802 - the SDK's name
+            # The SDK polls this in a tight loop while it waits for a reply; yielding the CPU for a moment when
+            # nothing is there lets the device (an emulator on the same small machine) run and answer sooner.
+            if not self.ser.in_waiting:
+                time.sleep(0.0002)
+            return self.ser.read(length)
 
         def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - the SDK's name
             if latency_ms is None:
