@@ -258,9 +258,10 @@ class ParticleFilter:
         sd_q14 = int(isqrt_array([2 * one_minus_r << 14])[0])  # Q14 radians
         return sd_q14 * 10430 >> 14  # 65536 / (2 pi) = 10430.4 bau per radian
 
-    def confident(self, max_spread_mm: int = 80, max_heading_bau: int = 1092) -> bool:
-        """Is the cloud tight enough (default 80 mm, 6 deg) to map from its estimate? Mapping from a lost pose
-        writes wrong landmarks the filter then locks onto; on arena1 gating halves the mean pose error."""
+    def confident(self, max_spread_mm: int = 100, max_heading_bau: int = 1092) -> bool:
+        """Is the cloud tight enough (default 100 mm, 6 deg) to map from its estimate? Mapping from a rotated pose
+        writes a rotated map the filter then locks onto: gating on the heading too kept every arena1 mission
+        under 0.12 m mean error (docs/perception.md), at the cost of coverage."""
         return self.spread_mm() <= max_spread_mm and self.heading_spread_bau() <= max_heading_bau
 
     def neff(self) -> int:
