@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 
 TEAM_PSM = 0x1001
 ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
+BAU_PER_TURN = 65536
+TURN_STEP_BAU = 2731  # a nominal turn step, 15 degrees
+FALL_HEADING_SD_BAU = 2731  # after a fall and a getup the heading is uncertain by about one turn step...
+FALL_POSITION_SD_MM = 60  # ...and the position by about a step
 @dataclass
 class PhoneConfig:
     robot_id: int
@@ -70,6 +74,7 @@ class PhoneStats:
     motions_done: int = 0
     alarms: int = 0
     falls_detected: int = 0
+    falls_in_motion: int = 0
     team_bytes_sent: int = 0
     team_messages_sent: int = 0
     team_max_message: int = 0
@@ -96,6 +101,7 @@ class PhoneApp:
         self._fresh_frames = 0
         self._still_since_us = 0
         self._bumped = False
+        self._fell_in_motion = False
         self._fallen = False
         self._fall_side = "front"
         self._accel: list[tuple[int, int, int]] = []
@@ -109,6 +115,8 @@ class PhoneApp:
         self._accel.append(sample)
         if len(self._accel) > ACCEL_WINDOW:
             del self._accel[0]
+        if self._in_flight is not None and fall_side_from_accel(*sample)[0]:
+            self._fell_in_motion = True
 
     def pose_spread_mm(self) -> int:
         """One weighted standard deviation of the particles' positions (integer, mm): how much the filter agrees."""
@@ -196,6 +204,19 @@ class PhoneApp:
             self.stats.falls_detected += 1
         self._fallen, self._fall_side = fallen, side
 
+    def _after_fall(self, cmd: Command | None, steps: int) -> None:
+        """The robot fell during this motion: some of its steps never happened, and falling and getting up turn
+        and shift it by an unknown amount. Predict half the steps and spread the particles to match."""
+        self._fell_in_motion = False
+        if cmd is not None and cmd.kind in self.pf.params.profile and steps // 2:
+            self.pf.predict(cmd.kind, steps // 2)
+        turn_sd = max(FALL_HEADING_SD_BAU, steps * TURN_STEP_BAU // 2 if cmd and "turn" in cmd.kind else 0)
+        pf = self.pf
+        pf.x = pf.x + pf.rng.normal(pf.n, FALL_POSITION_SD_MM)
+        pf.y = pf.y + pf.rng.normal(pf.n, FALL_POSITION_SD_MM)
+        pf.th = (pf.th + pf.rng.normal(pf.n, turn_sd)) % BAU_PER_TURN
+        self.stats.falls_in_motion += 1
+
     def _send_command(self, cmd: Command) -> None:
         page = self.cfg.commands[cmd.kind]
         self._seq = (self._seq + 1) & 0xFF
@@ -211,7 +232,9 @@ class PhoneApp:
             self._in_flight = None
             self._still_since_us = now_us
             self.stats.motions_done += 1
-            if cmd is not None and steps:
+            if self._fell_in_motion:
+                self._after_fall(cmd, steps)
+            elif cmd is not None and steps:
                 self.pf.predict(cmd.kind, steps)
         elif msg.type == MsgType.ALARM:
             self.stats.alarms += 1
