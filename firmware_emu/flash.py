@@ -16,10 +16,11 @@ from __future__ import annotations
 import logging
 import os
 import struct
-import tempfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from bridge.atomic_file import atomic_write
 
 log = logging.getLogger(__name__)
 
@@ -88,27 +89,6 @@ def decode_image(image: bytes, where: str = "image") -> tuple[int, dict[str, byt
     return generation, sections
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
 @dataclass
 class BootReport:
     slot: int | None  # 0 = A, 1 = B, None = no valid image (factory state)
@@ -144,7 +124,7 @@ class FlashStore:
         if self.dir is None:
             self._ram[slot] = image
         else:
-            _atomic_write(self.slot_path(slot), image)
+            atomic_write(self.slot_path(slot), image)
 
     def boot(self) -> BootReport:
         best: tuple[int, int, dict[str, bytes]] | None = None

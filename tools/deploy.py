@@ -79,14 +79,18 @@ def check_config(doc: object, source: str) -> dict:
     return doc
 
 
-def load_config(path: str | Path) -> dict:
+def load_json(path: str | Path) -> object:
+    """A JSON file, or a ValueError naming the file (and line:column) and what is wrong."""
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        return json.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
         raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}:{exc.lineno}:{exc.colno}: not JSON: {exc.msg}") from None
-    return check_config(doc, str(path))
+
+
+def load_config(path: str | Path) -> dict:
+    return check_config(load_json(path), str(path))
 
 
 def image_sections(motion_set: MotionSet, config: dict | None = None) -> dict[str, bytes]:
@@ -408,13 +412,7 @@ def _int(value: object, lo: int, hi: int, where: str) -> int:
 
 
 def load_servo_config(path: str | Path) -> ServoConfig:
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}:{exc.lineno}:{exc.colno}: not JSON: {exc.msg}") from None
-    return parse_servo_config(doc, str(path))
+    return parse_servo_config(load_json(path), str(path))
 
 
 @dataclass

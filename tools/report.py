@@ -10,12 +10,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from bridge.atomic_file import atomic_write
 from world.arena import GATE, WALL, Arena
 
 # The paper's Table 1: (agents, arena) -> (accuracy, coverage, time to cover in s; 300 = not covered in 5:00)
@@ -28,23 +28,7 @@ ROBOT_COLOURS = [(0, 220, 255), (220, 60, 200), (80, 220, 80), (255, 160, 40), (
 CELL_PX = 24
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write via a temporary file in the same folder and rename: readers never see half a file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a result file is as readable as any other
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+atomic_write_bytes = atomic_write  # one atomic writer for every persisted file
 
 
 def write_json(path: Path, obj: object) -> None:

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from bridge.atomic_file import atomic_write
 
 from .model import COMMAND_KINDS, DEFAULT_ACCEL_TICKS, MotionFormatError, MotionPage, MotionSet, MotionStep
 
@@ -164,24 +165,4 @@ def save_project(motion_set: MotionSet, path: str | os.PathLike[str]) -> None:
     motion_set.validate()
     text = dumps_project(motion_set)
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    atomic_write(Path(path), text.encode("utf-8"))
