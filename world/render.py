@@ -172,9 +172,11 @@ def render(
 ) -> np.ndarray:
     """Draw one BGR uint8 frame (camera.height, camera.width, 3).
 
-    camera_pose: (x, y, z, yaw, pitch, roll) in metres/radians; pitch positive = nose down (nominal = the camera's
-    pitch_down), roll positive = clockwise image rotation. blur: 0..1, motion blur strength while stepping (kernel
-    up to 9 px in a random direction). rng drives noise, exposure and blur direction; None = noise-free frame.
+    camera_pose: (x, y, z, yaw, pitch, roll) in metres/radians; pitch is the camera's absolute nose-down pitch (the
+    mission passes CameraModel.pitch_rad + the body's sway); roll > 0 = leaning right (Body.camera_pose), so the
+    scene turns counter-clockwise.
+    blur: 0..1, motion blur strength while stepping (kernel up to 9 px in a random direction).
+    rng drives noise, exposure and blur direction; None = noise-free frame.
     robots: other robots (x, y, bgr); a robot at the camera's own position is skipped.
     """
     if len(camera_pose) != 6:
@@ -268,7 +270,7 @@ def render(
         img += speckle * (horizon[..., None] & ~painted[..., None] if layers else horizon[..., None])
     out = np.clip(img, 0, 255).astype(np.uint8)
     if abs(roll) > 1e-6:
-        rot = cv2.getRotationMatrix2D((camera.cx, camera.cy), -math.degrees(roll), 1.0)
+        rot = cv2.getRotationMatrix2D((camera.cx, camera.cy), math.degrees(roll), 1.0)
         out = cv2.warpAffine(out, rot, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if blur > 0.0:
         length = int(round(min(1.0, float(blur)) * 9))
