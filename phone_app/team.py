@@ -8,13 +8,14 @@ Wire format, version 1, little endian (docs/team.md has the rationale and measur
 
     magic 'T' | version | flags | sender | seq u16 | rows u8 | cols u8 | pose (x i16 mm, y i16 mm, theta u16 bau)
     | [target pose, if flags.HAS_TARGET] | n_acks u8 | n_acks x (peer u8, seq u16, mask u16)
-    | encoding u8 | [count u16, landmark block] | CRC-16/X-25 of everything before, u16
+    | encoding u8 | [count u16, landmark block, [gate bits, if flags.GATE_BITS]] | CRC-16/X-25 of all before, u16
 
 Landmarks are (cell index = row * cols + col, recency) pairs, only the cells that changed since what each live
 peer acknowledged, plus a periodic full snapshot. Two block encodings, the smaller is chosen per message:
 GAPS (a LEB128 varint gap before each index, then the values) wins for scattered changes, BITMAP (first index,
-bitmap length, bitmap, values) wins when changes are dense. A 16x16 map always fits in one message (worst case
-BITMAP: 290 bytes); bigger maps are split across messages by priority (landmarks appearing or vanishing first).
+bitmap length, bitmap, values) wins when changes are dense. Gate bits (one per listed landmark) keep the wall/gate
+class. A whole 16x16 map always fits in one message (worst case: every cell, target, 15 acks, gate bits = 423
+bytes); bigger maps are split across messages by priority (landmarks appearing or vanishing first).
 
 Acks are selective: (highest seq heard from that peer, bitmask of the 16 before it). The sender keeps a log of
 what each recent message carried, so a lost message's cells become "not known by that peer" and are sent again.

@@ -413,3 +413,11 @@ def test_share_min_recency_keeps_unconfirmed_landmarks_home():
     ga[1, 1] = 131  # now confirmed: it goes out
     _exchange(a, b, ga, gb, 1)
     assert gb[1, 1] == 131
+
+
+def test_absolute_worst_case_16x16_message_fits_the_default_mtu():
+    worst = TeamMessage(254, 65535, 16, 16, (32767, -32768, 65535), (1, 2, 3),
+                        tuple(Ack(i, 65535, 65535) for i in range(team.MAX_ACKS)), tuple(range(256)), (255,) * 256,
+                        True, (True,) * 256)
+    data = encode(worst, mtu=team.DEFAULT_MTU)
+    assert len(data) == 423 and decode(data) == worst
