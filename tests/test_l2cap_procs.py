@@ -18,6 +18,7 @@ import pytest
 from bridge.l2cap import BluetoothDevice, Connected, Disconnected, PeerFound, PeerLost, SduReceived
 from bridge.l2cap import constants as c
 from bridge.zenoh_conf import first_locator, open_session
+from world.clock import VirtualClock
 
 REPO = Path(__file__).resolve().parents[1]
 HOST, ECHO = "00:00:00:00:00:01", "00:00:00:00:EC:01"
@@ -34,25 +35,32 @@ def spawn_echo(locator: str, realm: str, *extra: str) -> subprocess.Popen:
     )
 
 
-def poll_until(dev: BluetoothDevice, want, seen: list) -> object:
+def poll_until(dev: BluetoothDevice, want, seen: list, child: subprocess.Popen | None = None, tick=None) -> object:
+    """Poll until an event matches; fail at once (with its stderr) if the child process died unexpectedly.
+    `tick()` runs before each poll (advances a virtual clock)."""
     deadline = time.monotonic() + GUARD_S
     while time.monotonic() < deadline:
+        if tick is not None:
+            tick()
         for e in dev.poll():
             seen.append(e)
         hits = [e for e in seen if want(e)]
         if hits:
             return hits[0]
+        if child is not None and child.poll() is not None:
+            raise AssertionError(f"echo peer exited with {child.returncode}: {child.stderr.read()}")
         time.sleep(0.0005)
     raise AssertionError(f"not seen within the {GUARD_S} s guard; events so far: {seen}")
 
 
-@pytest.fixture
+@pytest.fixture(params=["wall"])
 def host(request):
     before = set(threading.enumerate())
     realm = "procs" + str(os.getpid())
     procs: list[subprocess.Popen] = []
+    clock = VirtualClock() if request.param == "virtual" else None
     with open_session() as session:
-        dev = BluetoothDevice("host", HOST, session, seed=3, realm=realm)
+        dev = BluetoothDevice("host", HOST, session, clock=clock, seed=3, realm=realm)
 
         def start(*extra: str) -> subprocess.Popen:
             p = spawn_echo(first_locator(session), realm, *extra)
@@ -82,10 +90,10 @@ def test_late_joiner_in_another_process_exchanges_sdus(host):
     assert dev.poll() == []  # alone so far
     proc = start()
     seen: list = []
-    found = poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    found = poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc)
     assert (found.addr, found.name) == (ECHO, "echo")
     ch = dev.connect(ECHO, PSM, mtu=300)
-    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen)
+    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen, proc)
     assert connected.channel is ch and ch.outgoing_mtu == 200 and ch.incoming_mtu == 300
     sent = [bytes([i % 256]) * n for i, n in enumerate([0, 1, 48, 199, 200, 77, 5, 150, 3, 200])]
     t0 = time.monotonic()
@@ -107,9 +115,9 @@ def test_killed_peer_detected_through_liveliness(host, record_property):
     dev, start = host
     proc = start()
     seen: list = []
-    poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc)
     ch = dev.connect(ECHO, PSM)
-    poll_until(dev, lambda e: isinstance(e, Connected), seen)
+    poll_until(dev, lambda e: isinstance(e, Connected), seen, proc)
     proc.kill()
     killed = time.monotonic()
     lost = poll_until(dev, lambda e: isinstance(e, PeerLost), seen)
@@ -127,7 +135,7 @@ def test_frozen_peer_detected_after_its_lease(host, record_property):
     dev, start = host
     proc = start("--lease-ms", "1000")
     seen: list = []
-    poll_until(dev, lambda e: isinstance(e, PeerFound), seen)
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc)
     proc.send_signal(signal.SIGSTOP)
     try:
         frozen = time.monotonic()
@@ -138,3 +146,27 @@ def test_frozen_peer_detected_after_its_lease(host, record_property):
     record_property("frozen_peer_detection_s", round(detection_s, 3))
     print(f"frozen peer detected after {detection_s * 1000:.0f} ms")
     assert detection_s >= 0.5  # not before the lease ran (mostly) out: it was silence, not a closed socket
+
+
+@pytest.mark.parametrize("host", ["virtual"], indirect=True)
+def test_virtual_clocks_in_two_processes(host):
+    """Each process on its own VirtualClock stepped along wall time (as a world process would step robots): frames
+    from the other process are released when polled, at local virtual now + the sender's shaped delay."""
+    dev, start = host
+    clock = dev.timeline.clock
+    t0 = time.monotonic_ns()
+
+    def tick() -> None:
+        clock.run_until((time.monotonic_ns() - t0) // 1000)
+
+    proc = start("--virtual")
+    seen: list = []
+    poll_until(dev, lambda e: isinstance(e, PeerFound), seen, proc, tick)
+    ch = dev.connect(ECHO, PSM)
+    connected = poll_until(dev, lambda e: isinstance(e, Connected), seen, proc, tick)
+    assert connected.t_us >= c.PAGING_MIN_US
+    sent_at = clock.now_us
+    ch.send(b"virtual ping")
+    echo = poll_until(dev, lambda e: isinstance(e, SduReceived), seen, proc, tick)
+    assert echo.data == b"virtual ping"
+    assert echo.t_us - sent_at >= 2 * dev.model.host_latency_us  # shaped both ways, in virtual time
