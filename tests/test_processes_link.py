@@ -27,10 +27,15 @@ GUARD_S = 20.0
 
 @pytest.fixture
 def sessions():
-    """A world-side session and a robot-side session linked to it; both closed afterwards."""
+    """A world-side session and a robot-side session linked to it; both closed afterwards, no thread left."""
+    before = set(threading.enumerate())
     with open_session() as world_side, open_session(listen=[], connect=first_locator(world_side)) as robot_side:
         yield world_side, robot_side
     assert world_side.is_closed() and robot_side.is_closed()
+    deadline = time.monotonic() + 5
+    while [t for t in threading.enumerate() if t not in before] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [t for t in threading.enumerate() if t not in before] == []
 
 
 def every(period_s: float, action):
@@ -91,7 +96,8 @@ def test_world_serves_a_scripted_robot_and_scores_its_reports(sessions):
     ws, rs = sessions
     realm = "linkw"
     arena = load_arena("arena1")
-    cfg = MissionConfig(arena=arena, agents=1, minutes=0.05, seed=0)
+    cfg = MissionConfig(arena=arena, agents=1, minutes=0.05, seed=0, phone_mhz=104.0, particles=60,
+                        policy="coordinated")
     world = World(cfg, ws, WorldOptions(realm=realm, final_wait_s=2.0))
     result: list = []
     runner = threading.Thread(target=lambda: result.append(world.run()))
@@ -106,6 +112,7 @@ def test_world_serves_a_scripted_robot_and_scores_its_reports(sessions):
         start = to_phone_pose(arena.start_pose())
         assert (welcome.index, welcome.rows, welcome.cols, welcome.cell_mm, welcome.start_pose, welcome.agents) == \
             (0, 16, 16, 250, start, 1)
+        assert (welcome.phone_khz, welcome.particles, welcome.policy) == (104_000, 60, "coordinated")
         refused = other.wait_for(wl.Refused, while_waiting=every(0.2, lambda: other.send(wl.Hello("beta"))))
         assert "full (1 robots)" in refused.reason
         other.send(wl.Hello("gamma"))  # the name on the key and in the HELLO must agree
@@ -173,7 +180,7 @@ def test_robot_joins_walks_asks_for_frames_and_reports_to_a_scripted_world(sessi
         runner.start()
         assert world.wait_for(wl.Hello).name == "alpha"
         start = to_phone_pose(arena.start_pose())
-        world.send(wl.Welcome(0, 5, 16, 16, 250, start, 1))
+        world.send(wl.Welcome(0, 5, 16, 16, 250, start, 1, phone_khz=120_000, particles=40))
         world.send(wl.Deployed(2_000_000))  # the robot takes up mission time from here
         x, y, th = arena.start_pose()
         frame = render(arena, (x, y, 0.32, th, np.deg2rad(20), 0.0), [], np.random.default_rng(2))
@@ -190,6 +197,7 @@ def test_robot_joins_walks_asks_for_frames_and_reports_to_a_scripted_world(sessi
             time.sleep(0.002)
         world.wait_for(wl.Report)  # consume everything up to the first report
         report = next(m for m in world.got if isinstance(m, wl.Report))
+        assert robot.phone.cfg.mhz == 120.0 and robot.phone.cfg.particles == 40, "the phone the world asked for"
         assert answered >= 1 and robot.frames_received >= 1
         assert report.grid.shape == (16, 16) and not report.final
         assert report.stats["frames_offered"] >= 1 and "commands_sent" in report.stats and report.cycles
@@ -242,3 +250,27 @@ def test_robot_refused_or_left_alone(sessions):
             lonely.join()
     finally:
         lonely.close()
+
+
+def test_robot_stops_when_the_world_goes_away(sessions):
+    ws, rs = sessions
+    realm = "linky"
+    arena = load_arena("arena1")
+    world = ScriptedEnd(ws, wl.up_key(realm, "delta"), wl.down_key(realm, "delta"), wl.world_token(realm))
+    stop = threading.Event()
+    robot = RobotProcess(rs, "delta", realm=realm, stop=stop, join_timeout_s=GUARD_S)
+    runner = threading.Thread(target=lambda: (robot.join(), robot.wait_deployed() and robot.run()))
+    try:
+        runner.start()
+        world.wait_for(wl.Hello)
+        world.send(wl.Welcome(0, 1, 16, 16, 250, to_phone_pose(arena.start_pose()), 1))
+        world.send(wl.Deployed(0))
+        world.wait_for(wl.Joints)
+        world.close()  # the world's liveliness token ends, as when its process dies
+        runner.join(timeout=GUARD_S)
+        assert not runner.is_alive() and robot.world_lost
+        assert not robot.ended
+    finally:
+        stop.set()
+        runner.join(timeout=GUARD_S)
+        robot.close()

@@ -155,7 +155,8 @@ class RobotProcess:
         self._stack.callback(self.radio.close)
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=w.rows, cols=w.cols, cell_mm=w.cell_mm, start_pose=w.start_pose,
-            commands=self.motion_set.commands, seed=seed * 1000 + index), self.ir_phone, self.radio,
+            commands=self.motion_set.commands, seed=seed * 1000 + index, mhz=w.phone_khz / 1000,
+            particles=w.particles, policy=w.policy), self.ir_phone, self.radio,
             Vision(CameraModel()))
         log.info("%s assembled as robot %d (%s)", self.name, index, self.addr)
 

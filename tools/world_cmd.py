@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tools.run_cmd import positive_float, positive_int
+    from tools.run_cmd import add_mission_arguments, positive_float, positive_int
 
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="Zenoh endpoint robots connect to (repeatable; required in peer mode), e.g. "
@@ -32,16 +32,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
     parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
     parser.add_argument("--agents", type=positive_int, default=2, help="robots expected (default 2)")
-    parser.add_argument("--minutes", type=positive_float, default=5.0, help="mission minutes, wall time (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--deploy-interval", type=positive_float, default=5.0,
-                        help="seconds between robots entering from the start cell (default 5)")
     parser.add_argument("--join-timeout", type=positive_float, default=60.0,
                         help="seconds to wait for the first robot (default 60)")
     parser.add_argument("--frames", choices=("raw", "png"), default="raw",
                         help="camera frame encoding: raw (76 KB, no CPU) or png (~1/3 smaller; default raw)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>-world)")
     parser.add_argument("--no-video", action="store_true", help="do not write map.mp4")
+    add_mission_arguments(parser)  # --minutes (wall time here), --phone-mhz, --particles, --policy, --deploy-interval
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,7 +74,10 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create run folder {out}: {exc}") from None
+    if args.particles > 65535 or args.phone_mhz > 4_000_000:
+        raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
     cfg = MissionConfig(arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed,
+                        phone_mhz=args.phone_mhz, particles=args.particles, policy=args.policy,
                         deploy_interval_s=args.deploy_interval, video_path=None if args.no_video else out / "map.mp4")
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
                            else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)

@@ -127,6 +127,9 @@ class Hello:
             raise WireError("HELLO: name is not UTF-8") from None
 
 
+POLICIES = ("paper", "coordinated")  # phone_app.explore target policies, by wire number
+
+
 @dataclass
 class Welcome:
     index: int
@@ -136,20 +139,29 @@ class Welcome:
     cell_mm: int
     start_pose: Pose
     agents: int
+    phone_khz: int = 235_000
+    particles: int = 100
+    policy: str = "paper"
     KIND = Kind.WELCOME
-    _S = struct.Struct("<HqHHH10sH")
+    _S = struct.Struct("<HqHHH10sHIHB")
 
     def payload(self) -> bytes:
+        if self.policy not in POLICIES:
+            raise WireError(f"WELCOME: policy {self.policy!r} not one of {POLICIES}")
         return self._S.pack(self.index, self.seed, self.rows, self.cols, self.cell_mm, _pack_pose(self.start_pose),
-                            self.agents)
+                            self.agents, self.phone_khz, self.particles, POLICIES.index(self.policy))
 
     @classmethod
     def parse(cls, p: bytes) -> Welcome:
         _exact(p, cls._S.size, "WELCOME")
-        index, seed, rows, cols, cell_mm, pose, agents = cls._S.unpack(p)
+        index, seed, rows, cols, cell_mm, pose, agents, khz, particles, policy = cls._S.unpack(p)
         if rows == 0 or cols == 0 or cell_mm == 0:
             raise WireError(f"WELCOME: empty arena {rows}x{cols} cells of {cell_mm} mm")
-        return cls(index, seed, rows, cols, cell_mm, _POSE.unpack(pose), agents)
+        if khz == 0 or particles == 0:
+            raise WireError(f"WELCOME: phone clock {khz} kHz, {particles} particles")
+        if policy >= len(POLICIES):
+            raise WireError(f"WELCOME: unknown policy {policy}")
+        return cls(index, seed, rows, cols, cell_mm, _POSE.unpack(pose), agents, khz, particles, POLICIES[policy])
 
 
 @dataclass

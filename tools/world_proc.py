@@ -285,7 +285,8 @@ class World:
     def _welcome(self, robot: RemoteRobot) -> wl.Welcome:
         arena = self.cfg.arena
         return wl.Welcome(robot.index, self.cfg.seed, arena.rows, arena.cols, int(round(arena.cell_m * 1000)),
-                          to_phone_pose(arena.start_pose()), self.cfg.agents)
+                          to_phone_pose(arena.start_pose()), self.cfg.agents, int(round(self.cfg.phone_mhz * 1000)),
+                          self.cfg.particles, self.cfg.policy)
 
     def _refuse(self, name: str, reason: str) -> None:
         log.warning("refused %s: %s", name, reason)
