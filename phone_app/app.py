@@ -13,6 +13,7 @@ accelerometer tells, and they are skipped), predict the particles by the steps d
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,7 +26,7 @@ from phone_app import budget as budget_mod
 from phone_app.behaviour import Behaviour, Command, fall_side_from_accel
 from phone_app.explore import Explorer, OtherRobot
 from phone_app.localization import ParticleFilter
-from phone_app.recency_map import RecencyMap
+from phone_app.recency_map import RecencyMap, RecencyParams
 from phone_app.team import TeamNode
 from phone_app.vision import Vision
 
@@ -33,6 +34,20 @@ log = logging.getLogger(__name__)
 
 TEAM_PSM = 0x1001
 ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
+FRONT_MARGIN_MM = 150  # the part of a view ray this far short of a detected obstacle is seen empty
+
+
+def with_front_rays(result):
+    """Add, for every wall or gate detection, the empty stretch of its view ray in front of it.
+
+    The paper decrements landmarks crossed by an empty view ray; the floor seen in front of an obstacle is just as
+    empty, and without this a landmark misplaced in front of a wall (a range error, a stale pose) is never cleared.
+    """
+    extra = [(d.bearing_bau, d.range_mm - FRONT_MARGIN_MM) for d in result.landmarks()
+             if d.range_mm > FRONT_MARGIN_MM + 100]
+    if extra:
+        result.free_rays = list(result.free_rays) + extra
+    return result
 
 
 @dataclass
@@ -49,7 +64,14 @@ class PhoneConfig:
     particles: int = 100
     policy: str = "paper"
     team_period_us: int = 1_000_000
+    map_max_spread_mm: int = 120  # map a frame only when the particles agree on the pose this well (1 sd, mm)
+    look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
+    # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
+    # every landmark circle it crosses, so four clear looks erase a false landmark, while each re-sighting adds 16
+    # (eight sightings saturate a real one). The depth offset moves a ground contact 50 mm into the obstacle's cell.
+    recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=32,
+                                                                          depth_offset_mm=50))
 
 
 @dataclass
@@ -58,6 +80,7 @@ class PhoneStats:
     frames_processed: int = 0
     frames_dropped_busy: int = 0
     frames_skipped_stepping: int = 0
+    frames_not_mapped: int = 0  # processed, but the pose was too uncertain to put landmarks on the map
     commands_sent: int = 0
     motions_done: int = 0
     alarms: int = 0
@@ -75,7 +98,7 @@ class PhoneApp:
         self.mesh = MeshLinks(radio, psm=TEAM_PSM) if radio is not None else None  # one channel per teammate
         self.vision = vision
         self.stats = PhoneStats()
-        self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm)
+        self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
         self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed)
         self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm)
         self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
@@ -86,6 +109,7 @@ class PhoneApp:
         self._seq = 0
         self._in_flight: Command | None = None
         self._fresh_frames = 0
+        self._still_since_us = 0
         self._bumped = False
         self._fallen = False
         self._fall_side = "front"
@@ -100,6 +124,16 @@ class PhoneApp:
         self._accel.append(sample)
         if len(self._accel) > ACCEL_WINDOW:
             del self._accel[0]
+
+    def pose_spread_mm(self) -> int:
+        """One weighted standard deviation of the particles' positions (integer, mm): how much the filter agrees."""
+        pf = self.pf
+        w = pf.w
+        total = int(w.sum()) or 1
+        mx = int((pf.x * w).sum()) // total
+        my = int((pf.y * w).sum()) // total
+        var = int((((pf.x - mx) ** 2 + (pf.y - my) ** 2) * w).sum()) // total
+        return math.isqrt(var)
 
     def stepping(self) -> bool:
         """Body moving: the spread of the vertical axis over the window (integer, in counts)."""
@@ -126,7 +160,7 @@ class PhoneApp:
             self.frame_not_taken(now_us)
             return
         self.stats.frames_offered += 1
-        result = self.vision.process(frame)
+        result = with_front_rays(self.vision.process(frame, stepping=self.stepping()))
         cycles = self.budget.frame_cycles(result, self.pf, self.map)
         self.busy_until_us = now_us + self.budget.us_for(cycles)
         self._pending = (self.busy_until_us, result)
@@ -141,13 +175,17 @@ class PhoneApp:
             _, result = self._pending
             self._pending = None
             self.pf.update(result, self.map)
-            self.map.observe(self.pf.estimate(), result)
+            if self.pose_spread_mm() <= self.cfg.map_max_spread_mm:
+                self.map.observe(self.pf.estimate(), result)
+            else:
+                self.stats.frames_not_mapped += 1
             self.stats.frames_processed += 1
             self._fresh_frames += 1
         if now_us >= self._next_team_us:
             self._next_team_us = now_us + self.cfg.team_period_us
             self._send_team(now_us)
-        if self._in_flight is None and self._fresh_frames > 0 and self._pending is None:
+        if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
+                and now_us >= self._still_since_us + self.cfg.look_us):
             self._decide(now_us)
 
     def _decide(self, now_us: int) -> None:
@@ -186,6 +224,7 @@ class PhoneApp:
             page, result, steps = phonelink.struct.unpack("<HBH", msg.payload[:5])
             cmd = self._in_flight
             self._in_flight = None
+            self._still_since_us = now_us
             self.stats.motions_done += 1
             if cmd is not None and steps:
                 self.pf.predict(cmd.kind, steps)

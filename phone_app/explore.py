@@ -16,6 +16,7 @@ All arithmetic is integer: millimetres, binary angle units (65536 per turn), pat
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
@@ -71,6 +72,7 @@ class ExploreCounters:
     bumps: int = 0
     rule_relaxed: int = 0
     no_frontier: int = 0
+    walled_in: int = 0  # nothing reachable: planned through mapped walls (false landmarks?)
 
 
 def frontier_mask(
@@ -115,6 +117,7 @@ class Explorer:
         coord_target_radius_mm: int | None = None,
         coord_target_cost: int = 200,
         coord_pose_cost: int = 100,
+        coord_rank_cost: int = 100,
         cost_model: CostModel | None = None,
         turn_cost: int = 3,
     ) -> None:
@@ -126,6 +129,7 @@ class Explorer:
         self.coord_target_radius_mm = coord_target_radius_mm or sensor_range_mm
         self.coord_target_cost = coord_target_cost
         self.coord_pose_cost = coord_pose_cost
+        self.coord_rank_cost = coord_rank_cost
         self.cost_model = cost_model or CostModel()
         self.turn_cost = turn_cost
         self.counters = ExploreCounters()
@@ -139,6 +143,7 @@ class Explorer:
         self._replan = True
         self._look_at: tuple[int, int] | None = None
         self._arrived = False
+        self._relaxed = False
         self.exhausted = np.zeros((rows, cols), dtype=bool)  # frontier cells we stood on and still saw nothing
 
     # -- geometry --
@@ -163,18 +168,22 @@ class Explorer:
         """The robot stands here: the cell is free, whatever the map says."""
         self.visited[self.cell_of(pose[0], pose[1])] = True
 
-    def report_bump(self, now_us: int, pose: Sequence[int], bearing_bau: int = 0) -> tuple[int, int]:
-        """A bump or load alarm while moving toward `bearing_bau` (relative to the heading): mark the cell just
-        ahead as an obstacle for `obstacle_ttl_us` and force a replan. Returns the marked cell."""
+    def report_bump(self, now_us: int, pose: Sequence[int], bearing_bau: int = 0) -> tuple[int, int] | None:
+        """A bump or load alarm while moving toward `bearing_bau` (relative to the heading; see
+        behaviour.MOTION_BEARING_BAU): mark the cell just that way as an obstacle for `obstacle_ttl_us` and force
+        a replan. Returns the marked cell, or None when that way lies the arena border (not an obstacle cell)."""
         here = self.cell_of(pose[0], pose[1])
         heading = (int(pose[2]) + int(bearing_bau)) % BAU_PER_TURN
         ux, uy = _unit_mm(heading)
-        cell = here
+        cell: tuple[int, int] | None = None
         for reach in (self.cell_mm // 2 + self.cell_mm // 4, self.cell_mm):
-            cell = self.cell_of(pose[0] + ux * reach // 1024, pose[1] + uy * reach // 1024)
-            if cell != here:
+            x, y = int(pose[0]) + ux * reach // 1024, int(pose[1]) + uy * reach // 1024
+            if not (0 <= x < self.cols * self.cell_mm and 0 <= y < self.rows * self.cell_mm):
+                break  # the border: robots cannot cross it, and it is not a map cell
+            if self.cell_of(x, y) != here:
+                cell = self.cell_of(x, y)
                 break
-        if cell != here:
+        if cell is not None:
             self.obstacle_until_us[cell] = now_us + self.obstacle_ttl_us
             self.visited[cell] = False
         self.counters.bumps += 1
@@ -187,9 +196,13 @@ class Explorer:
 
     # -- decision --
 
-    def terrain(self, now_us: int, grid: np.ndarray, seen: np.ndarray, gates: np.ndarray | None = None) -> Terrain:
+    def terrain(self, now_us: int, grid: np.ndarray, seen: np.ndarray, gates: np.ndarray | None = None,
+                relaxed: bool = False) -> Terrain:
+        """`relaxed`: every mapped wall is soft (only bump evidence blocks) -- the way out when the map, false
+        landmarks included, walls the robot in."""
+        model = dataclasses.replace(self.cost_model, soft_below=256) if relaxed else self.cost_model
         return planner.build_terrain(grid, seen, cell_mm=self.cell_mm, gates=gates, obstacles=self.obstacles(now_us),
-                                     known_free=self.visited, model=self.cost_model)
+                                     known_free=self.visited, model=model)
 
     def update(
         self,
@@ -205,7 +218,7 @@ class Explorer:
             raise ValueError(f"map arrays {grid.shape}/{seen.shape}, explorer is {self.rows}x{self.cols}")
         self.mark_visited(pose)
         here = self.cell_of(pose[0], pose[1])
-        t = self.terrain(now_us, grid, seen, gates)
+        t = self.terrain(now_us, grid, seen, gates, relaxed=self._relaxed and self.target is not None)
         dist, parent = planner.dijkstra(t, here)
         frontiers = frontier_mask(grid, seen, self.visited, t.gate) & ~t.blocked & ~self.exhausted
 
@@ -245,7 +258,21 @@ class Explorer:
 
         if self.target is None:
             replanned = True
-            self._choose(now_us, grid, frontiers, dist, pose, others)
+            self._relaxed = False
+            self._choose(now_us, grid, frontiers, dist, pose, others, revisit=False)
+            if self.target is None and frontiers.any():
+                # Frontiers exist but none is reachable: walled in, most likely by false landmarks.
+                rt = self.terrain(now_us, grid, seen, gates, relaxed=True)
+                rdist, rparent = planner.dijkstra(rt, here)
+                rfrontiers = frontier_mask(grid, seen, self.visited, rt.gate) & ~rt.blocked & ~self.exhausted
+                self._choose(now_us, grid, rfrontiers, rdist, pose, others, revisit=False)
+                if self.target is not None:
+                    t, dist, parent = rt, rdist, rparent
+                    self._relaxed = True
+                    self._target_reason += " (through weak walls)"
+                    self.counters.walled_in += 1
+            if self.target is None:
+                self._choose(now_us, grid, frontiers, dist, pose, others)
         if self.target is None:
             return Plan(None, None, None, "look_around", replanned)
         path = planner.path_from(t, dist, parent, self.target)
@@ -255,7 +282,7 @@ class Explorer:
         self._replan = True
 
     def _choose(self, now_us: int, grid: np.ndarray, frontiers: np.ndarray, dist: np.ndarray,
-                pose: Sequence[int], others: Sequence[OtherRobot]) -> None:
+                pose: Sequence[int], others: Sequence[OtherRobot], revisit: bool = True) -> None:
         here = self.cell_of(pose[0], pose[1])
         reachable = dist < planner.UNREACHABLE
         candidates = [(int(r), int(c)) for r, c in np.argwhere(frontiers & reachable)
@@ -272,8 +299,8 @@ class Explorer:
                 choice = min(allowed, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose), cell))
             else:
                 choice = min(candidates, key=lambda cell: (int(dist[cell]) + self._turning(cell, pose)
-                                                           + self._crowding(cell, others), cell))
-        else:
+                                                           + self._crowding(cell, others, pose), cell))
+        elif revisit:
             self.counters.no_frontier += 1
             choice = self._revisit(grid, dist, here)
             reason = "revisit"
@@ -297,11 +324,15 @@ class Explorer:
         """The paper's rule: farther than the maximum sensor range from the nearest other robot."""
         return all(self._dist_mm(cell, o.pose[0], o.pose[1]) > self.sensor_range_mm for o in others)
 
-    def _crowding(self, cell: tuple[int, int], others: Sequence[OtherRobot]) -> int:
-        """Coordinated policy: extra cost near others' targets (strong) and poses (weaker), falling linearly."""
+    def _crowding(self, cell: tuple[int, int], others: Sequence[OtherRobot], pose: Sequence[int]) -> int:
+        """Coordinated policy: extra cost near others' targets (strong) and poses (weaker), falling linearly, plus
+        a cost per robot that is closer to this frontier than we are (MinPos: leave it to them)."""
         cost = 0
         rt, rp = self.coord_target_radius_mm, self.sensor_range_mm
+        mine = self._dist_mm(cell, int(pose[0]), int(pose[1]))
         for o in others:
+            if self._dist_mm(cell, o.pose[0], o.pose[1]) < mine:
+                cost += self.coord_rank_cost
             if o.target is not None:
                 d = self._dist_mm(cell, o.target[0], o.target[1])
                 if d < rt:

@@ -482,6 +482,7 @@ class TeamNode:
         expiry_us: int = 10_000_000,
         log_window: int = 32,
         follow_retractions: bool = False,
+        share_min_recency: int = 1,
     ) -> None:
         if not 0 <= robot_id < NO_ID:
             raise ValueError(f"robot id {robot_id} outside 0..{NO_ID - 1}")
@@ -499,6 +500,7 @@ class TeamNode:
         self.expiry_us = expiry_us
         self.log_window = log_window
         self.follow_retractions = follow_retractions
+        self.share_min_recency = share_min_recency
         margin = 4 * cell_mm
         self.bounds_mm = (-margin, -margin, cols * cell_mm + margin, rows * cell_mm + margin)
         self.counters = TeamCounters()
@@ -587,13 +589,16 @@ class TeamNode:
         if self.follow_retractions:
             # Cells we hold only because this sender told us, untouched by our own camera since: follow its value
             # down (decay, or 0 = it no longer believes in the landmark) instead of keeping the old maximum.
-            mine = (self._merged_from[cells] == sender) & (flat[cells].astype(np.int64) == self._merged_val[cells])
+            # "Untouched" allows our own empty rays to have worn it down: that is evidence against it, not for it.
+            held = flat[cells].astype(np.int64)
+            mine = (self._merged_from[cells] == sender) & (held <= self._merged_val[cells]) & (held > 0)
             lower = mine & (values < self._merged_val[cells])
             if np.any(lower):
                 idx = cells[lower]
-                flat[idx] = values[lower]
-                self._merged_val[idx] = values[lower]
-                gone = idx[values[lower] == 0]
+                new = np.minimum(values[lower], held[lower])
+                flat[idx] = new
+                self._merged_val[idx] = new
+                gone = idx[new == 0]
                 self._merged_from[gone] = -1
                 self.counters.retracted += len(gone)
         old = flat[cells].astype(np.int64)
@@ -638,6 +643,12 @@ class TeamNode:
             log.info("robot %d left the team (silent for more than %d us)", rid, self.expiry_us)
         return gone
 
+    def live_teammates(self, now_us: int) -> list[Teammate]:
+        """The robots heard within `expiry_us`, in id order. Expires the silent
+        ones first, so a robot that left stops steering our frontier choice even if we have nothing to send."""
+        self.expire(now_us)
+        return [self.teammates[rid] for rid in sorted(self.teammates)]
+
     def nearest(self, x_mm: int, y_mm: int) -> Teammate | None:
         """The nearest other robot (the paper tracks exactly this one); ties go to the lower id."""
         best = None
@@ -677,6 +688,8 @@ class TeamNode:
             self.expire(now_us)
         seq = self._seq
         current = grid.reshape(-1).astype(np.int64)
+        if self.share_min_recency > 1:  # unconfirmed landmarks stay home (sent as "none here")
+            current = np.where(current >= self.share_min_recency, current, 0)
         if kind is not None and kind.shape != grid.shape:
             raise ValueError(f"kind of shape {kind.shape}, the grid is {grid.shape}")
         gate_flat = None if kind is None else (kind.reshape(-1) == GATE)

@@ -170,11 +170,20 @@ def run(args: argparse.Namespace) -> int:
         host = PacedHost(host, servobus)
     guard = LoadGuard(servo_ids=tuple(range(1, args.servos + 1)), policy=args.alarm_policy,
                       enabled=not args.no_guard)
-    controller = Controller(motion_set, LocalBusPort(servobus), host, tick_us=args.tick_us,
-                            state_dir=args.state, guard=guard)
+    try:
+        controller = Controller(motion_set, LocalBusPort(servobus), host, tick_us=args.tick_us,
+                                state_dir=args.state, guard=guard)
+    except OSError as exc:
+        host.close()
+        raise UsageError(f"--state {args.state}: {exc}") from exc
     restore_eeproms(servobus, controller.flash)
     saved = eeprom_image(servobus)
     print(path, flush=True)
+    announced = None
+    if keeper is not None:  # a pty has no USB descriptor: tell `maslam ports` / `deploy --port auto` about it
+        from tools.ports_cmd import announce_emulator
+
+        announced = announce_emulator(path, "controller", state_dir=args.state, servos=args.servos)
 
     stop = False
 
@@ -220,6 +229,9 @@ def run(args: argparse.Namespace) -> int:
                 controller.flash.update(**{fl.SECTION_SERVOS: image})
         host.close()
         if keeper is not None:
+            from tools.ports_cmd import withdraw_emulator
+
+            withdraw_emulator(announced)
             os.close(keeper)
     return 0
 
