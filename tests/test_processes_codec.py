@@ -26,7 +26,8 @@ def test_every_kind_round_trips():
     cases = [
         wl.Hello("alpha-1.b_c"),
         wl.Welcome(3, -42, 16, 16, 250, (375, 3625, 49152), 4),
-        wl.Welcome(0, 7, 8, 12, 300, (0, 0, 0), 1, phone_khz=104_000, particles=50, policy="coordinated"),
+        wl.Welcome(0, 7, 8, 12, 300, (0, 0, 0), 1, phone_khz=104_000, particles=50, policy="coordinated",
+                   camera_height_m=0.25, camera_pitch_deg=21.5),
         wl.Refused("the mission is full (2 robots)"),
         wl.Deployed(5_000_008),
         wl.Joints(123_456, tuple(range(500, 518)), (1000, -20, 65535), (0, 0, 0)),

@@ -113,6 +113,9 @@ def test_world_serves_a_scripted_robot_and_scores_its_reports(sessions):
         assert (welcome.index, welcome.rows, welcome.cols, welcome.cell_mm, welcome.start_pose, welcome.agents) == \
             (0, 16, 16, 250, start, 1)
         assert (welcome.phone_khz, welcome.particles, welcome.policy) == (104_000, 60, "coordinated")
+        assert welcome.camera_height_m == pytest.approx(world.phone_camera.mount_height_m, abs=1e-6)
+        assert welcome.camera_pitch_deg == pytest.approx(world.phone_camera.pitch_down_deg, abs=1e-5)
+        assert welcome.camera_pitch_deg != 20.0, "the calibrated camera of `maslam run`, not the nominal one"
         refused = other.wait_for(wl.Refused, while_waiting=every(0.2, lambda: other.send(wl.Hello("beta"))))
         assert "full (1 robots)" in refused.reason
         other.send(wl.Hello("gamma"))  # the name on the key and in the HELLO must agree
@@ -180,7 +183,8 @@ def test_robot_joins_walks_asks_for_frames_and_reports_to_a_scripted_world(sessi
         runner.start()
         assert world.wait_for(wl.Hello).name == "alpha"
         start = to_phone_pose(arena.start_pose())
-        world.send(wl.Welcome(0, 5, 16, 16, 250, start, 1, phone_khz=120_000, particles=40))
+        world.send(wl.Welcome(0, 5, 16, 16, 250, start, 1, phone_khz=120_000, particles=40, camera_height_m=0.3,
+                              camera_pitch_deg=20.5))
         world.send(wl.Deployed(2_000_000))  # the robot takes up mission time from here
         x, y, th = arena.start_pose()
         frame = render(arena, (x, y, 0.32, th, np.deg2rad(20), 0.0), [], np.random.default_rng(2))
@@ -198,6 +202,8 @@ def test_robot_joins_walks_asks_for_frames_and_reports_to_a_scripted_world(sessi
         world.wait_for(wl.Report)  # consume everything up to the first report
         report = next(m for m in world.got if isinstance(m, wl.Report))
         assert robot.phone.cfg.mhz == 120.0 and robot.phone.cfg.particles == 40, "the phone the world asked for"
+        cam = robot.phone.vision.calib
+        assert cam.mount_height_m == pytest.approx(0.3) and cam.pitch_down_deg == pytest.approx(20.5)
         assert answered >= 1 and robot.frames_received >= 1
         assert report.grid.shape == (16, 16) and not report.final
         assert report.stats["frames_offered"] >= 1 and "commands_sent" in report.stats and report.cycles

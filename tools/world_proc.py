@@ -27,6 +27,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 import zenoh
 
+from firmware_emu.motion.project_format import load_project
+from motions import default_motion_path
 from phone_app.app import PhoneStats
 from tools import report
 from tools import world_link as wl
@@ -37,6 +39,7 @@ from tools.mission import (
     TICK_US,
     Mission,
     MissionConfig,
+    calibrated_camera,
     to_phone_pose,
 )
 from world.accelerometer import Accelerometer
@@ -201,6 +204,8 @@ class World:
         self.stop = stop or threading.Event()
         self.clock = VirtualClock()
         self.camera = CameraModel()
+        motion_set, _warnings = load_project(default_motion_path())
+        self.phone_camera = calibrated_camera(motion_set, cfg.arena, self.camera)  # what the phones' vision assumes
         self.robots: list[RemoteRobot] = []
         self.by_name: dict[str, RemoteRobot] = {}
         self.video = report.MapVideo(cfg.video_path) if cfg.video_path is not None else None
@@ -286,7 +291,8 @@ class World:
         arena = self.cfg.arena
         return wl.Welcome(robot.index, self.cfg.seed, arena.rows, arena.cols, int(round(arena.cell_m * 1000)),
                           to_phone_pose(arena.start_pose()), self.cfg.agents, int(round(self.cfg.phone_mhz * 1000)),
-                          self.cfg.particles, self.cfg.policy)
+                          self.cfg.particles, self.cfg.policy, self.phone_camera.mount_height_m,
+                          self.phone_camera.pitch_down_deg)
 
     def _refuse(self, name: str, reason: str) -> None:
         log.warning("refused %s: %s", name, reason)
