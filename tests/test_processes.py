@@ -187,28 +187,35 @@ def test_bad_arguments_exit_2(missions, maslam):
 
 def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tmp_path):
     """A world waiting for robots, a world mid-mission (scored as far as it got) and a robot waiting for a world
-    all stop on SIGTERM with exit 0; the mid-mission world's robot is sent END and stops too."""
+    all stop on SIGTERM with exit 0; the mid-mission world's robot is sent END and stops too. A robot stopped by
+    SIGTERM says BYE, and the world notes it left."""
     idle_ep, busy_ep = (f"unixsock-stream/{socket_dir / n}" for n in ("idle.sock", "busy.sock"))
     idle = maslam("world", "--listen", idle_ep, "--realm", "idle", "--no-video", "--out", str(tmp_path / "idle"))
     busy = maslam("world", "--listen", busy_ep, "--realm", "busy", "--no-video", "--out", str(tmp_path / "busy"),
-                  "--agents", "1")
+                  "--agents", "2")
     lonely = maslam("robot", "--name", "lonely", "--connect", f"unixsock-stream/{socket_dir / 'nobody.sock'}",
                     "--realm", "idle")
     idle.wait_line("unixsock-stream/", timeout=30)
     busy.wait_line("unixsock-stream/", timeout=30)
     worker = maslam("robot", "--name", "worker", "--connect", busy_ep, "--realm", "busy")
     worker.wait_line("DEPLOYED", timeout=30)
+    quitter = maslam("robot", "--name", "quitter", "--connect", busy_ep, "--realm", "busy")
+    quitter.wait_line("JOINED", timeout=30)
     lonely.wait_line("HELLO", timeout=30)
-    time.sleep(2.0)
+    quitter.popen.send_signal(signal.SIGTERM)
+    assert quitter.wait(timeout=30) == 0, quitter.err[-10:]
+    time.sleep(1.0)
     for p in (idle, busy, lonely):
         p.popen.send_signal(signal.SIGTERM)
     for p in (idle, busy, lonely, worker):
         assert p.wait(timeout=30) == 0, (p.args, p.err[-10:])
     assert idle.wait_line("stopped before any robot joined")
     assert worker.wait_line("DONE")
+    assert any("quitter left the mission (said goodbye)" in line for line in busy.err), busy.err
     metrics = json.loads((tmp_path / "busy" / "metrics.json").read_text())
     assert 1.0 < metrics["sim_seconds"] < 60.0, "scored as far as it got, not the 5 minutes asked for"
-    assert metrics["per_robot"][0]["name"] == "worker" and metrics["per_robot"][0]["frames_offered"] > 0
+    assert [r["name"] for r in metrics["per_robot"]] == ["worker", "quitter"]
+    assert metrics["per_robot"][0]["frames_offered"] > 0
 
 
 def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, single_process_metrics):

@@ -50,6 +50,8 @@ from world.render import CameraModel, render
 log = logging.getLogger(__name__)
 
 NEIGHBOURS_PERIOD_US = 100_000  # how often each robot hears the distances to the others (radio link quality)
+# A robot's liveliness can end before its last samples (final REPORT, BYE) are handled: they travel separately.
+PRESENCE_GRACE_NS = 50_000_000
 
 
 class NoRobotError(RuntimeError):
@@ -132,6 +134,7 @@ class RemoteRobot:
         self.frame_requests: list[int] = []
         self.final_report = False
         self.said_bye = False
+        self.lost_at_ns: int | None = None  # wall time its liveliness token ended
         self._last_torques: wl.Torques | None = None
         self._seq = 0
         self._publisher = world.session.declare_publisher(wl.down_key(world.realm, name))
@@ -231,17 +234,23 @@ class World:
         self._presence.append((name, sample.kind == zenoh.SampleKind.PUT))
 
     def _handle_inputs(self, now_us: int) -> None:
-        while self._presence:
-            name, present = self._presence.popleft()
-            robot = self.by_name.get(name)
-            if robot is not None and not present:
-                robot.switch_off("its process is gone")
+        # Messages before presence: a robot's last words (final REPORT, BYE) and the end of its liveliness token
+        # often arrive in the same tick.
         for name, _seq, msg in self.inbox.drain():
             try:
                 self._handle(now_us, name, msg)
             except wl.WireError as exc:
                 self.inbox.counters.undecodable += 1
                 log.warning("from %s: %s", name, exc)
+        while self._presence:
+            name, present = self._presence.popleft()
+            robot = self.by_name.get(name)
+            if robot is not None and not present and robot.lost_at_ns is None:
+                robot.lost_at_ns = time.monotonic_ns()
+        for robot in self.robots:
+            if robot.lost_at_ns is not None and not robot.gone and \
+                    time.monotonic_ns() - robot.lost_at_ns >= PRESENCE_GRACE_NS:
+                robot.switch_off("its process is gone")
 
     def _handle(self, now_us: int, name: str, msg: wl.Message) -> None:
         if isinstance(msg, wl.Hello):
