@@ -53,6 +53,7 @@ class PhoneConfig:
     policy: str = "paper"
     team_period_us: int = 1_000_000
     map_max_spread_mm: int = 120  # map a frame only when the particles agree on the pose this well (1 sd, mm)
+    join_wait_us: int = 3_000_000  # a robot joining a team listens this long at most for its landmarks
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
     # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
@@ -85,7 +86,9 @@ class PhoneApp:
     def __init__(self, cfg: PhoneConfig, link, radio, vision: Vision) -> None:
         self.cfg = cfg
         self.link = link  # bridge.irda.link.PhoneLink
-        self.mesh = MeshLinks(radio, psm=TEAM_PSM) if radio is not None else None  # one channel per teammate
+        self.mesh: MeshLinks | None = None  # one channel per teammate
+        if radio is not None:
+            self.attach_radio(radio)
         self.vision = vision
         self.stats = PhoneStats()
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
@@ -100,6 +103,7 @@ class PhoneApp:
         self._in_flight: Command | None = None
         self._fresh_frames = 0
         self._still_since_us = 0
+        self._started_us: int | None = None
         self._bumped = False
         self._fell_in_motion = False
         self._fallen = False
@@ -107,6 +111,10 @@ class PhoneApp:
         self._accel: list[tuple[int, int, int]] = []
         self._next_team_us = 0
         self.target: tuple[int, int, int] | None = None
+
+    def attach_radio(self, radio) -> None:
+        """Switch the Bluetooth radio on (a robot's phone joins the team when the robot is deployed)."""
+        self.mesh = MeshLinks(radio, psm=TEAM_PSM)
 
     # -- inputs -------------------------------------------------------------------------------------------------
 
@@ -138,7 +146,16 @@ class PhoneApp:
     def ready_for_frame(self, now_us: int) -> bool:
         """Would the next offered frame be processed? (Lets the world skip rendering frames nobody looks at.)"""
         return now_us >= self.busy_until_us and self._pending is None and self._in_flight is None \
-            and not self.stepping()
+            and not self.stepping() and not self._joining(now_us)
+
+    def _joining(self, now_us: int) -> bool:
+        """Just deployed into a team that is already out there (its radios are heard): listen for the team's
+        landmarks before the first look, for at most `join_wait_us` — long enough to page, never a real wait."""
+        if self._started_us is None:
+            self._started_us = now_us
+        if self.mesh is None or self.team.counters.received or now_us >= self._started_us + self.cfg.join_wait_us:
+            return False
+        return bool(self.mesh.device.peers)
 
     def frame_not_taken(self, now_us: int) -> None:
         """A frame was offered while busy (dropped) or while stepping (skipped: motion blur)."""
@@ -178,12 +195,12 @@ class PhoneApp:
             self._next_team_us = now_us + self.cfg.team_period_us
             self._send_team(now_us)
         if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
-                and now_us >= self._still_since_us + self.cfg.look_us):
+                and now_us >= self._still_since_us + self.cfg.look_us and not self._joining(now_us)):
             self._decide(now_us)
 
     def _decide(self, now_us: int) -> None:
         pose = self.pf.estimate()
-        others = [OtherRobot(m.pose, m.target) for m in self.team.teammates.values()]
+        others = [OtherRobot(m.pose, m.target) for m in self.team.live_teammates(now_us)]
         nearest = self.team.nearest(pose[0], pose[1])
         if nearest is not None:
             others = [OtherRobot(nearest.pose, nearest.target)] + [o for o in others if o.pose != nearest.pose]

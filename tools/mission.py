@@ -132,15 +132,13 @@ class Robot:
         self.addr = f"00:02:EE:00:00:{index + 1:02X}"
         self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
                                                                            connect=mission.connect_for(index)))
-        self.radio = BluetoothDevice(self.name, self.addr, self.session, clock=mission.clock,
-                                     distance_m=mission.distance_between, seed=cfg.seed * 100 + index,
-                                     realm=mission.realm)
+        self.radio: BluetoothDevice | None = None  # switched on at deployment
         arena = cfg.arena
         start = to_phone_pose(arena.start_pose())
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=arena.rows, cols=arena.cols, cell_mm=int(round(arena.cell_m * 1000)),
             start_pose=start, commands=mission.motion_set.commands, seed=cfg.seed * 1000 + index, mhz=cfg.phone_mhz,
-            particles=cfg.particles, policy=cfg.policy), self.ir_phone, self.radio, mission.vision)
+            particles=cfg.particles, policy=cfg.policy), self.ir_phone, None, mission.vision)
         self.rng = np.random.default_rng([cfg.seed, index, 7])
         self.body: Body | None = None
         self.accel = Accelerometer(self.rng)
@@ -151,8 +149,13 @@ class Robot:
         self.dr_errors: list[float] = []
 
     def deploy(self, now_us: int) -> None:
-        self.body = Body(self.name, self.mission.cfg.arena, self.mission.cfg.arena.start_pose(), self.rng)
+        cfg = self.mission.cfg
+        self.body = Body(self.name, cfg.arena, cfg.arena.start_pose(), self.rng)
         self.deployed_at_us = now_us
+        self.radio = BluetoothDevice(self.name, self.addr, self.session, clock=self.mission.clock,
+                                     distance_m=self.mission.distance_between, seed=cfg.seed * 100 + self.index,
+                                     realm=self.mission.realm)
+        self.phone.attach_radio(self.radio)
 
     @property
     def active(self) -> bool:
@@ -173,8 +176,9 @@ class Robot:
         self.phone.tick(now_us)
 
     def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self.radio.close()
+        if self.radio is not None:
+            with contextlib.suppress(Exception):
+                self.radio.close()
         for end in self.pty_ends:
             end.close()
 
