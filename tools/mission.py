@@ -317,6 +317,7 @@ class Mission:
                 "motions_done": st.motions_done,
                 "alarms": st.alarms,
                 "team_bytes_sent": st.team_bytes_sent,
+                "team_bytes_per_s": round(st.team_bytes_sent / (cfg.minutes * 60), 2),
                 "team_max_message_bytes": st.team_max_message,
                 "cycles": dict(r.phone.budget.totals()),
             })
