@@ -27,6 +27,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 import zenoh
 
+from firmware_emu.motion.project_format import load_project
+from motions import default_motion_path
 from phone_app.app import PhoneStats
 from tools import report
 from tools import world_link as wl
@@ -37,6 +39,7 @@ from tools.mission import (
     TICK_US,
     Mission,
     MissionConfig,
+    calibrated_camera,
     to_phone_pose,
 )
 from world.accelerometer import Accelerometer
@@ -47,6 +50,8 @@ from world.render import CameraModel, render
 log = logging.getLogger(__name__)
 
 NEIGHBOURS_PERIOD_US = 100_000  # how often each robot hears the distances to the others (radio link quality)
+# A robot's liveliness can end before its last samples (final REPORT, BYE) are handled: they travel separately.
+PRESENCE_GRACE_NS = 50_000_000
 
 
 class NoRobotError(RuntimeError):
@@ -129,6 +134,7 @@ class RemoteRobot:
         self.frame_requests: list[int] = []
         self.final_report = False
         self.said_bye = False
+        self.lost_at_ns: int | None = None  # wall time its liveliness token ended
         self._last_torques: wl.Torques | None = None
         self._seq = 0
         self._publisher = world.session.declare_publisher(wl.down_key(world.realm, name))
@@ -201,6 +207,8 @@ class World:
         self.stop = stop or threading.Event()
         self.clock = VirtualClock()
         self.camera = CameraModel()
+        motion_set, _warnings = load_project(default_motion_path())
+        self.phone_camera = calibrated_camera(motion_set, cfg.arena, self.camera)  # what the phones' vision assumes
         self.robots: list[RemoteRobot] = []
         self.by_name: dict[str, RemoteRobot] = {}
         self.video = report.MapVideo(cfg.video_path) if cfg.video_path is not None else None
@@ -226,17 +234,23 @@ class World:
         self._presence.append((name, sample.kind == zenoh.SampleKind.PUT))
 
     def _handle_inputs(self, now_us: int) -> None:
-        while self._presence:
-            name, present = self._presence.popleft()
-            robot = self.by_name.get(name)
-            if robot is not None and not present:
-                robot.switch_off("its process is gone")
+        # Messages before presence: a robot's last words (final REPORT, BYE) and the end of its liveliness token
+        # often arrive in the same tick.
         for name, _seq, msg in self.inbox.drain():
             try:
                 self._handle(now_us, name, msg)
             except wl.WireError as exc:
                 self.inbox.counters.undecodable += 1
                 log.warning("from %s: %s", name, exc)
+        while self._presence:
+            name, present = self._presence.popleft()
+            robot = self.by_name.get(name)
+            if robot is not None and not present and robot.lost_at_ns is None:
+                robot.lost_at_ns = time.monotonic_ns()
+        for robot in self.robots:
+            if robot.lost_at_ns is not None and not robot.gone and \
+                    time.monotonic_ns() - robot.lost_at_ns >= PRESENCE_GRACE_NS:
+                robot.switch_off("its process is gone")
 
     def _handle(self, now_us: int, name: str, msg: wl.Message) -> None:
         if isinstance(msg, wl.Hello):
@@ -285,7 +299,9 @@ class World:
     def _welcome(self, robot: RemoteRobot) -> wl.Welcome:
         arena = self.cfg.arena
         return wl.Welcome(robot.index, self.cfg.seed, arena.rows, arena.cols, int(round(arena.cell_m * 1000)),
-                          to_phone_pose(arena.start_pose()), self.cfg.agents)
+                          to_phone_pose(arena.start_pose()), self.cfg.agents, int(round(self.cfg.phone_mhz * 1000)),
+                          self.cfg.particles, self.cfg.policy, self.phone_camera.mount_height_m,
+                          self.phone_camera.pitch_down_deg)
 
     def _refuse(self, name: str, reason: str) -> None:
         log.warning("refused %s: %s", name, reason)
