@@ -135,3 +135,23 @@ def test_limp_servos_stop_pushing_the_wall_instead_of_folding() -> None:
     assert max(abs(v) for v in body.joint_torques().values()) == 0.0
     assert body.counters.pushes_released_by_yield == 1
     assert max(abs(after[i] - before[i]) for i in range(1, 19)) < 150  # gave way a little, did not fold up
+
+
+def test_a_halted_robot_stops_pushing_so_recover_does_not_alarm_again() -> None:
+    """Guard halts the walk (servos stay powered), the phone sends RECOVER: the wall must not overload them again."""
+    a = open_arena({(8, c): WALL for c in range(16)})
+    body = Body("r", a, (2.0, 1.45, math.pi / 2), np.random.default_rng(2), NoiseProfile(collisions_to_fall=99))
+    robot = Robot(body)
+
+    def overloaded(r: Robot) -> bool:
+        return any(r.bus.servo(sid).errors & ERR_OVERLOAD for sid in range(1, 19))
+
+    robot.play("forward", 20, until=overloaded)
+    assert max(abs(v) for v in body.joint_torques().values()) > 1.5
+    robot.idle(5)
+    for servo in robot.bus.servos:  # RECOVER: Torque Limit written again clears the overload shutdown
+        servo.write(ct.TORQUE_LIMIT, bytes((0xFF, 0x03)))
+    robot.idle(150)
+    assert max(abs(v) for v in body.joint_torques().values()) == 0.0
+    assert body.counters.pushes_released_by_stop == 1
+    assert not overloaded(robot)

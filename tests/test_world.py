@@ -66,16 +66,19 @@ def test_robots_walking_at_each_other_stop_in_contact() -> None:
     world.add_body("b", (2.5, 2.0, math.pi))
     t = 0
     blocked = {"a": 0, "b": 0}
+    peak_torque = 0.0
     for j in walk("forward", 20):
         t += TICK
         for name, events in world.update(t, {"a": j, "b": j}).items():
             blocked[name] += sum(e.collided for e in events)
+        peak_torque = max(peak_torque, max(abs(v) for v in world.bodies["a"].joint_torques().values()))
     a, b = world.bodies["a"], world.bodies["b"]
     gap = math.hypot(a.x - b.x, a.y - b.y)
     assert 2 * BODY_RADIUS_M - 1e-9 <= gap < 2 * BODY_RADIUS_M + CONTACT_TOLERANCE_M
     assert blocked["a"] > 0 and blocked["b"] > 0
     assert world.contacts() == [("a", "b")]
-    assert max(abs(v) for v in a.joint_torques().values()) > 1.5
+    assert peak_torque > 1.5
+    assert max(abs(v) for v in a.joint_torques().values()) == 0.0  # standing still at the end: no push
 
 
 def test_contacts_lists_overlapping_pairs_and_only_named_bodies_move() -> None:

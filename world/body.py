@@ -76,6 +76,7 @@ class BodyCounters:
     stumbles: int = 0
     getups: int = 0
     pushes_released_by_yield: int = 0
+    pushes_released_by_stop: int = 0
 
 
 # Leg joints that push back when a step is blocked, with the share of the contact torque each one feels.
@@ -85,6 +86,9 @@ _FRONTAL = {9: 1.0, 10: 1.0}
 # gives its compliance slope (~30 units) in 3 ticks, then creeps at ~1.3 units per tick while stalled.
 YIELD_UNITS_PER_TICK = 4
 YIELD_TICKS = 8
+# Every joint the obstacle does not load standing still this long: the motion was halted (a walking page never
+# holds all of them still for more than its 7-tick settle frame).
+STILL_TICKS = 12
 _ZERO_TORQUES = {sid: 0.0 for sid in range(1, 19)}
 _TRANSLATIONS = {"forward": 0.0, "back": math.pi, "side_left": math.pi / 2, "side_right": -math.pi / 2,
                  "crawl": 0.0}
@@ -116,6 +120,8 @@ class Body:
         self._torque_until = 0
         self._yield_pair = (11, 12)
         self._yield_ticks = 0
+        self._witnesses: tuple[int, ...] = ()
+        self._still_ticks = 0
         self._blocked_run = 0
         self._history: deque[tuple[int, ...]] = deque(maxlen=_ACCEL_SPAN * 2 + 1)
         self._t_us = 0
@@ -141,22 +147,7 @@ class Body:
             raise ValueError(f"body {self.name!r}: joints must be indexed by servo id 1..18, got {len(joints)} values")
         self._t_us = t_us
         if self._torque_until:
-            if t_us >= self._torque_until:
-                self._release()
-            elif self._history:
-                # A wall only resists: once both pushed joints give way (torque off, servos back-driven), the robot
-                # is no longer pushing it, so it no longer pushes back.
-                prev = self._history[-1]
-                a, b = self._yield_pair
-                da, db = joints[a] - prev[a], joints[b] - prev[b]
-                if da * self._torques[a] > 0 and db * self._torques[b] > 0 and \
-                        abs(da) >= YIELD_UNITS_PER_TICK and abs(db) >= YIELD_UNITS_PER_TICK:
-                    self._yield_ticks += 1
-                    if self._yield_ticks >= YIELD_TICKS:
-                        self.counters.pushes_released_by_yield += 1
-                        self._release()
-                else:
-                    self._yield_ticks = 0
+            self._contact_tick(t_us, joints)
         self._history.append(tuple(joints))
         kind = self.detector.feed(t_us, joints)
         if self.fallen:
@@ -240,6 +231,42 @@ class Body:
         self._torques = torques
         self._torque_until = t_us + n.contact_hold_us
         self._yield_pair = (9, 10) if kind in ("side_left", "side_right") else (11, 12)
+        self._witnesses = tuple(sid for sid in range(1, 19) if sid not in torques or torques[sid] == 0.0)
+        self._still_ticks = 0
+
+    def _contact_tick(self, t_us: int, joints: Sequence[int]) -> None:
+        """Keep pushing back only while the robot is still pushing: walking on, powered, into the obstacle.
+
+        A wall only resists. When the legs stop driving (the controller halted the motion: every joint the wall
+        does not load is still) or give way (torque off: both pushed joints back-driven), the push ends.
+        """
+        if t_us >= self._torque_until:
+            self._release()
+            return
+        if not self._history:
+            return
+        prev = self._history[-1]
+        a, b = self._yield_pair
+        da, db = joints[a] - prev[a], joints[b] - prev[b]
+        if da * self._torques[a] > 0 and db * self._torques[b] > 0 and \
+                abs(da) >= YIELD_UNITS_PER_TICK and abs(db) >= YIELD_UNITS_PER_TICK:
+            self._yield_ticks += 1
+            if self._yield_ticks >= YIELD_TICKS:
+                self.counters.pushes_released_by_yield += 1
+                self._release()
+                return
+        else:
+            self._yield_ticks = 0
+        moved = 0
+        for sid in self._witnesses:
+            moved += abs(joints[sid] - prev[sid])
+        if moved <= 1:
+            self._still_ticks += 1
+            if self._still_ticks >= STILL_TICKS:
+                self.counters.pushes_released_by_stop += 1
+                self._release()
+        else:
+            self._still_ticks = 0
 
     def _release(self) -> None:
         self._torques = _ZERO_TORQUES
