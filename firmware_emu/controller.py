@@ -157,7 +157,7 @@ class Controller:
             try:
                 from firmware_emu.motion.project_format import parse_project
 
-                motion_set, warnings = parse_project(raw.decode("utf-8"), source=f"flash slot {report.slot}")
+                motion_set, warnings = parse_project(fl.motion_text(raw), source=f"flash slot {report.slot}")
                 for w in warnings:
                     log.info("flash motion set: %s", w)
             except (ValueError, UnicodeDecodeError) as exc:
@@ -166,7 +166,7 @@ class Controller:
         self.engine = PlaybackEngine(motion_set, tick_us=self.tick_us)
         self.guard.clear()
         self.alarm_active = False
-        self._staging = bytearray()
+        self._staging = bytearray(self.flash.staged())  # staged blocks survive a reboot, like erased flash
         self._play_seq = 0
         self._torque_on = False
         self.phone_session = False  # set by the first phonelink message since boot
@@ -226,7 +226,10 @@ class Controller:
                 data[joint] = bytes((slope, slope)) + dx.u16(goal)
             packet = dx.sync_write(ct.CW_SLOPE, 4, data)
         else:
-            packet = dx.sync_write(ct.GOAL_POSITION, 2, {j: dx.u16(g) for j, g in goals.items()})
+            params = bytearray((ct.GOAL_POSITION, 2))
+            for joint, goal in goals.items():
+                params += bytes((joint, goal & 0xFF, goal >> 8))
+            packet = dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, bytes(params))
         self._bus_exchange(packet)
         self.counters.sync_writes += 1
 
@@ -247,7 +250,7 @@ class Controller:
             self._raise_alarm(alarm.servo_id, alarm.error_bits, alarm.load, alarm.reason)
 
     def _raise_alarm(self, servo_id: int, error_bits: int, load: int, reason: str) -> None:
-        log.warning("load guard alarm: %s", reason)
+        log.info("load guard alarm: %s", reason)
         self.alarm_active = True
         self.engine.halt()
         if self.guard.policy == "torque_off":
@@ -296,6 +299,9 @@ class Controller:
             handler(self, msg)
         except struct.error as exc:
             self._error(msg, ErrorCode.BAD_LENGTH, f"{msg.name()} payload of {len(msg.payload)} bytes: {exc}")
+        except (ValueError, KeyError, OSError) as exc:  # a request the firmware cannot serve must not stop it
+            log.warning("%s failed: %s", msg.name(), exc)
+            self._error(msg, ErrorCode.BAD_ARGUMENT, f"{msg.name()}: {exc}"[:200])
 
     def _expect_len(self, msg: Message, *sizes: int) -> bool:
         if len(msg.payload) not in sizes:
@@ -376,6 +382,7 @@ class Controller:
     def _on_flash_erase(self, msg: Message) -> None:
         if self._expect_len(msg, 0):
             self._staging = bytearray()
+            self.flash.stage_erase()
             self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_write(self, msg: Message) -> None:
@@ -391,12 +398,17 @@ class Controller:
         if offset > len(self._staging):
             self._staging += b"\xff" * (offset - len(self._staging))  # erased flash reads FF
         self._staging[offset : offset + len(data)] = data
+        self.flash.stage_write(offset, data)
         self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_verify(self, msg: Message) -> None:
-        if self._expect_len(msg, 0):
-            payload = struct.pack("<II", len(self._staging), zlib.crc32(bytes(self._staging)))
-            self._reply(Message(MsgType.VERIFY_REPLY, msg.seq, payload))
+        """Empty payload: the whole staged image; offset u32 + length u32: that range of it (so a deploy tool can
+        find which blocks an interrupted deploy already wrote). The reply's length is what the range holds."""
+        if not self._expect_len(msg, 0, 8):
+            return
+        offset, length = struct.unpack("<II", msg.payload) if msg.payload else (0, len(self._staging))
+        part = bytes(self._staging[offset : offset + length])
+        self._reply(Message(MsgType.VERIFY_REPLY, msg.seq, struct.pack("<II", len(part), zlib.crc32(part))))
 
     def _on_flash_commit(self, msg: Message) -> None:
         if not self._expect_len(msg, 0, 4):
@@ -414,7 +426,7 @@ class Controller:
             if motion:
                 from firmware_emu.motion.project_format import parse_project
 
-                parse_project(motion.decode("utf-8"), source="staged image")
+                parse_project(fl.motion_text(motion), source="staged image")
             merged = dict(self.flash.sections)
             merged.update(sections)
             self.flash.commit(merged)
@@ -422,6 +434,7 @@ class Controller:
             self._error(msg, ErrorCode.FLASH, str(exc)[:200])
             return
         self._staging = bytearray()
+        self.flash.stage_erase()
         self._reply(pl.ack(msg.seq, msg.type))
 
     def _on_flash_read(self, msg: Message) -> None:
