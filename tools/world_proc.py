@@ -130,7 +130,9 @@ class RemoteRobot:
         self.pose_errors: list[float] = []
         self.dr_errors: list[float] = []
         self.phone = RemotePhone(cfg.arena.rows, cfg.arena.cols, to_phone_pose(cfg.arena.start_pose()))
-        self.joints: list[int] | None = None  # latest present positions, index = servo id
+        self.joints: list[wl.Joints] = []  # arrived since the last world tick, in order
+        self.last_joints_us = -1
+        self.joints_out_of_order = 0
         self.frame_requests: list[int] = []
         self.final_report = False
         self.said_bye = False
@@ -149,6 +151,20 @@ class RemoteRobot:
             self._publisher.put(wl.encode(msg, self._seq))
         except zenoh.ZError as exc:  # pragma: no cover - session closing under us
             log.debug("send to %s: %s", self.name, exc)
+
+    def move_body(self, others: list[tuple[float, float]]) -> None:
+        """Every tick's joint positions, in order and at the robot's tick times, not just the latest: the body tells
+        steps from the joints' trajectory, and a robot process that fell behind sends its missed ticks in a burst."""
+        for msg in self.joints:
+            if msg.t_us <= self.last_joints_us:
+                self.joints_out_of_order += 1
+                continue
+            self.last_joints_us = msg.t_us
+            x0, y0, _ = self.body.pose
+            self.body.update(msg.t_us, msg.as_bus_positions(), others)
+            x1, y1, _ = self.body.pose
+            self.path_length_m += math.hypot(x1 - x0, y1 - y0)
+        self.joints.clear()
 
     def send_torques(self, now_us: int) -> None:
         """Only changes go out (most ticks nothing touches the robot); the robot holds the last values."""
@@ -261,7 +277,7 @@ class World:
             return  # not (yet) one of ours
         if isinstance(msg, wl.Joints):
             if robot.active:
-                robot.joints = msg.as_bus_positions()
+                robot.joints.append(msg)
                 robot.phone.pf.set(msg.estimate, msg.dead_reckoning)
         elif isinstance(msg, wl.FrameRequest):
             if robot.active:
@@ -320,11 +336,7 @@ class World:
         active = [r for r in self.robots if r.active]
         for robot in active:
             others = [(o.body.pose[0], o.body.pose[1]) for o in active if o is not robot]
-            if robot.joints is not None:
-                x0, y0, _ = robot.body.pose
-                robot.body.update(now, robot.joints, others)
-                x1, y1, _ = robot.body.pose
-                robot.path_length_m += math.hypot(x1 - x0, y1 - y0)
+            robot.move_body(others)
             robot.send_torques(now)
         for robot in active:
             for request_id in robot.frame_requests:
