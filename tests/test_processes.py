@@ -171,18 +171,23 @@ def missions(tmp_path_factory):
 # The quick tests come first and take `missions`: they run while the two long missions play in the background.
 
 
-def test_bad_arguments_exit_2(missions, maslam):
+def test_bad_arguments_exit_2_with_the_reason(missions, maslam):
     cases = [
-        ("world", "--listen", "tcp/192.0.2.1:7447"),
-        ("world", "--listen", "carrier-pigeon/x"),
-        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
-        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
-        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
+        (("world", "--listen", "tcp/192.0.2.1:7447"), "is not loopback"),
+        (("world", "--listen", "carrier-pigeon/x"), "unknown protocol 'carrier-pigeon'"),
+        (("world",), "--listen ENDPOINT is required"),
+        (("world", "--mode", "client", "--listen", "tcp/127.0.0.1:0"), "does not listen"),
+        (("world", "--listen", "tcp/127.0.0.1:0", "--realm", "a/b"), "realm 'a/b'"),
+        (("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"), "no-such-arena"),
+        (("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"), "robot name 'no spaces'"),
+        (("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"), "port 'http'"),
+        (("robot", "--name", "r1", "--mode", "client", "--listen", "tcp/127.0.0.1:0", "--connect",
+          "tcp/127.0.0.1:7447"), "does not listen"),
     ]
-    procs = [maslam(*argv) for argv in cases]
-    for argv, p in zip(cases, procs, strict=True):
+    procs = [maslam(*argv) for argv, _ in cases]
+    for (argv, reason), p in zip(cases, procs, strict=True):
         assert p.wait(timeout=30) == 2, (argv, p.err)
-        assert any("error" in line for line in p.err), (argv, p.err)
+        assert any("error" in line and reason in line for line in p.err), (argv, reason, p.err)
 
 
 def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tmp_path):
