@@ -62,8 +62,8 @@ class ScriptedEnd:
         self._token = session.liveliness().declare_token(token)
         self.session = session
 
-    def send(self, msg: wl.Message) -> None:
-        self._pub.put(wl.encode(msg))
+    def send(self, msg: wl.Message, seq: int = 0) -> None:
+        self._pub.put(wl.encode(msg, seq))
 
     def send_raw(self, data: bytes) -> None:
         self._pub.put(data)
@@ -137,6 +137,8 @@ def test_world_serves_a_scripted_robot_and_scores_its_reports(sessions):
         assert robot.wait_for(wl.Welcome, while_waiting=stand_and_report).index == 0
         robot.send(wl.Report(t[0], False, grid, (1000, 1000, 0), {"commands_sent": 3, "frames_offered": 9,
                                                                    "no_such_counter": 5}, {"vision": 777}))
+        robot.send(wl.FrameRequest(100), seq=1)
+        robot.send(wl.FrameRequest(101), seq=4)  # 2 and 3 never came
         robot.wait_for(wl.End, while_waiting=stand_and_report)
         robot.send(wl.Report(t[0], True, grid, (1000, 1000, 0), {"commands_sent": 4, "frames_offered": 10},
                              {"vision": 999}))
@@ -151,6 +153,7 @@ def test_world_serves_a_scripted_robot_and_scores_its_reports(sessions):
         other.close()
     metrics = result[0]
     assert world.inbox.counters.undecodable == 1
+    assert world.by_name["alpha"].messages_lost == 2
     (alpha,) = metrics["per_robot"]
     assert alpha["name"] == "alpha" and alpha["deployed_at_s"] == 0.0
     assert alpha["commands"] == 4 and alpha["frames_offered"] == 10, "the final report is what gets scored"

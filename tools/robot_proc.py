@@ -77,7 +77,9 @@ class RobotProcess:
         self._stack = contextlib.ExitStack()
         self._world_events: deque[bool] = deque()
         self._backlog: list[wl.Message] = []  # arrived in the same batch as the message that ended a phase
-        self._publisher = session.declare_publisher(wl.up_key(realm, name))
+        # Reliable and blocking: the body's steps are read from every tick's joint positions, none may be dropped.
+        self._publisher = session.declare_publisher(wl.up_key(realm, name), reliability=zenoh.Reliability.RELIABLE,
+                                                    congestion_control=zenoh.CongestionControl.BLOCK)
         self._stack.callback(self._publisher.undeclare)
         sub = session.declare_subscriber(wl.down_key(realm, name), self.inbox)
         self._stack.callback(sub.undeclare)

@@ -133,12 +133,16 @@ class RemoteRobot:
         self.joints: list[wl.Joints] = []  # arrived since the last world tick, in order
         self.last_joints_us = -1
         self.joints_out_of_order = 0
+        self.last_seq: int | None = None
+        self.messages_lost = 0
         self.frame_requests: list[int] = []
         self.final_report = False
         self.said_bye = False
         self.lost_at_ns: int | None = None  # wall time its liveliness token ended
         self._last_torques: wl.Torques | None = None
         self._seq = 0
+        # Default congestion control (drop when the queue is full): the world never waits for a robot, so a frozen
+        # robot process cannot stall the mission for the others.
         self._publisher = world.session.declare_publisher(wl.down_key(world.realm, name))
 
     @property
@@ -151,6 +155,13 @@ class RemoteRobot:
             self._publisher.put(wl.encode(msg, self._seq))
         except zenoh.ZError as exc:  # pragma: no cover - session closing under us
             log.debug("send to %s: %s", self.name, exc)
+
+    def count_sequence(self, seq: int) -> None:
+        """The robot numbers its messages: a gap is a message Zenoh did not deliver (it should not happen: the robot
+        publishes reliably and blocks rather than drop)."""
+        if self.last_seq is not None and seq > self.last_seq + 1:
+            self.messages_lost += seq - self.last_seq - 1
+        self.last_seq = seq
 
     def move_body(self, others: list[tuple[float, float]]) -> None:
         """Every tick's joint positions, in order and at the robot's tick times, not just the latest: the body tells
@@ -252,7 +263,10 @@ class World:
     def _handle_inputs(self, now_us: int) -> None:
         # Messages before presence: a robot's last words (final REPORT, BYE) and the end of its liveliness token
         # often arrive in the same tick.
-        for name, _seq, msg in self.inbox.drain():
+        for name, seq, msg in self.inbox.drain():
+            robot = self.by_name.get(name)
+            if robot is not None:
+                robot.count_sequence(seq)
             try:
                 self._handle(now_us, name, msg)
             except wl.WireError as exc:
@@ -405,6 +419,10 @@ class World:
         for robot in self.robots:
             if not robot.gone:
                 robot.send(wl.End(now))
+        for robot in self.robots:
+            if robot.messages_lost or robot.joints_out_of_order:
+                log.warning("%s: %d messages lost, %d joint samples out of order", robot.name, robot.messages_lost,
+                            robot.joints_out_of_order)
         deadline = time.monotonic() + self.options.final_wait_s
         waiting: list[str] = []
         while time.monotonic() < deadline:
