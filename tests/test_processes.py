@@ -223,6 +223,27 @@ def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tm
     assert metrics["per_robot"][0]["frames_offered"] > 0
 
 
+def test_a_frozen_robot_is_switched_off_after_its_lease_and_the_world_goes_on(missions, maslam, socket_dir,
+                                                                              tmp_path):
+    """SIGSTOP keeps the robot's sockets open: only its (here 1 s) Zenoh lease reveals it; the world never waits."""
+    endpoint = f"unixsock-stream/{socket_dir / 'frozen.sock'}"
+    world = maslam("world", "--listen", endpoint, "--realm", "frozen", "--no-video", "--out", str(tmp_path / "out"),
+                   "--agents", "1", "--minutes", "0.15")
+    world.wait_line("unixsock-stream/", timeout=30)
+    sleepy = maslam("robot", "--name", "sleepy", "--connect", endpoint, "--realm", "frozen", "--lease-ms", "1000")
+    sleepy.wait_line("DEPLOYED", timeout=30)
+    time.sleep(1.0)
+    sleepy.popen.send_signal(signal.SIGSTOP)
+    try:
+        assert world.wait(timeout=60) == 0, world.err[-10:]
+    finally:
+        sleepy.popen.send_signal(signal.SIGCONT)
+    assert any("sleepy left the mission (its process is gone)" in line for line in world.err), world.err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["sim_seconds"] == 9.0 and metrics["wall_seconds"] < 30.0, "the mission kept its own time"
+    assert metrics["per_robot"][0]["deployed_at_s"] == 0.0
+
+
 def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, single_process_metrics):
     full, _ = missions
     world, robots, out = full["world"], full["robots"], full["out"]

@@ -27,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client"), default="peer",
                         help="Zenoh mode (client: everything through the router at --connect)")
     parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
+    parser.add_argument("--lease-ms", type=int, default=None,
+                        help="Zenoh lease: how soon others notice this process frozen or cut off (default 10000)")
     parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: the world's)")
     parser.add_argument("--join-timeout", type=positive_float, default=60.0,
@@ -51,13 +53,15 @@ def run(args: argparse.Namespace) -> int:
             check_endpoint(endpoint, allow_remote=args.allow_remote)
         wl.check_name(args.name)
         wl.check_realm(args.realm)
+        if args.lease_ms is not None and args.lease_ms < 100:
+            raise EndpointError(f"--lease-ms {args.lease_ms}: at least 100 ms")
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open_session(listen=listen, connect=args.connect, mode=args.mode,
-                          allow_remote=args.allow_remote) as session:
+                          allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
             robot = RobotProcess(session, args.name, realm=args.realm, seed=args.seed, stop=stop,
                                  join_timeout_s=args.join_timeout)
             try:

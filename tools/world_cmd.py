@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client"), default="peer",
                         help="Zenoh mode (client: attach to a router given with --connect)")
     parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
+    parser.add_argument("--lease-ms", type=int, default=None,
+                        help="Zenoh lease: how soon others notice this process frozen or cut off (default 10000)")
     parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
     parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
     parser.add_argument("--agents", type=positive_int, default=2, help="robots expected (default 2)")
@@ -57,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
         for endpoint in args.listen + args.connect:
             check_endpoint(endpoint, allow_remote=args.allow_remote)
         wl.check_realm(args.realm)
+        if args.lease_ms is not None and args.lease_ms < 100:
+            raise EndpointError(f"--lease-ms {args.lease_ms}: at least 100 ms")
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
     if args.mode == "client" and (not args.connect or args.listen):
@@ -86,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         with open_session(listen=args.listen, connect=args.connect, mode=args.mode,
-                          allow_remote=args.allow_remote) as session:
+                          allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
             for locator in listening_locators(session):
                 print(locator, flush=True)
             world = World(cfg, session, options, stop)
