@@ -34,22 +34,10 @@ log = logging.getLogger(__name__)
 
 TEAM_PSM = 0x1001
 ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
-FRONT_MARGIN_MM = 150  # the part of a view ray this far short of a detected obstacle is seen empty
-
-
-def with_front_rays(result):
-    """Add, for every wall or gate detection, the empty stretch of its view ray in front of it.
-
-    The paper decrements landmarks crossed by an empty view ray; the floor seen in front of an obstacle is just as
-    empty, and without this a landmark misplaced in front of a wall (a range error, a stale pose) is never cleared.
-    """
-    extra = [(d.bearing_bau, d.range_mm - FRONT_MARGIN_MM) for d in result.landmarks()
-             if d.range_mm > FRONT_MARGIN_MM + 100]
-    if extra:
-        result.free_rays = list(result.free_rays) + extra
-    return result
-
-
+BAU_PER_TURN = 65536
+TURN_STEP_BAU = 2731  # a nominal turn step, 15 degrees
+FALL_HEADING_SD_BAU = 2731  # after a fall and a getup the heading is uncertain by about one turn step...
+FALL_POSITION_SD_MM = 60  # ...and the position by about a step
 @dataclass
 class PhoneConfig:
     robot_id: int
@@ -65,13 +53,15 @@ class PhoneConfig:
     policy: str = "paper"
     team_period_us: int = 1_000_000
     map_max_spread_mm: int = 120  # map a frame only when the particles agree on the pose this well (1 sd, mm)
+    join_wait_us: int = 3_000_000  # a robot joining a team listens this long at most for its landmarks
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
     # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
     # every landmark circle it crosses, so four clear looks erase a false landmark, while each re-sighting adds 16
-    # (eight sightings saturate a real one). The depth offset moves a ground contact 50 mm into the obstacle's cell.
+    # (eight sightings saturate a real one). The floor seen in front of a detected obstacle counts as an empty ray
+    # too, or a landmark misplaced in front of a wall would never be cleared.
     recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=32,
-                                                                          depth_offset_mm=50))
+                                                                          clear_before_hits=True))
 
 
 @dataclass
@@ -85,6 +75,7 @@ class PhoneStats:
     motions_done: int = 0
     alarms: int = 0
     falls_detected: int = 0
+    falls_in_motion: int = 0
     team_bytes_sent: int = 0
     team_messages_sent: int = 0
     team_max_message: int = 0
@@ -95,7 +86,9 @@ class PhoneApp:
     def __init__(self, cfg: PhoneConfig, link, radio, vision: Vision) -> None:
         self.cfg = cfg
         self.link = link  # bridge.irda.link.PhoneLink
-        self.mesh = MeshLinks(radio, psm=TEAM_PSM) if radio is not None else None  # one channel per teammate
+        self.mesh: MeshLinks | None = None  # one channel per teammate
+        if radio is not None:
+            self.attach_radio(radio)
         self.vision = vision
         self.stats = PhoneStats()
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
@@ -110,12 +103,18 @@ class PhoneApp:
         self._in_flight: Command | None = None
         self._fresh_frames = 0
         self._still_since_us = 0
+        self._started_us: int | None = None
         self._bumped = False
+        self._fell_in_motion = False
         self._fallen = False
         self._fall_side = "front"
         self._accel: list[tuple[int, int, int]] = []
         self._next_team_us = 0
         self.target: tuple[int, int, int] | None = None
+
+    def attach_radio(self, radio) -> None:
+        """Switch the Bluetooth radio on (a robot's phone joins the team when the robot is deployed)."""
+        self.mesh = MeshLinks(radio, psm=TEAM_PSM)
 
     # -- inputs -------------------------------------------------------------------------------------------------
 
@@ -124,6 +123,8 @@ class PhoneApp:
         self._accel.append(sample)
         if len(self._accel) > ACCEL_WINDOW:
             del self._accel[0]
+        if self._in_flight is not None and fall_side_from_accel(*sample)[0]:
+            self._fell_in_motion = True
 
     def pose_spread_mm(self) -> int:
         """One weighted standard deviation of the particles' positions (integer, mm): how much the filter agrees."""
@@ -145,7 +146,16 @@ class PhoneApp:
     def ready_for_frame(self, now_us: int) -> bool:
         """Would the next offered frame be processed? (Lets the world skip rendering frames nobody looks at.)"""
         return now_us >= self.busy_until_us and self._pending is None and self._in_flight is None \
-            and not self.stepping()
+            and not self.stepping() and not self._joining(now_us)
+
+    def _joining(self, now_us: int) -> bool:
+        """Just deployed into a team that is already out there (its radios are heard): listen for the team's
+        landmarks before the first look, for at most `join_wait_us` — long enough to page, never a real wait."""
+        if self._started_us is None:
+            self._started_us = now_us
+        if self.mesh is None or self.team.counters.received or now_us >= self._started_us + self.cfg.join_wait_us:
+            return False
+        return bool(self.mesh.device.peers)
 
     def frame_not_taken(self, now_us: int) -> None:
         """A frame was offered while busy (dropped) or while stepping (skipped: motion blur)."""
@@ -160,7 +170,7 @@ class PhoneApp:
             self.frame_not_taken(now_us)
             return
         self.stats.frames_offered += 1
-        result = with_front_rays(self.vision.process(frame, stepping=self.stepping()))
+        result = self.vision.process(frame, stepping=self.stepping())
         cycles = self.budget.frame_cycles(result, self.pf, self.map)
         self.busy_until_us = now_us + self.budget.us_for(cycles)
         self._pending = (self.busy_until_us, result)
@@ -185,12 +195,12 @@ class PhoneApp:
             self._next_team_us = now_us + self.cfg.team_period_us
             self._send_team(now_us)
         if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
-                and now_us >= self._still_since_us + self.cfg.look_us):
+                and now_us >= self._still_since_us + self.cfg.look_us and not self._joining(now_us)):
             self._decide(now_us)
 
     def _decide(self, now_us: int) -> None:
         pose = self.pf.estimate()
-        others = [OtherRobot(m.pose, m.target) for m in self.team.teammates.values()]
+        others = [OtherRobot(m.pose, m.target) for m in self.team.live_teammates(now_us)]
         nearest = self.team.nearest(pose[0], pose[1])
         if nearest is not None:
             others = [OtherRobot(nearest.pose, nearest.target)] + [o for o in others if o.pose != nearest.pose]
@@ -211,6 +221,19 @@ class PhoneApp:
             self.stats.falls_detected += 1
         self._fallen, self._fall_side = fallen, side
 
+    def _after_fall(self, cmd: Command | None, steps: int) -> None:
+        """The robot fell during this motion: some of its steps never happened, and falling and getting up turn
+        and shift it by an unknown amount. Predict half the steps and spread the particles to match."""
+        self._fell_in_motion = False
+        if cmd is not None and cmd.kind in self.pf.params.profile and steps // 2:
+            self.pf.predict(cmd.kind, steps // 2)
+        turn_sd = max(FALL_HEADING_SD_BAU, steps * TURN_STEP_BAU // 2 if cmd and "turn" in cmd.kind else 0)
+        pf = self.pf
+        pf.x = pf.x + pf.rng.normal(pf.n, FALL_POSITION_SD_MM)
+        pf.y = pf.y + pf.rng.normal(pf.n, FALL_POSITION_SD_MM)
+        pf.th = (pf.th + pf.rng.normal(pf.n, turn_sd)) % BAU_PER_TURN
+        self.stats.falls_in_motion += 1
+
     def _send_command(self, cmd: Command) -> None:
         page = self.cfg.commands[cmd.kind]
         self._seq = (self._seq + 1) & 0xFF
@@ -226,7 +249,9 @@ class PhoneApp:
             self._in_flight = None
             self._still_since_us = now_us
             self.stats.motions_done += 1
-            if cmd is not None and steps:
+            if self._fell_in_motion:
+                self._after_fall(cmd, steps)
+            elif cmd is not None and steps:
                 self.pf.predict(cmd.kind, steps)
         elif msg.type == MsgType.ALARM:
             self.stats.alarms += 1
