@@ -152,15 +152,20 @@ class RobotProcess:
         self.ir_phone = PhoneLink(self.pty_ends[0], seed=seed * 100 + index)
         self.ir_chip = Mcp2150Link(self.pty_ends[1], seed=seed * 100 + index + 50)
         self.controller = Controller(self.motion_set, self.bus_port, self.ir_chip.host, tick_us=TICK_US)
-        self.radio = BluetoothDevice(self.name, self.addr, self.session, clock=None, distance_m=self._distance,
-                                     seed=seed * 100 + index, realm=self.realm)
-        self._stack.callback(self.radio.close)
+        self._radio_seed = seed * 100 + index
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=w.rows, cols=w.cols, cell_mm=w.cell_mm, start_pose=w.start_pose,
             commands=self.motion_set.commands, seed=seed * 1000 + index, mhz=w.phone_khz / 1000,
-            particles=w.particles, policy=w.policy), self.ir_phone, self.radio,
+            particles=w.particles, policy=w.policy), self.ir_phone, None,
             Vision(CameraModel(mount_height_m=w.camera_height_m, pitch_down_deg=w.camera_pitch_deg)))
         log.info("%s assembled as robot %d (%s)", self.name, index, self.addr)
+
+    def _switch_radio_on(self) -> None:
+        """As in `maslam run`, the phone joins the team (radio on, presence announced) when the robot is deployed."""
+        self.radio = BluetoothDevice(self.name, self.addr, self.session, clock=None, distance_m=self._distance,
+                                     seed=self._radio_seed, realm=self.realm)
+        self._stack.callback(self.radio.close)
+        self.phone.attach_radio(self.radio)
 
     def _distance(self, addr_a: str, addr_b: str) -> float:
         other = addr_b if addr_a == self.addr else addr_a
@@ -179,6 +184,7 @@ class RobotProcess:
                 if isinstance(msg, wl.Deployed):
                     self._backlog = messages[i + 1:]
                     self.deployed_at_us = msg.t_us
+                    self._switch_radio_on()
                     return True
                 if isinstance(msg, wl.End):
                     self.ended = True
