@@ -23,10 +23,10 @@ from bridge.l2cap import SduReceived
 from bridge.l2cap.mesh import MeshLinks
 from bridge.phonelink import Message, MsgType
 from phone_app import budget as budget_mod
-from phone_app.behaviour import Behaviour, Command, fall_side_from_accel
+from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_side_from_accel
 from phone_app.explore import Explorer, OtherRobot
 from phone_app.localization import ParticleFilter
-from phone_app.recency_map import RecencyMap, RecencyParams
+from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
 from phone_app.vision import Vision
 
@@ -53,6 +53,9 @@ class PhoneConfig:
     policy: str = "paper"
     team_period_us: int = 1_000_000
     map_max_spread_mm: int = 120  # map a frame only when the particles agree on the pose this well (1 sd, mm)
+    # Share a landmark once it has been seen twice (128 + one re-sighting): a single misplaced sighting stays in
+    # this robot's map, where its own empty rays can clear it, instead of being copied into every teammate's.
+    share_min_recency: int = 144
     join_wait_us: int = 3_000_000  # a robot joining a team listens this long at most for its landmarks
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
@@ -93,7 +96,8 @@ class PhoneApp:
         self.stats = PhoneStats()
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
         self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed)
-        self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm)
+        self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm,
+                             share_min_recency=cfg.share_min_recency)
         self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
         self.behaviour = Behaviour(cfg.rows, cfg.cols, cfg.cell_mm)
         self.budget = budget_mod.Budget(cfg.mhz)
@@ -205,7 +209,8 @@ class PhoneApp:
         if nearest is not None:
             others = [OtherRobot(nearest.pose, nearest.target)] + [o for o in others if o.pose != nearest.pose]
         self._check_fall()
-        plan = self.explorer.update(now_us, self.map.grid, self.map.seen, pose, others)
+        plan = self.explorer.update(now_us, self.map.grid, self.map.seen, pose, others,
+                                    gates=(self.map.grid > 0) & (self.map.kind == GATE))
         self.target = plan.target_pose
         cmd = self.behaviour.next_command(now_us, pose, plan.path, fallen=self._fallen, fall_side=self._fall_side,
                                           bumped=self._bumped, target_pose=plan.target_pose)
@@ -256,7 +261,8 @@ class PhoneApp:
         elif msg.type == MsgType.ALARM:
             self.stats.alarms += 1
             self._bumped = True
-            self.explorer.report_bump(now_us, self.pf.estimate())
+            self.explorer.report_bump(now_us, self.pf.estimate(),
+                                      MOTION_BEARING_BAU.get(self.behaviour.last_kind or "", 0))
             self._seq = (self._seq + 1) & 0xFF
             self.link.send(Message(MsgType.RECOVER, self._seq).encode())
         elif msg.type == MsgType.ERROR:
@@ -270,7 +276,7 @@ class PhoneApp:
             return
         for ev in self.mesh.poll():
             if isinstance(ev, SduReceived):
-                self.team.receive(ev.data, now_us, grid=self.map.grid)
+                self.team.receive(ev.data, now_us, grid=self.map.grid, kind=self.map.kind)
 
     def _send_team(self, now_us: int) -> None:
         if self.mesh is None:
@@ -279,7 +285,8 @@ class PhoneApp:
         if not channels:
             return
         mtu = min(ch.outgoing_mtu or 672 for ch in channels)
-        data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu)
+        data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu,
+                                      kind=self.map.kind)
         sent = self.mesh.broadcast(data)
         self.stats.team_bytes_sent += len(data) * sent
         self.stats.team_messages_sent += 1
