@@ -178,6 +178,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--state {args.state}: {exc}") from exc
     restore_eeproms(servobus, controller.flash)
     saved = eeprom_image(servobus)
+    stop = False
+
+    def on_signal(signum: int, frame: object) -> None:
+        nonlocal stop
+        stop = True
+
+    # before the path is printed: a client that reads it and signals at once must get a clean stop
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     print(path, flush=True)
     announced = None
     if keeper is not None:  # a pty has no USB descriptor: tell `maslam ports` / `deploy --port auto` about it
@@ -185,14 +194,6 @@ def run(args: argparse.Namespace) -> int:
 
         announced = announce_emulator(path, "controller", state_dir=args.state, servos=args.servos)
 
-    stop = False
-
-    def on_signal(signum: int, frame: object) -> None:
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
     start = time.monotonic_ns() // 1000
     next_tick = 0
     last_advance = 0
