@@ -106,6 +106,38 @@ def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraM
                        pitch_down_deg=nominal.pitch_down_deg + math.degrees(pitch))
 
 
+@dataclass
+class RobotHardware:
+    """What is bolted into one robot's body: 18 AX-12A servos on their bus, the controller, the IrDA link."""
+
+    servos: list[AX12]
+    bus: ServoBus
+    bus_port: LocalBusPort
+    controller: Controller
+    pty_ends: tuple  # (phone end, MCP2150 end) of a real pty
+    ir_phone: PhoneLink
+    ir_chip: Mcp2150Link
+
+    def close(self) -> None:
+        for end in self.pty_ends:
+            end.close()
+
+
+def build_hardware(name: str, motion_set, seed: int, bus_tap=None, irda_tap=None) -> RobotHardware:
+    """Assemble one robot's hardware; `bus_tap` / `irda_tap` (direction, bytes) see the servo bus / the IrDA wire."""
+    servos = [AX12(i) for i in range(1, 19)]
+    bus = ServoBus(servos)
+    bus_port = LocalBusPort(bus, tap=bus_tap)
+    pty_ends = pty_pair(f"{name}.phone", f"{name}.mcp2150")
+    wires = list(pty_ends)
+    if irda_tap is not None:
+        wires = [TapStream(w, w.name, irda_tap) for w in wires]
+    ir_phone = PhoneLink(wires[0], seed=seed)
+    ir_chip = Mcp2150Link(wires[1], seed=seed + 50)
+    controller = Controller(motion_set, bus_port, ir_chip.host, tick_us=TICK_US)
+    return RobotHardware(servos, bus, bus_port, controller, pty_ends, ir_phone, ir_chip)
+
+
 class Robot:
     """One assembled robot. Not deployed (not in the world) until `deploy()`."""
 
@@ -114,21 +146,11 @@ class Robot:
         self.index = index
         self.name = robot_name(index)
         self.mission = mission
-        self.servos = [AX12(i) for i in range(1, 19)]
-        self.bus = ServoBus(self.servos)
-        tap = None
-        if cfg.bus_tap is not None:
-            def tap(direction: str, data: bytes, _name: str = self.name) -> None:
-                cfg.bus_tap(_name, direction, data)
-        self.bus_port = LocalBusPort(self.bus, tap=tap)
-        # The IrDA link: phone and MCP2150 on the two ends of a real pty.
-        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
-        wires = list(self.pty_ends)
-        if cfg.irda_tap is not None:
-            wires = [TapStream(w, w.name, lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data)) for w in wires]
-        self.ir_phone = PhoneLink(wires[0], seed=cfg.seed * 100 + index)
-        self.ir_chip = Mcp2150Link(wires[1], seed=cfg.seed * 100 + index + 50)
-        self.controller = Controller(mission.motion_set, self.bus_port, self.ir_chip.host, tick_us=TICK_US)
+        bus_tap = None if cfg.bus_tap is None else (lambda d, data, _n=self.name: cfg.bus_tap(_n, d, data))
+        irda_tap = None if cfg.irda_tap is None else (lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data))
+        self.hw = build_hardware(self.name, mission.motion_set, cfg.seed * 100 + index, bus_tap, irda_tap)
+        self.servos, self.bus, self.controller = self.hw.servos, self.hw.bus, self.hw.controller
+        self.pty_ends, self.ir_phone, self.ir_chip = self.hw.pty_ends, self.hw.ir_phone, self.hw.ir_chip
         self.addr = f"00:02:EE:00:00:{index + 1:02X}"
         self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
                                                                            connect=mission.connect_for(index)))
@@ -179,8 +201,7 @@ class Robot:
         if self.radio is not None:
             with contextlib.suppress(Exception):
                 self.radio.close()
-        for end in self.pty_ends:
-            end.close()
+        self.hw.close()
 
 
 class Mission:

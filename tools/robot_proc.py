@@ -24,18 +24,13 @@ from dataclasses import fields
 
 import zenoh
 
-from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
-from bridge.ports import pty_pair
-from firmware_emu.bus import LocalBusPort, ServoBus
-from firmware_emu.controller import Controller
 from firmware_emu.motion.project_format import load_project
-from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.app import PhoneApp, PhoneConfig
 from phone_app.vision import Vision
 from tools import world_link as wl
-from tools.mission import SAMPLE_PERIOD_US, TICK_US
+from tools.mission import SAMPLE_PERIOD_US, TICK_US, build_hardware
 from world.clock import VirtualClock
 from world.render import CameraModel
 
@@ -143,15 +138,10 @@ class RobotProcess:
         self.index = index
         self.addr = wl.robot_bdaddr(index)
         self.motion_set, _warnings = load_project(default_motion_path())
-        self.servos = [AX12(i) for i in range(1, 19)]
-        self.bus = ServoBus(self.servos)
-        self.bus_port = LocalBusPort(self.bus)
-        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
-        for end in self.pty_ends:
-            self._stack.callback(end.close)
-        self.ir_phone = PhoneLink(self.pty_ends[0], seed=seed * 100 + index)
-        self.ir_chip = Mcp2150Link(self.pty_ends[1], seed=seed * 100 + index + 50)
-        self.controller = Controller(self.motion_set, self.bus_port, self.ir_chip.host, tick_us=TICK_US)
+        hw = build_hardware(self.name, self.motion_set, seed * 100 + index)
+        self._stack.callback(hw.close)
+        self.servos, self.bus, self.bus_port, self.controller = hw.servos, hw.bus, hw.bus_port, hw.controller
+        self.pty_ends, self.ir_phone, self.ir_chip = hw.pty_ends, hw.ir_phone, hw.ir_chip
         self._radio_seed = seed * 100 + index
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=w.rows, cols=w.cols, cell_mm=w.cell_mm, start_pose=w.start_pose,
