@@ -1,8 +1,9 @@
 """Camera frame -> polar detections of walls, gates and robots, plus the bearings that are seen empty.
 
 Pipeline (all on the 8-bit frame, integer only after the start-up tables):
-1. OpenCV colour segmentation: BGR -> HSV, one `inRange` mask per class (wall dark, gate light yellow, robot
-   saturated non-yellow, border near-white unsaturated), 3x3 opening against sensor noise.
+1. OpenCV colour segmentation: BGR -> HSV, one `inRange` mask per class (wall dark, gate light yellow with
+   S 90..222, robot saturated and not gate-coloured, so a fully saturated yellow robot is a robot; border
+   near-white unsaturated), 3x3 opening against sensor noise.
 2. OpenCV blob extraction (`connectedComponentsWithStats`); blobs smaller than `min_blob_px` are noise.
 3. Column scan: for each column and class, the lowest pixel = the ground contact (for a gate: the lintel's
    bottom edge, whose height is known). Columns are grouped into bands (`band_px` wide, 16 bands on 176 px) so a
@@ -66,6 +67,7 @@ class VisionParams:
     gate_h_lo: int = 14
     gate_h_hi: int = 40
     gate_s_min: int = 90
+    gate_s_max: int = 222
     gate_v_min: int = 110
     robot_s_min: int = 110
     robot_v_min: int = 60
@@ -120,9 +122,10 @@ class Vision:
         p = self.params
         hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
         wall = cv2.inRange(hsv, (0, 0, 0), (179, 255, p.wall_v_max))
-        gate = cv2.inRange(hsv, (p.gate_h_lo, p.gate_s_min, p.gate_v_min), (p.gate_h_hi, 255, 255))
+        gate = cv2.inRange(hsv, (p.gate_h_lo, p.gate_s_min, p.gate_v_min), (p.gate_h_hi, p.gate_s_max, 255))
         sat = cv2.inRange(hsv, (0, p.robot_s_min, p.robot_v_min), (179, 255, 255))
-        robot = cv2.bitwise_and(sat, cv2.bitwise_not(cv2.inRange(hsv, (p.gate_h_lo, 0, 0), (p.gate_h_hi, 255, 255))))
+        # a fully saturated yellow/orange robot is a robot, not a gate (gate cardboard is paler: S ~170)
+        robot = cv2.bitwise_and(sat, cv2.bitwise_not(gate))
         border = cv2.inRange(hsv, (0, 0, p.border_v_min), (179, p.border_s_max, 255))
         out = {}
         for name, m, min_px in (("wall", wall, p.min_blob_px), ("gate", gate, p.min_blob_px),

@@ -89,6 +89,14 @@ def test_robot_is_a_robot_not_a_landmark():
     assert centre_ray[1] < d.range_mm
 
 
+@pytest.mark.parametrize("bgr", [(0, 220, 255), (220, 60, 200), (80, 220, 80), (255, 160, 40), (60, 60, 255)])
+def test_saturated_robot_colours_including_yellow_are_robots(bgr):
+    g = np.zeros((16, 16), np.uint8)
+    arena = types.SimpleNamespace(grid=g, cell_m=0.25)
+    frame = R.render(arena, (1.0, 2.0, 0.32, 0.0, PITCH, 0.0), [(2.0, 2.0, bgr)], np.random.default_rng(7), blur=0.3)
+    assert [d.cls for d in VISION.process(frame).detections] == ["robot"]
+
+
 def test_empty_view_gives_free_rays_at_max_range():
     g = np.zeros((16, 16), np.uint8)
     arena = types.SimpleNamespace(grid=g, cell_m=0.25)
