@@ -171,18 +171,23 @@ def missions(tmp_path_factory):
 # The quick tests come first and take `missions`: they run while the two long missions play in the background.
 
 
-def test_bad_arguments_exit_2(missions, maslam):
+def test_bad_arguments_exit_2_with_the_reason(missions, maslam):
     cases = [
-        ("world", "--listen", "tcp/192.0.2.1:7447"),
-        ("world", "--listen", "carrier-pigeon/x"),
-        ("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"),
-        ("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"),
-        ("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"),
+        (("world", "--listen", "tcp/192.0.2.1:7447"), "is not loopback"),
+        (("world", "--listen", "carrier-pigeon/x"), "unknown protocol 'carrier-pigeon'"),
+        (("world",), "--listen ENDPOINT is required"),
+        (("world", "--mode", "client", "--listen", "tcp/127.0.0.1:0"), "does not listen"),
+        (("world", "--listen", "tcp/127.0.0.1:0", "--realm", "a/b"), "realm 'a/b'"),
+        (("world", "--listen", "tcp/127.0.0.1:0", "--arena", "no-such-arena"), "no-such-arena"),
+        (("robot", "--name", "no spaces", "--connect", "tcp/127.0.0.1:7447"), "robot name 'no spaces'"),
+        (("robot", "--name", "r1", "--connect", "tcp/127.0.0.1:http"), "port 'http'"),
+        (("robot", "--name", "r1", "--mode", "client", "--listen", "tcp/127.0.0.1:0", "--connect",
+          "tcp/127.0.0.1:7447"), "does not listen"),
     ]
-    procs = [maslam(*argv) for argv in cases]
-    for argv, p in zip(cases, procs, strict=True):
+    procs = [maslam(*argv) for argv, _ in cases]
+    for (argv, reason), p in zip(cases, procs, strict=True):
         assert p.wait(timeout=30) == 2, (argv, p.err)
-        assert any("error" in line for line in p.err), (argv, p.err)
+        assert any("error" in line and reason in line for line in p.err), (argv, reason, p.err)
 
 
 def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tmp_path):
@@ -216,6 +221,27 @@ def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tm
     assert 1.0 < metrics["sim_seconds"] < 60.0, "scored as far as it got, not the 5 minutes asked for"
     assert [r["name"] for r in metrics["per_robot"]] == ["worker", "quitter"]
     assert metrics["per_robot"][0]["frames_offered"] > 0
+
+
+def test_a_frozen_robot_is_switched_off_after_its_lease_and_the_world_goes_on(missions, maslam, socket_dir,
+                                                                              tmp_path):
+    """SIGSTOP keeps the robot's sockets open: only its (here 1 s) Zenoh lease reveals it; the world never waits."""
+    endpoint = f"unixsock-stream/{socket_dir / 'frozen.sock'}"
+    world = maslam("world", "--listen", endpoint, "--realm", "frozen", "--no-video", "--out", str(tmp_path / "out"),
+                   "--agents", "1", "--minutes", "0.15")
+    world.wait_line("unixsock-stream/", timeout=30)
+    sleepy = maslam("robot", "--name", "sleepy", "--connect", endpoint, "--realm", "frozen", "--lease-ms", "1000")
+    sleepy.wait_line("DEPLOYED", timeout=30)
+    time.sleep(1.0)
+    sleepy.popen.send_signal(signal.SIGSTOP)
+    try:
+        assert world.wait(timeout=60) == 0, world.err[-10:]
+    finally:
+        sleepy.popen.send_signal(signal.SIGCONT)
+    assert any("sleepy left the mission (its process is gone)" in line for line in world.err), world.err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["sim_seconds"] == 9.0 and metrics["wall_seconds"] < 30.0, "the mission kept its own time"
+    assert metrics["per_robot"][0]["deployed_at_s"] == 0.0
 
 
 def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, single_process_metrics):
