@@ -13,7 +13,6 @@ accelerometer tells, and they are skipped), predict the particles by the steps d
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,7 +51,10 @@ class PhoneConfig:
     particles: int = 100
     policy: str = "paper"
     team_period_us: int = 1_000_000
-    map_max_spread_mm: int = 120  # map a frame only when the particles agree on the pose this well (1 sd, mm)
+    # Map a frame only when the particles agree on the pose (1 sd): a map written from a rotated or shifted pose
+    # is one the filter then locks onto. 10 degrees keeps coverage; 6 keeps every run tight but maps far less.
+    map_max_spread_mm: int = 120
+    map_max_heading_bau: int = 1820
     # Share a landmark once it has been seen twice (128 + one re-sighting): a single misplaced sighting stays in
     # this robot's map, where its own empty rays can clear it, instead of being copied into every teammate's.
     share_min_recency: int = 144
@@ -130,16 +132,6 @@ class PhoneApp:
         if self._in_flight is not None and fall_side_from_accel(*sample)[0]:
             self._fell_in_motion = True
 
-    def pose_spread_mm(self) -> int:
-        """One weighted standard deviation of the particles' positions (integer, mm): how much the filter agrees."""
-        pf = self.pf
-        w = pf.w
-        total = int(w.sum()) or 1
-        mx = int((pf.x * w).sum()) // total
-        my = int((pf.y * w).sum()) // total
-        var = int((((pf.x - mx) ** 2 + (pf.y - my) ** 2) * w).sum()) // total
-        return math.isqrt(var)
-
     def stepping(self) -> bool:
         """Body moving: the spread of the vertical axis over the window (integer, in counts)."""
         if len(self._accel) < 4:
@@ -189,7 +181,7 @@ class PhoneApp:
             _, result = self._pending
             self._pending = None
             self.pf.update(result, self.map)
-            if self.pose_spread_mm() <= self.cfg.map_max_spread_mm:
+            if self.pf.confident(self.cfg.map_max_spread_mm, self.cfg.map_max_heading_bau):
                 self.map.observe(self.pf.estimate(), result)
             else:
                 self.stats.frames_not_mapped += 1
@@ -231,7 +223,7 @@ class PhoneApp:
         and shift it by an unknown amount. Predict half the steps and spread the particles to match."""
         self._fell_in_motion = False
         if cmd is not None and cmd.kind in self.pf.params.profile and steps // 2:
-            self.pf.predict(cmd.kind, steps // 2)
+            self.budget.charge("filter_predict", self.pf.predict(cmd.kind, steps // 2))
         turn_sd = max(FALL_HEADING_SD_BAU, steps * TURN_STEP_BAU // 2 if cmd and "turn" in cmd.kind else 0)
         pf = self.pf
         pf.x = pf.x + pf.rng.normal(pf.n, FALL_POSITION_SD_MM)
@@ -257,7 +249,7 @@ class PhoneApp:
             if self._fell_in_motion:
                 self._after_fall(cmd, steps)
             elif cmd is not None and steps:
-                self.pf.predict(cmd.kind, steps)
+                self.budget.charge("filter_predict", self.pf.predict(cmd.kind, steps))
         elif msg.type == MsgType.ALARM:
             self.stats.alarms += 1
             self._bumped = True

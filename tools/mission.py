@@ -37,7 +37,7 @@ from world.accelerometer import Accelerometer
 from world.arena import Arena
 from world.body import Body
 from world.clock import US_PER_S, VirtualClock
-from world.render import CameraModel, render
+from world.render import ROBOT_COLOURS_BGR, CameraModel, render
 from world.score import score_map, team_map
 
 log = logging.getLogger(__name__)
@@ -273,7 +273,7 @@ class Mission:
             if not phone.ready_for_frame(now):
                 phone.frame_not_taken(now)
                 continue
-            others = [(o.body.pose[0], o.body.pose[1], report.ROBOT_COLOURS[o.index % len(report.ROBOT_COLOURS)])
+            others = [(o.body.pose[0], o.body.pose[1], ROBOT_COLOURS_BGR[o.index % len(ROBOT_COLOURS_BGR)])
                       for o in self.robots if o.active and o is not robot]
             x, y, z, yaw, pitch, roll = robot.body.camera_pose()
             pose = (x, y, z, yaw, self.camera.pitch_rad + pitch, roll)  # mounting pitch + gait sway
