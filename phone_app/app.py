@@ -75,6 +75,7 @@ class PhoneStats:
     frames_processed: int = 0
     frames_dropped_busy: int = 0
     frames_skipped_stepping: int = 0
+    vision_skipped_degraded: int = 0
     frames_not_mapped: int = 0  # processed, but the pose was too uncertain to put landmarks on the map
     commands_sent: int = 0
     motions_done: int = 0
@@ -103,6 +104,7 @@ class PhoneApp:
         self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
         self.behaviour = Behaviour(cfg.rows, cfg.cols, cfg.cell_mm)
         self.budget = budget_mod.Budget(cfg.mhz)
+        self.degrader = budget_mod.Degrader(nominal_particles=cfg.particles, min_particles=min(25, cfg.particles))
         self.busy_until_us = 0
         self._pending: tuple[int, object] | None = None  # (apply at, vision result)
         self._seq = 0
@@ -166,10 +168,17 @@ class PhoneApp:
             self.frame_not_taken(now_us)
             return
         self.stats.frames_offered += 1
+        if not self.degrader.run_vision_now():  # overloaded: this frame's vision is skipped, not overrun
+            self.stats.vision_skipped_degraded += 1
+            return
         result = self.vision.process(frame, stepping=self.stepping())
         cycles = self.budget.frame_cycles(result, self.pf, self.map)
-        self.busy_until_us = now_us + self.budget.us_for(cycles)
+        duration = self.budget.us_for(cycles)
+        self.busy_until_us = now_us + duration
         self._pending = (self.busy_until_us, result)
+        self.degrader.after_frame(duration, self.cfg.frame_period_us)
+        if self.degrader.particles != self.pf.n:  # fewer particles before skipping vision
+            self.pf.resize(self.degrader.particles)
 
     # -- the loop -----------------------------------------------------------------------------------------------
 
