@@ -24,7 +24,7 @@ from bridge.phonelink import Message, MsgType
 from phone_app import budget as budget_mod
 from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_side_from_accel
 from phone_app.explore import Explorer, OtherRobot
-from phone_app.localization import ParticleFilter
+from phone_app.localization import FilterParams, ParticleFilter
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
 from phone_app.vision import Vision
@@ -37,6 +37,7 @@ BAU_PER_TURN = 65536
 TURN_STEP_BAU = 2731  # a nominal turn step, 15 degrees
 FALL_HEADING_SD_BAU = 2731  # after a fall and a getup the heading is uncertain by about one turn step...
 FALL_POSITION_SD_MM = 60  # ...and the position by about a step
+FALL_SAMPLES = 30  # 0.3 s of lying at 100 Hz
 @dataclass
 class PhoneConfig:
     robot_id: int
@@ -50,6 +51,7 @@ class PhoneConfig:
     mhz: float = 235.0
     particles: int = 100
     policy: str = "paper"
+    resampler: str = "select"  # the paper's select-with-replacement, or "systematic" (N_eff-gated, low variance)
     team_period_us: int = 1_000_000
     # Map a frame only when the particles agree on the pose (1 sd): a map written from a rotated or shifted pose
     # is one the filter then locks onto. 10 degrees keeps coverage; 6 keeps every run tight but maps far less.
@@ -98,7 +100,8 @@ class PhoneApp:
         self.vision = vision
         self.stats = PhoneStats()
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
-        self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed)
+        self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed,
+                                 params=FilterParams(resampler=cfg.resampler))
         self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm,
                              share_min_recency=cfg.share_min_recency)
         self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
@@ -114,6 +117,7 @@ class PhoneApp:
         self._started_us: int | None = None
         self._bumped = False
         self._fell_in_motion = False
+        self._lying = 0
         self._fallen = False
         self._fall_side = "front"
         self._accel: list[tuple[int, int, int]] = []
@@ -131,7 +135,9 @@ class PhoneApp:
         self._accel.append(sample)
         if len(self._accel) > ACCEL_WINDOW:
             del self._accel[0]
-        if self._in_flight is not None and fall_side_from_accel(*sample)[0]:
+        # lying still for FALL_SAMPLES in a row is a fall; the gait's lateral swings reach 1 g but only briefly
+        self._lying = self._lying + 1 if fall_side_from_accel(*sample)[0] else 0
+        if self._in_flight is not None and self._lying >= FALL_SAMPLES:
             self._fell_in_motion = True
 
     def stepping(self) -> bool:
@@ -222,7 +228,8 @@ class PhoneApp:
         if not self._accel:
             return
         ax, ay, az = self._accel[-1]
-        fallen, side = fall_side_from_accel(ax, ay, az)
+        side = fall_side_from_accel(ax, ay, az)[1]
+        fallen = self._lying >= FALL_SAMPLES
         if fallen and not self._fallen:
             self.stats.falls_detected += 1
         self._fallen, self._fall_side = fallen, side

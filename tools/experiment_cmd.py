@@ -81,7 +81,7 @@ def one_run(job: dict) -> dict:
     arena = load_arena(job["arena"])
     cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
                         phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
-                        deploy_interval_s=job["deploy_interval"])
+                        deploy_interval_s=job["deploy_interval"], resampler=job["resampler"])
     started = time.monotonic()
     mission = Mission(cfg)
     try:
@@ -167,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"cannot create {args.out}: {exc}") from None
     jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "phone_mhz": args.phone_mhz,
-             "particles": args.particles, "policy": args.policy, "deploy_interval": args.deploy_interval}
+             "particles": args.particles, "policy": args.policy, "deploy_interval": args.deploy_interval,
+             "resampler": args.resampler}
             for a in arenas for n in args.agents for s in range(args.first_seed, args.first_seed + args.seeds)]
     runs: list[dict] = []
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool, \

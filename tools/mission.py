@@ -60,6 +60,7 @@ class MissionConfig:
     particles: int = 100
     policy: str = "paper"
     deploy_interval_s: float = 5.0
+    resampler: str = "select"  # the paper's select-with-replacement, or "systematic"
     bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
     irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
@@ -160,7 +161,7 @@ class Robot:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=arena.rows, cols=arena.cols, cell_mm=int(round(arena.cell_m * 1000)),
             start_pose=start, commands=mission.motion_set.commands, seed=cfg.seed * 1000 + index, mhz=cfg.phone_mhz,
-            particles=cfg.particles, policy=cfg.policy), self.ir_phone, None, mission.vision)
+            particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler), self.ir_phone, None, mission.vision)
         self.rng = np.random.default_rng([cfg.seed, index, 7])
         self.body: Body | None = None
         self.accel = Accelerometer(self.rng)
@@ -353,6 +354,7 @@ class Mission:
             "wall_seconds": None,
             "phone_mhz": cfg.phone_mhz,
             "policy": cfg.policy,
+            "resampler": cfg.resampler,
             **team.as_dict(),
             "time_to_cover_s": self.time_to_cover_s,
             "coverage_curve": [[t, round(c, 4)] for t, c in self.coverage_curve],

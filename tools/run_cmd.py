@@ -40,6 +40,9 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--particles", type=positive_int, default=100, help="particles per robot (default 100)")
     parser.add_argument("--policy", choices=("paper", "coordinated"), default="paper",
                         help="frontier target policy (default: the paper's rule)")
+    parser.add_argument("--resampler", choices=("select", "systematic"), default="select",
+                        help="particle resampling: the paper's select-with-replacement (default) or N_eff-gated "
+                             "systematic (more robust: docs/perception.md)")
     parser.add_argument("--deploy-interval", type=positive_float, default=5.0,
                         help="seconds between robots entering from the start cell (default 5)")
 
@@ -71,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = MissionConfig(
         arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
-        video_path=None if args.no_video else out / "map.mp4",
+        resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4",
     )
     started = time.monotonic()
     mission = Mission(cfg)
