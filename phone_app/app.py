@@ -78,6 +78,7 @@ class PhoneStats:
     frames_dropped_busy: int = 0
     frames_skipped_stepping: int = 0
     vision_skipped_degraded: int = 0
+    particles: int = 0  # particles in use now (the degrader sheds them under load)
     frames_not_mapped: int = 0  # processed, but the pose was too uncertain to put landmarks on the map
     commands_sent: int = 0
     motions_done: int = 0
@@ -98,7 +99,7 @@ class PhoneApp:
         if radio is not None:
             self.attach_radio(radio)
         self.vision = vision
-        self.stats = PhoneStats()
+        self.stats = PhoneStats(particles=cfg.particles)
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
         self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed,
                                  params=FilterParams(resampler=cfg.resampler))
@@ -185,6 +186,7 @@ class PhoneApp:
         self.degrader.after_frame(duration, self.cfg.frame_period_us)
         if self.degrader.particles != self.pf.n:  # fewer particles before skipping vision
             self.pf.resize(self.degrader.particles)
+            self.stats.particles = self.pf.n
 
     # -- the loop -----------------------------------------------------------------------------------------------
 

@@ -337,7 +337,7 @@ class Mission:
                 "frames_skipped_stepping": st.frames_skipped_stepping,
                 "vision_skipped_degraded": st.vision_skipped_degraded,
                 "frames_not_mapped": st.frames_not_mapped,
-                "particles_final": r.phone.pf.n,
+                "particles_final": st.particles,
                 "commands": st.commands_sent,
                 "motions_done": st.motions_done,
                 "alarms": st.alarms,
