@@ -488,6 +488,21 @@ class _Station:
             self.counters.tx_i_frames += 1
         self._out.append(frame.encode())
 
+    # Both stations are tables of per-state handlers (`_rx_handlers`, `_tick_handlers`, set by each subclass).
+    def feed(self, raw: bytes, now_us: int) -> list[bytes]:
+        """One received frame (SIR payload); returns the frames to send now."""
+        self.now = now_us
+        frame = self._parse(raw)
+        if frame is not None:
+            self._rx_handlers[self.state](self, frame)
+        return self.tick(now_us)
+
+    def tick(self, now_us: int) -> list[bytes]:
+        """Run the current state's timers; returns the frames to send now."""
+        self.now = now_us
+        self._tick_handlers[self.state](self)
+        return self._flush()
+
     def _flush(self) -> list[bytes]:
         out, self._out = self._out, []
         return out
@@ -627,18 +642,6 @@ class Primary(_Station):
         self._next_poll_us = 0
         self._retries = 0
         self._answer_had_data = False
-
-    def feed(self, raw: bytes, now_us: int) -> list[bytes]:
-        self.now = now_us
-        frame = self._parse(raw)
-        if frame is not None:
-            self._rx_handlers[self.state](self, frame)
-        return self.tick(now_us)
-
-    def tick(self, now_us: int) -> list[bytes]:
-        self.now = now_us
-        self._tick_handlers[self.state](self)
-        return self._flush()
 
     def disconnect(self) -> None:
         """Close the link with DISC and stay disconnected until `connect()`."""
@@ -892,18 +895,6 @@ class Secondary(_Station):
         self._primary_qos: Qos | None = None
         self._xid_from = BROADCAST_DEVICE
         self._dm_conn = BROADCAST_CONN  # the connection a DM answers (broadcast for a refused SNRM)
-
-    def feed(self, raw: bytes, now_us: int) -> list[bytes]:
-        self.now = now_us
-        frame = self._parse(raw)
-        if frame is not None:
-            self._rx_handlers[self.state](self, frame)
-        return self.tick(now_us)
-
-    def tick(self, now_us: int) -> list[bytes]:
-        self.now = now_us
-        self._tick_handlers[self.state](self)
-        return self._flush()
 
     def reset(self) -> None:
         """Power-cycle the chip: the connection is forgotten at once (the primary learns it from our DM)."""
