@@ -8,6 +8,7 @@ import zlib
 from pathlib import Path
 
 import pytest
+from shared_data import MTN
 
 from bridge import phonelink as pl
 from bridge.phonelink import MsgType
@@ -230,8 +231,7 @@ def test_cli_reports_bad_input_no_device_and_dry_run(tmp_path, capsys, monkeypat
     assert "cannot open" in capsys.readouterr().err
 
 
-DATA = next((p / "shared" / "data" / "mtn" for p in Path(__file__).resolve().parents[1:4]
-             if (p / "shared" / "data" / "mtn").is_dir()), Path("/nonexistent"))  # a worktree sits deeper
+DATA = MTN or Path("/nonexistent")
 
 
 @pytest.mark.parametrize("name", ["bio_prm_humanoidtypea_v101.mtn", "bio_prm_humanoidtypea_v100.mtn"])

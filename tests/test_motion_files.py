@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
+from shared_data import MTN
 
 from firmware_emu.motion import MotionFormatError, load_motion_file
 from firmware_emu.motion.motion512 import PAGE_SIZE, bad_pages, checksum_byte, parse_motion512
@@ -13,17 +13,7 @@ from firmware_emu.motion.mtn import BOM, checksum, parse_mtn, read_envelope
 from firmware_emu.motion.project_format import save_project
 from tools.cli import main as cli_main
 
-
-def shared_data() -> Path | None:
-    """<repo>/../shared/data; a worktree sits one level deeper, so look up the ancestors."""
-    for parent in Path(__file__).resolve().parents[1:]:
-        candidate = parent / "shared" / "data" / "mtn"
-        if candidate.is_dir():
-            return candidate
-    return None
-
-
-DATA = shared_data()
+DATA = MTN
 pytestmark = pytest.mark.skipif(DATA is None, reason="shared third-party data not available")
 V100 = "bio_prm_humanoidtypea_v100.mtn"
 V101 = "bio_prm_humanoidtypea_v101.mtn"

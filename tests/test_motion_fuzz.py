@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from shared_data import MTN
 
 from firmware_emu.motion.model import MotionFormatError
 from firmware_emu.motion.motion512 import PAGE_SIZE, checksum_byte, parse_motion512
@@ -16,16 +16,7 @@ from firmware_emu.motion.mtn import parse_mtn
 from firmware_emu.motion.playback import trapezoid_offsets
 from firmware_emu.motion.project_format import parse_project
 
-
-def shared_mtn() -> Path | None:
-    for parent in Path(__file__).resolve().parents[1:]:
-        candidate = parent / "shared" / "data" / "mtn"
-        if candidate.is_dir():
-            return candidate
-    return None
-
-
-DATA = shared_mtn()
+DATA = MTN
 needs_data = pytest.mark.skipif(DATA is None, reason="shared third-party data not available")
 STAIRS = (DATA / "stairs_no_trailer.mtn").read_bytes() if DATA else b""
 DARWIN = (DATA / "darwin_motion_4096.bin").read_bytes() if DATA else b""

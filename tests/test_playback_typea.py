@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
+from shared_data import MTN
 
 from bridge.phonelink import MotionResult
 from firmware_emu.motion import PlaybackEngine, load_motion_file
 
-
-def shared_mtn() -> Path | None:
-    for parent in Path(__file__).resolve().parents[1:]:
-        candidate = parent / "shared" / "data" / "mtn"
-        if candidate.is_dir():
-            return candidate
-    return None
-
-
-DATA = shared_mtn()
+DATA = MTN
 pytestmark = pytest.mark.skipif(DATA is None, reason="shared third-party data not available")
 
 
