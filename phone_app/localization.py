@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phone_app import budget
+from phone_app.faces import quarter_turn_residual
 from phone_app.fixedpoint import IntRng, atan2_bau, bau_from_deg, cos_q14, isqrt_array, sin_q14, wrap_bau
 
 WEIGHT_TOTAL = 1 << 20
@@ -82,6 +83,10 @@ class FilterParams:
     use_border: bool = True
     border_weight_q8: int = 256  # border contacts' certainty x this / 256 (the outline is exact; landmarks are not)
     match_min_recency: int = 1  # landmarks below this recency are not matched (1 = every landmark)
+    # Straight faces (phone_app.faces) tell the heading modulo a quarter turn without any map. Their certainty is
+    # this / 256 x 255: above the contacts', since one face is fitted from dozens of columns, not one.
+    use_faces: bool = True
+    face_weight_q8: int = 1024
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
 
@@ -182,6 +187,13 @@ class ParticleFilter:
             sigma = p.sigma_mm + ((br[:, 1] * p.sigma_permille) >> 10)
             scores.append(_gauss_q8(miss * miss, (sigma * sigma)[None, :]))
             certs.append(np.minimum(255, (br[:, 2] * p.border_weight_q8) >> 8))
+        faces = getattr(result, "faces", None)
+        if p.use_faces and faces:
+            fa = np.array([f.angle_bau for f in faces], dtype=np.int64)
+            fsd = np.array([f.sd_bau for f in faces], dtype=np.int64)
+            res = quarter_turn_residual(self.th[:, None] + fa[None, :])
+            scores.append(_gauss_q8(res * res, (fsd * fsd)[None, :]))
+            certs.append(np.full(len(faces), 255 * p.face_weight_q8 >> 8, dtype=np.int64))
         if result.free_rays and occ.any():
             fr = np.array(result.free_rays, dtype=np.int64)
             step = p.free_ray_step_mm

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from phone_app import budget
+from phone_app.faces import Face, FaceParams, find_faces
 from phone_app.fixedpoint import Q14, bau_from_rad
 
 INFINITE_MM = 1 << 30
@@ -50,6 +51,7 @@ class VisionResult:
     cycles: int = 0
     border_rays: list[tuple[int, int, int]] = field(default_factory=list)  # (bearing_bau, range_mm, certainty)
     max_range_mm: int = DEFAULT_MAX_RANGE_MM
+    faces: list[Face] = field(default_factory=list)  # straight wall/gate/border faces (phone_app.faces)
 
     def landmarks(self) -> list[Detection]:
         return [d for d in self.detections if d.cls in ("wall", "gate")]
@@ -75,6 +77,7 @@ class VisionParams:
     border_v_min: int = 172
     free_margin_permille: int = 80  # free rays end this share short of a robot/border contact
     stepping_certainty_q8: int = 160
+    faces: FaceParams | None = field(default_factory=FaceParams)  # None: no face fitting
 
 
 class Vision:
@@ -98,6 +101,7 @@ class Vision:
         self.col_bearing_bau = np.array([bau_from_rad(b) for b in bearings], dtype=np.int64)
         self.col_bearing_bau = ((self.col_bearing_bau + 32768) & 0xFFFF) - 32768
         self.col_sec_q14 = np.round(Q14 / np.cos(bearings)).astype(np.int64)
+        self.col_tan_q14 = np.round(Q14 * np.tan(bearings)).astype(np.int64)
         self.n_bands = self.width // p.band_px
         self.band_centre_col = np.arange(self.n_bands) * p.band_px + p.band_px // 2
         # Rows that can hold a contact within max range (scan cost and validity).
@@ -233,6 +237,11 @@ class Vision:
                     cert = self._certainty(value, int(bottoms["border"][col]), col, int(border_ok[b].sum()), rng_mm,
                                            stepping)
                     result.border_rays.append((int(self.col_bearing_bau[col]), rng_mm, cert))
+        if p.faces is not None:
+            for cls, table in (("wall", "ground"), ("gate", "gate"), ("border", "ground")):
+                fwd = np.where(in_range[cls], self._forward(bottoms[cls], table), 0)
+                fwd = np.where(bottoms[cls] >= self.height - 1, 0, fwd)  # a contact below the image is no point
+                result.faces.extend(find_faces(fwd, self.col_tan_q14, p.faces))
         for x0, y0, w, h, _area in m["robot_stats"]:
             row = int(y0 + h - 1)
             col = int(x0 + w // 2)

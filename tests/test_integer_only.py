@@ -13,7 +13,7 @@ import types
 
 import numpy as np
 
-from phone_app import fixedpoint, localization, recency_map, vision
+from phone_app import faces, fixedpoint, localization, recency_map, vision
 from world import render
 
 HOT = {
@@ -29,6 +29,7 @@ HOT = {
                   "RecencyMap._mark_seen", "RecencyMap.occupied", "RecencyMap.face_cell", "segment_hits_circles"],
     vision: ["Vision.process", "Vision.masks", "Vision._certainty", "Vision._forward", "Vision._bottoms",
              "Vision._sharpness_q8", "classify_motion"],
+    faces: ["find_faces", "_runs", "_split_at_corner", "_fit", "quarter_turn_residual"],
     fixedpoint: ["sin_q14", "cos_q14", "atan2_bau", "isqrt_array", "mul_q14", "polar_to_xy_mm", "wrap_bau",
                  "wrap_bau_signed", "IntRng._step", "IntRng.u32", "IntRng.below", "IntRng.normal"],
 }
