@@ -12,6 +12,7 @@ accelerometer tells, and they are skipped), predict the particles by the steps d
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -60,15 +61,19 @@ class PhoneConfig:
     # Share a landmark once it has been seen twice (128 + one re-sighting): a single misplaced sighting stays in
     # this robot's map, where its own empty rays can clear it, instead of being copied into every teammate's.
     share_min_recency: int = 144
+    # Put a detection on the map only if at least this share (of 256) of the particles, by weight, put it in the
+    # same cell as the estimate does; 0 maps every detection (the paper). The others still clear the floor in front.
+    map_min_agreement_q8: int = 200
     join_wait_us: int = 3_000_000  # a robot joining a team listens this long at most for its landmarks
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
-    # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 32 off
-    # every landmark circle it crosses, so four clear looks erase a false landmark, while each re-sighting adds 16
-    # (eight sightings saturate a real one). The floor seen in front of a detected obstacle counts as an empty ray
-    # too, or a landmark misplaced in front of a wall would never be cleared.
-    recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=32,
-                                                                          clear_before_hits=True))
+    # The paper fixes the rules, not the amounts. A fresh landmark starts at 128; an empty view ray takes 64 off
+    # every landmark circle it crosses, so two clear looks erase a false landmark, while each re-sighting adds 16.
+    # The floor seen in front of a detected obstacle counts as an empty ray too, or a landmark misplaced in front
+    # of a wall would never be cleared. Only contacts within 1.2 m are mapped: farther ones are less precise
+    # (one image row is 4 cm of range there) and a heading error moves them more.
+    recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=64,
+                                                                          max_range_mm=1200, clear_before_hits=True))
 
 
 @dataclass
@@ -80,6 +85,7 @@ class PhoneStats:
     vision_skipped_degraded: int = 0
     particles: int = 0  # particles in use now (the degrader sheds them under load)
     frames_not_mapped: int = 0  # processed, but the pose was too uncertain to put landmarks on the map
+    detections_not_mapped: int = 0  # landmarks the particles did not agree on (map_min_agreement_q8)
     commands_sent: int = 0
     motions_done: int = 0
     alarms: int = 0
@@ -199,7 +205,7 @@ class PhoneApp:
             self._pending = None
             self.pf.update(result, self.map)
             if self.pf.confident(self.cfg.map_max_spread_mm, self.cfg.map_max_heading_bau):
-                self.map.observe(self.pf.estimate(), result)
+                self.map.observe(self.pf.estimate(), self._agreed(result))
             else:
                 self.stats.frames_not_mapped += 1
             self.stats.frames_processed += 1
@@ -210,6 +216,26 @@ class PhoneApp:
         if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
                 and now_us >= self._still_since_us + self.cfg.look_us and not self._joining(now_us)):
             self._decide(now_us)
+
+    def _agreed(self, result):
+        """The frame with the landmark detections the particle cloud does not agree on turned into empty rays up to
+        them (the floor in front was still seen empty)."""
+        if self.cfg.map_min_agreement_q8 <= 0:
+            return result
+        marks = result.landmarks()
+        if not marks:
+            return result
+        share = self.pf.cell_agreement_q8(marks, self.map)
+        self.budget.charge("map_agreement", self.pf.last_cycles)
+        dropped = {id(d) for d, q in zip(marks, share.tolist(), strict=True) if q < self.cfg.map_min_agreement_q8}
+        if not dropped:
+            return result
+        self.stats.detections_not_mapped += len(dropped)
+        margin = self.map.params.clear_margin_mm
+        kept = [d for d in result.detections if id(d) not in dropped]
+        empty = [(d.bearing_bau, d.range_mm - margin - (d.range_mm >> 4)) for d in result.detections
+                 if id(d) in dropped]
+        return dataclasses.replace(result, detections=kept, free_rays=list(result.free_rays) + empty)
 
     def _decide(self, now_us: int) -> None:
         pose = self.pf.estimate()

@@ -276,6 +276,27 @@ class ParticleFilter:
         under 0.12 m mean error (docs/perception.md), at the cost of coverage."""
         return self.spread_mm() <= max_spread_mm and self.heading_spread_bau() <= max_heading_bau
 
+    def cell_agreement_q8(self, detections, recency_map) -> np.ndarray:
+        """For each detection, the weighted share (0..256) of particles that put its contact in the cell the
+        estimate puts it in. The map is written from the estimate; where the cloud straddles a cell edge, a wrong
+        cell is as likely as the right one, and a false landmark there is what costs map accuracy."""
+        if not detections:
+            return np.zeros(0, dtype=np.int64)
+        rng = np.array([d.range_mm for d in detections], dtype=np.int64)
+        bear = np.array([d.bearing_bau for d in detections], dtype=np.int64)
+        ex_, ey_, eth = self.estimate()
+        ang_e = eth + bear
+        ce, se = cos_q14(ang_e), sin_q14(ang_e)
+        re, ce_col = recency_map.face_cell(ex_ + ((rng * ce) >> 14), ey_ + ((rng * se) >> 14), ce, se)
+        ang = self.th[:, None] + bear[None, :]
+        c, s = cos_q14(ang), sin_q14(ang)
+        r, col = recency_map.face_cell(self.x[:, None] + ((rng[None, :] * c) >> 14),
+                                       self.y[:, None] + ((rng[None, :] * s) >> 14), c, s)
+        same = (r == re[None, :]) & (col == ce_col[None, :])
+        total = max(1, int(self.w.sum()))
+        self.last_cycles = self.cost.update(self.n, len(detections), 0)
+        return (((self.w[:, None] >> 4) * same).sum(axis=0) << 12) // max(1, total >> 4) >> 4
+
     def neff(self) -> int:
         """Effective sample size 1 / sum(w^2) with weights as shares of WEIGHT_TOTAL (integer)."""
         s2 = int(((self.w >> 4) * (self.w >> 4)).sum())

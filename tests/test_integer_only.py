@@ -21,7 +21,7 @@ HOT = {
                    "ParticleFilter._recover", "ParticleFilter.neff", "ParticleFilter._select",
                    "ParticleFilter._resample_if_needed", "ParticleFilter.estimate", "ParticleFilter._best_cluster",
                    "ParticleFilter.resize", "DeadReckoning.predict", "ParticleFilter.spread_mm",
-                   "ParticleFilter.heading_spread_bau",
+                   "ParticleFilter.heading_spread_bau", "ParticleFilter.cell_agreement_q8",
                    "ParticleFilter.confident", "_gauss_q8",
                    "_box_distance2", "_product_update", "_border_distance",
                    "_normalise", "_weighted_pose"],

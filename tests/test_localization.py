@@ -250,3 +250,42 @@ def test_spread_and_confidence_for_map_gating():
     th = np.array([rad_from_bau(int(t)) for t in pf.th])
     assert abs(spread_deg - np.degrees(th.std())) < 1.0
     assert not pf.confident(max_heading_bau=bau_from_deg(3))
+
+
+def test_cell_agreement_is_the_weighted_share_of_particles_that_agree_on_the_cell():
+    m = RecencyMap(16, 16, 250)
+    pf = ParticleFilter(4, (0, 0, 0), seed=1, start_sd_mm=0, start_sd_bau=0)
+    pf.x[:] = [1000, 1000, 1000, 1000]
+    pf.y[:] = [1125, 1125, 1125, 1125]  # the middle of a cell row
+    pf.th[:] = 0
+    ahead = Detection(1000, 0, "wall", 200)  # contact at x = 2000: a cell edge, the cell beyond is col 8
+    assert pf.cell_agreement_q8([ahead], m).tolist() == [256]
+    pf.y[:] = [1125, 1125, 1240, 1260]  # two particles across the row boundary at y = 1250
+    pf.w[:] = [WEIGHT_TOTAL // 4] * 4
+    share = pf.cell_agreement_q8([ahead], m)[0]
+    assert 180 <= share <= 200  # three of four agree with the estimate's cell (mean y ~1187)
+    pf.w[:] = [WEIGHT_TOTAL // 8, WEIGHT_TOTAL // 8, WEIGHT_TOTAL // 8, WEIGHT_TOTAL * 5 // 8]
+    assert pf.cell_agreement_q8([ahead], m)[0] < 128  # the heavy particle is across the edge from the mean
+
+
+def test_app_maps_only_the_detections_the_cloud_agrees_on():
+    from phone_app.app import PhoneApp, PhoneConfig
+
+    cfg = PhoneConfig(robot_id=0, name="Rogue", rows=16, cols=16, cell_mm=250, start_pose=(1000, 1125, 0),
+                      commands={}, particles=4, map_min_agreement_q8=200)
+    app = PhoneApp(cfg, link=None, radio=None, vision=None)
+    pf = app.pf
+    pf.x[:] = 1000
+    pf.y[:] = [1125, 1125, 1240, 1260]
+    pf.th[:] = 0
+    pf.w[:] = [WEIGHT_TOTAL // 4] * 4
+    sure = Detection(1000, bau_from_deg(10), "wall", 200)  # lands in row y 1250..1500 for every particle
+    unsure = Detection(1000, 0, "wall", 200)
+    robot = Detection(800, 0, "robot", 200, hue=10)
+    res = app._agreed(VisionResult(detections=[sure, unsure, robot], free_rays=[(100, 2000)]))
+    assert res.detections == [sure, robot]
+    assert res.free_rays[0] == (100, 2000)
+    assert res.free_rays[1][0] == 0 and 800 < res.free_rays[1][1] < 1000  # the floor up to it was seen empty
+    assert app.stats.detections_not_mapped == 1
+    app.cfg.map_min_agreement_q8 = 0
+    assert app._agreed(VisionResult(detections=[sure, unsure])).detections == [sure, unsure]
