@@ -23,6 +23,8 @@ from tqdm import tqdm
 from tools.errors import UsageError
 from tools.run_cmd import add_mission_arguments, positive_int
 
+POLICIES = ("paper", "coordinated")  # phone_app.explore target policies
+
 # two-sided 95 % Student t quantiles for n-1 degrees of freedom
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
         15: 2.131, 20: 2.086, 30: 2.042}
@@ -47,6 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="worker processes (default: one per CPU)")
     parser.add_argument("--out", type=Path, default=Path("runs/experiment"), help="output folder")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--policies", default=None,
+                        help="compare target policies in one table, e.g. paper,coordinated (default: --policy)")
     add_mission_arguments(parser)
 
 
@@ -96,11 +100,11 @@ def one_run(job: dict) -> dict:
 def summarise(runs: list[dict]) -> list[dict]:
     from tools.report import PAPER_TABLE1
 
-    cells: dict[tuple[int, str], list[dict]] = {}
+    cells: dict[tuple[str, int, str], list[dict]] = {}
     for m in runs:
-        cells.setdefault((m["agents"], m["arena"]), []).append(m)
+        cells.setdefault((m.get("policy", "paper"), m["agents"], m["arena"]), []).append(m)
     rows = []
-    for (agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+    for (policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][2], kv[0][1], kv[0][0])):
         ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else m["sim_seconds"] for m in ms]
         t50 = [first_time(m["coverage_curve"], 0.5) or m["sim_seconds"] for m in ms]
         t90 = [first_time(m["coverage_curve"], 0.9) or m["sim_seconds"] for m in ms]
@@ -109,7 +113,7 @@ def summarise(runs: list[dict]) -> list[dict]:
         traffic = [sum(r["team_bytes_sent"] for r in m["per_robot"]) / max(1, len(m["per_robot"])) / m["sim_seconds"]
                    for m in ms]
         paper = PAPER_TABLE1.get((agents, arena))
-        row = {"agents": agents, "arena": arena, "runs": len(ms)}
+        row = {"policy": policy, "agents": agents, "arena": arena, "runs": len(ms)}
         for key, vals in (("accuracy", [m["accuracy_score"] for m in ms]),
                           ("blank_map", [m["blank_map_score"] for m in ms]),
                           ("coverage", [m["coverage"] for m in ms]), ("time_to_cover_s", ttc), ("t50_s", t50),
@@ -131,12 +135,13 @@ def _mean(values: list) -> float:
 
 
 def format_table(rows: list[dict]) -> str:
-    head = ("agents", "arena", "accuracy", "blank", "coverage %", "time to cover s", "T50 s", "T90 s", "overlap",
-            "bytes/s/robot", "paper acc", "paper cov %", "paper time")
+    head = ("policy", "agents", "arena", "accuracy", "blank", "coverage %", "time to cover s", "T50 s", "T90 s",
+            "overlap", "bytes/s/robot", "paper acc", "paper cov %", "paper time")
     lines = [head]
     for r in rows:
         lines.append((
-            str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}", f"{r['blank_map']:.0f}",
+            r["policy"], str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}",
+            f"{r['blank_map']:.0f}",
             f"{100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f}",
             f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']})",
             f"{r['t50_s']:.0f}", f"{r['t90_s']:.0f}", f"{r['overlap']:.2f}", f"{r['team_bytes_per_s_per_robot']:.0f}",
@@ -166,10 +171,15 @@ def run(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create {args.out}: {exc}") from None
+    policies = [args.policy] if args.policies is None else [p.strip() for p in args.policies.split(",") if p.strip()]
+    unknown = [p for p in policies if p not in POLICIES]
+    if unknown or not policies:
+        raise UsageError(f"--policies: {', '.join(unknown) or 'none given'}: choose from {', '.join(POLICIES)}")
     jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "phone_mhz": args.phone_mhz,
-             "particles": args.particles, "policy": args.policy, "deploy_interval": args.deploy_interval,
+             "particles": args.particles, "policy": pol, "deploy_interval": args.deploy_interval,
              "resampler": args.resampler}
-            for a in arenas for n in args.agents for s in range(args.first_seed, args.first_seed + args.seeds)]
+            for a in arenas for n in args.agents for pol in policies
+            for s in range(args.first_seed, args.first_seed + args.seeds)]
     runs: list[dict] = []
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool, \
             tqdm(total=len(jobs), unit="run", disable=args.no_progress, desc="experiment") as bar:
@@ -177,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         for fut in as_completed(futures):
             runs.append(fut.result())
             bar.update(1)
-    runs.sort(key=lambda m: (m["arena"], m["agents"], m["seed"]))
+    runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], m["seed"]))
     rows = summarise(runs)
     report.write_json(args.out / "runs.json", runs)
     report.write_json(args.out / "table.json", rows)
@@ -188,11 +198,15 @@ def run(args: argparse.Namespace) -> int:
     report.atomic_write_bytes(args.out / "table.csv", buf.getvalue().encode())
     for arena in sorted({m["arena"] for m in runs}):
         for agents in sorted({m["agents"] for m in runs}):
-            curves = {f"seed {m['seed']}": [tuple(p) for p in m["coverage_curve"]] for m in runs
-                      if m["arena"] == arena and m["agents"] == agents}
-            if curves:
-                report.write_png(args.out / f"coverage-{arena}-{agents}r.png",
-                                 report.coverage_plot(curves, f"coverage vs time, {agents} robot(s), {arena}"))
+            for pol in policies:
+                curves = {f"seed {m['seed']}": [tuple(p) for p in m["coverage_curve"]] for m in runs
+                          if m["arena"] == arena and m["agents"] == agents and m["policy"] == pol}
+                if not curves:
+                    continue
+                suffix = "" if len(policies) == 1 else f"-{pol}"
+                name = f"coverage-{arena}-{agents}r{suffix}.png"
+                report.write_png(args.out / name, report.coverage_plot(
+                    curves, f"coverage vs time, {agents} robot(s), {arena}, {pol} policy"))
     print(format_table(rows))
     print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png")
     return 0

@@ -1,0 +1,57 @@
+"""`maslam experiment`: the Table 1 layout, policies compared side by side, CSV/JSON/PNG outputs, bad arguments."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tools.experiment_cmd import mean_ci, summarise
+
+
+def test_mean_ci_uses_student_t():
+    mean, half = mean_ci([1.0, 2.0, 3.0])
+    assert mean == 2.0
+    assert half == pytest.approx(4.303 * 1.0 / 3 ** 0.5, rel=1e-3)
+    assert mean_ci([5.0]) == (5.0, 0.0)
+
+
+def run_metrics(policy, agents, seed, accuracy, ttc):
+    return {"policy": policy, "agents": agents, "arena": "arena1", "seed": seed, "accuracy_score": accuracy,
+            "blank_map_score": 228, "coverage": 1.0 if ttc else 0.5, "time_to_cover_s": ttc, "sim_seconds": 300.0,
+            "coverage_curve": [[10.0, 0.5], [ttc or 300.0, 1.0 if ttc else 0.5]],
+            "per_robot": [{"coverage": 1.0, "path_length_m": 10.0, "team_bytes_sent": 3000,
+                           "mean_pose_error_m": 0.1}] * agents}
+
+
+def test_summary_keeps_policies_apart():
+    runs = [run_metrics("paper", 2, s, 240 + s, 100.0 + s) for s in range(3)]
+    runs += [run_metrics("coordinated", 2, s, 230, None) for s in range(3)]
+    rows = summarise(runs)
+    assert [(r["policy"], r["agents"]) for r in rows] == [("coordinated", 2), ("paper", 2)]
+    paper = rows[1]
+    assert paper["accuracy"] == 241.0 and paper["covered_runs"] == 3 and paper["time_to_cover_s"] == 101.0
+    assert rows[0]["covered_runs"] == 0 and rows[0]["time_to_cover_s"] == 300.0  # not covered: the full time
+
+
+def test_experiment_compares_policies_and_writes_every_output(tmp_path):
+    out = tmp_path / "exp"
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena3",
+                           "--seeds", "1", "--minutes", "0.2", "--policies", "paper,coordinated", "--jobs", "1",
+                           "--no-progress", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader((out / "table.csv").open()))
+    assert sorted(r["policy"] for r in rows) == ["coordinated", "paper"]
+    runs = json.loads((out / "runs.json").read_text())
+    assert sorted(m["policy"] for m in runs) == ["coordinated", "paper"]
+    assert (out / "coverage-arena3-1r-paper.png").stat().st_size > 0
+    assert (out / "coverage-arena3-1r-coordinated.png").stat().st_size > 0
+    assert "coordinated" in proc.stdout and "paper acc" in proc.stdout
+
+
+def test_unknown_policy_is_a_usage_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--policies", "paper,greedy",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "greedy" in proc.stderr
