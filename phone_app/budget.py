@@ -16,6 +16,9 @@ Per-kernel costs (cycles) — each line names the work:
 - labelling: two-pass connected components with union-find on a byte mask: ~14 cycles/pixel/class + 1 cache.
 - column scan: bottom-up per column and class, ~4 cycles per row visited.
 - polar: per detection two table loads, one MUL, shifts, certainty with one software division: ~110 cycles.
+- faces: per contact column one table load and MUL for the lateral offset, five multiply-accumulates for the
+  second moments and the run/corner tests: ~30; per fitted face two integer square roots, an atan2 and three
+  software divisions: ~400.
 - filter predict: per particle 2 Irwin-Hall normals (4 RNG steps of ~8 cycles each), 2 table trig, 4 MUL: ~90.
 - filter update: per particle and observation: table trig and 2 MUL for the end point, 2 software divisions for
   the cell index (~80), one map load, weight accumulate: ~110; per particle weight decay and renormalisation ~60.
@@ -44,6 +47,8 @@ class CostModel:
     scan_per_row: int = 4
     polar_per_detection: int = 110
     frame_overhead: int = 20_000
+    face_per_point: int = 30
+    face_per_fit: int = 400
     predict_per_particle: int = 90
     update_per_particle_obs: int = 110
     update_per_particle: int = 60
@@ -57,6 +62,9 @@ class CostModel:
         return (self.frame_overhead + pixels * (self.capture_per_px + self.classify_per_px)
                 + pixels * mask_classes * self.morph_per_px_class + pixels * label_classes * self.label_per_px_class
                 + rows_scanned * self.scan_per_row + detections * self.polar_per_detection)
+
+    def faces(self, points: int, fits: int) -> int:
+        return points * self.face_per_point + fits * self.face_per_fit
 
     def predict(self, particles: int, steps: int) -> int:
         return particles * steps * self.predict_per_particle

@@ -237,10 +237,12 @@ class Vision:
                     cert = self._certainty(value, int(bottoms["border"][col]), col, int(border_ok[b].sum()), rng_mm,
                                            stepping)
                     result.border_rays.append((int(self.col_bearing_bau[col]), rng_mm, cert))
+        face_points = 0
         if p.faces is not None:
             for cls, table in (("wall", "ground"), ("gate", "gate"), ("border", "ground")):
                 fwd = np.where(in_range[cls], self._forward(bottoms[cls], table), 0)
                 fwd = np.where(bottoms[cls] >= self.height - 1, 0, fwd)  # a contact below the image is no point
+                face_points += int(np.count_nonzero(fwd))
                 result.faces.extend(find_faces(fwd, self.col_tan_q14, p.faces))
         for x0, y0, w, h, _area in m["robot_stats"]:
             row = int(y0 + h - 1)
@@ -255,6 +257,7 @@ class Vision:
         rows_scanned = self.width * (self.height - self.first_row) * 4
         result.cycles = self.cost.vision(self.width * self.height, 4, 3, rows_scanned, len(result.detections)
                                          + len(result.border_rays))
+        result.cycles += self.cost.faces(face_points, len(result.faces))
         return result
 
     def _certainty(self, value: np.ndarray, row: int, col: int, cols_present: int, rng_mm: int,
