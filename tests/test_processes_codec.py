@@ -27,7 +27,7 @@ def test_every_kind_round_trips():
         wl.Hello("alpha-1.b_c"),
         wl.Welcome(3, -42, 16, 16, 250, (375, 3625, 49152), 4),
         wl.Welcome(0, 7, 8, 12, 300, (0, 0, 0), 1, phone_khz=104_000, particles=50, policy="coordinated",
-                   camera_height_m=0.25, camera_pitch_deg=21.5),
+                   resampler="systematic", camera_height_m=0.25, camera_pitch_deg=21.5),
         wl.Refused("the mission is full (2 robots)"),
         wl.Deployed(5_000_008),
         wl.Joints(123_456, tuple(range(500, 518)), (1000, -20, 65535), (0, 0, 0)),
@@ -90,7 +90,7 @@ def test_header_errors_say_what_is_wrong():
         wl.decode(good[:5])
     with pytest.raises(wl.WireError, match="bad magic"):
         wl.decode(b"XX" + good[2:])
-    with pytest.raises(wl.WireError, match="version 9, this build speaks 1"):
+    with pytest.raises(wl.WireError, match="version 9, this build speaks 2"):
         wl.decode(good[:2] + bytes([9]) + good[3:])
     with pytest.raises(wl.WireError, match="unknown kind 200"):
         wl.decode(good[:3] + bytes([200]) + good[4:])
@@ -155,3 +155,16 @@ def test_random_payloads_behind_a_good_header_decode_or_raise_wire_error(kind, p
             msg.image()
         except wl.WireError:
             pass
+
+
+def test_welcome_carries_the_resampler_and_rejects_an_unknown_one():
+    msg = wl.Welcome(1, 3, 16, 16, 250, (375, 3625, 16384), 2, resampler="systematic")
+    assert roundtrip(msg).resampler == "systematic"
+    data = bytearray(wl.encode(msg))
+    at = wl.HEADER.size + wl.Welcome._S.size - 17  # the resampler byte sits before the two doubles
+    assert data[at] == 1
+    data[at] = 7
+    with pytest.raises(wl.WireError, match="unknown resampler 7"):
+        wl.decode(bytes(data))
+    with pytest.raises(wl.WireError, match="resampler 'stratified'"):
+        wl.encode(wl.Welcome(1, 3, 16, 16, 250, (0, 0, 0), 2, resampler="stratified"))

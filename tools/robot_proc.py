@@ -146,7 +146,7 @@ class RobotProcess:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=w.rows, cols=w.cols, cell_mm=w.cell_mm, start_pose=w.start_pose,
             commands=self.motion_set.commands, seed=seed * 1000 + index, mhz=w.phone_khz / 1000,
-            particles=w.particles, policy=w.policy), self.ir_phone, None,
+            particles=w.particles, policy=w.policy, resampler=w.resampler), self.ir_phone, None,
             Vision(CameraModel(mount_height_m=w.camera_height_m, pitch_down_deg=w.camera_pitch_deg)))
         log.info("%s assembled as robot %d (%s)", self.name, index, self.addr)
 

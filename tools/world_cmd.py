@@ -78,14 +78,12 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create run folder {out}: {exc}") from None
-    if args.resampler != "select":
-        raise UsageError("--resampler: robot processes use the paper's resampler; the world link does not carry "
-                         "this option yet (use maslam run)")
     if args.particles > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
     cfg = MissionConfig(arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed,
                         phone_mhz=args.phone_mhz, particles=args.particles, policy=args.policy,
-                        deploy_interval_s=args.deploy_interval, video_path=None if args.no_video else out / "map.mp4")
+                        resampler=args.resampler, deploy_interval_s=args.deploy_interval,
+                        video_path=None if args.no_video else out / "map.mp4")
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
                            else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)
     stop = threading.Event()

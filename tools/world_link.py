@@ -29,7 +29,7 @@ from enum import IntEnum
 import numpy as np
 
 MAGIC = b"MW"
-VERSION = 1
+VERSION = 2  # 2: WELCOME carries the resampler
 HEADER = struct.Struct("<2sBBI")
 JOINTS = 18
 FRAME_W, FRAME_H = 176, 144
@@ -128,6 +128,7 @@ class Hello:
 
 
 POLICIES = ("paper", "coordinated")  # phone_app.explore target policies, by wire number
+RESAMPLERS = ("select", "systematic")  # phone_app.localization resamplers, by wire number
 
 
 @dataclass
@@ -142,34 +143,40 @@ class Welcome:
     phone_khz: int = 235_000
     particles: int = 100
     policy: str = "paper"
+    resampler: str = "select"
     # The phone camera's calibration (the lab measures it on the standing robot, `tools.mission.calibrated_camera`):
     # the world has the arena and the body to measure it with, the phone's vision needs it.
     camera_height_m: float = 0.32
     camera_pitch_deg: float = 20.0
     KIND = Kind.WELCOME
-    _S = struct.Struct("<HqHHH10sHIHBdd")
+    _S = struct.Struct("<HqHHH10sHIHBBdd")
 
     def payload(self) -> bytes:
         if self.policy not in POLICIES:
             raise WireError(f"WELCOME: policy {self.policy!r} not one of {POLICIES}")
+        if self.resampler not in RESAMPLERS:
+            raise WireError(f"WELCOME: resampler {self.resampler!r} not one of {RESAMPLERS}")
         return self._S.pack(self.index, self.seed, self.rows, self.cols, self.cell_mm, _pack_pose(self.start_pose),
                             self.agents, self.phone_khz, self.particles, POLICIES.index(self.policy),
-                            self.camera_height_m, self.camera_pitch_deg)
+                            RESAMPLERS.index(self.resampler), self.camera_height_m, self.camera_pitch_deg)
 
     @classmethod
     def parse(cls, p: bytes) -> Welcome:
         _exact(p, cls._S.size, "WELCOME")
-        index, seed, rows, cols, cell_mm, pose, agents, khz, particles, policy, height, pitch = cls._S.unpack(p)
+        (index, seed, rows, cols, cell_mm, pose, agents, khz, particles, policy, resampler, height,
+         pitch) = cls._S.unpack(p)
         if rows == 0 or cols == 0 or cell_mm == 0:
             raise WireError(f"WELCOME: empty arena {rows}x{cols} cells of {cell_mm} mm")
         if khz == 0 or particles == 0:
             raise WireError(f"WELCOME: phone clock {khz} kHz, {particles} particles")
         if policy >= len(POLICIES):
             raise WireError(f"WELCOME: unknown policy {policy}")
+        if resampler >= len(RESAMPLERS):
+            raise WireError(f"WELCOME: unknown resampler {resampler}")
         if not (0.0 < height < 10.0 and -90.0 < pitch < 90.0):
             raise WireError(f"WELCOME: camera {height} m high pitched {pitch} deg is not a robot's camera")
         return cls(index, seed, rows, cols, cell_mm, _POSE.unpack(pose), agents, khz, particles, POLICIES[policy],
-                   height, pitch)
+                   RESAMPLERS[resampler], height, pitch)
 
 
 @dataclass

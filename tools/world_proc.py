@@ -330,7 +330,7 @@ class World:
         arena = self.cfg.arena
         return wl.Welcome(robot.index, self.cfg.seed, arena.rows, arena.cols, int(round(arena.cell_m * 1000)),
                           to_phone_pose(arena.start_pose()), self.cfg.agents, int(round(self.cfg.phone_mhz * 1000)),
-                          self.cfg.particles, self.cfg.policy, self.phone_camera.mount_height_m,
+                          self.cfg.particles, self.cfg.policy, self.cfg.resampler, self.phone_camera.mount_height_m,
                           self.phone_camera.pitch_down_deg)
 
     def _refuse(self, name: str, reason: str) -> None:
