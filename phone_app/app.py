@@ -64,6 +64,9 @@ class PhoneConfig:
     # Put a detection on the map only if at least this share (of 256) of the particles, by weight, put it in the
     # same cell as the estimate does; 0 maps every detection (the paper). The others still clear the floor in front.
     map_min_agreement_q8: int = 200
+    # Beyond the paper: each team message carries this many bytes of our seen-cells mask, a few rows at a time
+    # (0 = off: the paper sends pose, landmarks and target only). Teammates' frontiers then skip floor we saw.
+    team_seen_bytes: int = 0
     join_wait_us: int = 3_000_000  # a robot joining a team listens this long at most for its landmarks
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
@@ -110,7 +113,7 @@ class PhoneApp:
         self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed,
                                  params=FilterParams(resampler=cfg.resampler))
         self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm,
-                             share_min_recency=cfg.share_min_recency)
+                             share_min_recency=cfg.share_min_recency, seen_bytes=cfg.team_seen_bytes)
         self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
         self.behaviour = Behaviour(cfg.rows, cfg.cols, cfg.cell_mm)
         self.budget = budget_mod.Budget(cfg.mhz)
@@ -312,7 +315,7 @@ class PhoneApp:
             return
         for ev in self.mesh.poll():
             if isinstance(ev, SduReceived):
-                self.team.receive(ev.data, now_us, grid=self.map.grid, kind=self.map.kind)
+                self.team.receive(ev.data, now_us, grid=self.map.grid, kind=self.map.kind, seen=self.map.seen)
 
     def _send_team(self, now_us: int) -> None:
         if self.mesh is None:
@@ -322,7 +325,7 @@ class PhoneApp:
             return
         mtu = min(ch.outgoing_mtu or 672 for ch in channels)
         data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu,
-                                      kind=self.map.kind)
+                                      kind=self.map.kind, seen=self.map.seen)
         sent = self.mesh.broadcast(data)
         self.stats.team_bytes_sent += len(data) * sent
         self.stats.team_messages_sent += 1

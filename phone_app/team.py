@@ -36,14 +36,15 @@ from bridge import crc
 log = logging.getLogger(__name__)
 
 MAGIC = 0x54  # 'T'
-VERSION = 1
+VERSION = 2  # 2: the optional seen-rows block (FLAG_SEEN_ROWS)
 DEFAULT_MTU = 672  # L2CAP default SDU size (links.md)
 MIN_MTU = 48  # L2CAP minimum MTU
 
 FLAG_HAS_TARGET = 0x01
 FLAG_SNAPSHOT = 0x02  # the landmark block carries (part of) a periodic full snapshot
 FLAG_GATE_BITS = 0x04  # a bitmap after the values says which landmarks are gates (absent: all walls)
-_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT | FLAG_GATE_BITS
+FLAG_SEEN_ROWS = 0x08  # a block of the sender's seen-cells mask, a few rows at a time, follows the landmarks
+_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT | FLAG_GATE_BITS | FLAG_SEEN_ROWS
 
 # Landmark classes, as in the recency map's `kind` array.
 WALL, GATE = 1, 2
@@ -99,6 +100,8 @@ class TeamMessage:
     values: tuple[int, ...] = ()  # recency 0..255 per cell (0 = the sender no longer has a landmark there)
     snapshot: bool = False
     gates: tuple[bool, ...] = ()  # per cell: a gate (crawl under) rather than a wall; () = all walls
+    seen_first_row: int = 0  # the seen-rows block: rows first..first+len(seen_rows)//cols-1 of the seen mask
+    seen_rows: tuple[bool, ...] = ()  # row-major, cols bits per row; () = no block
 
 
 # Encoding ----------------------------------------------------------------------------------------------------
@@ -145,8 +148,13 @@ def header_size(n_acks: int, has_target: bool) -> int:
     return FIXED_SIZE + (_POSE.size if has_target else 0) + _ACK.size * n_acks
 
 
+def seen_block_size(n_rows: int, cols: int) -> int:
+    return 2 + (n_rows * cols + 7) // 8 if n_rows else 0
+
+
 def encoded_size(msg: TeamMessage) -> int:
-    size = header_size(len(msg.acks), msg.target is not None)
+    size = header_size(len(msg.acks), msg.target is not None) + seen_block_size(len(msg.seen_rows) // msg.cols,
+                                                                                  msg.cols)
     if msg.cells:
         size += min(block_sizes(np.asarray(msg.cells, dtype=np.int64)))
         if any(msg.gates):
@@ -176,6 +184,10 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
     if msg.gates and len(msg.gates) != len(msg.cells):
         raise ValueError(f"{len(msg.cells)} cells but {len(msg.gates)} gate flags")
     with_gates = any(msg.gates)
+    n_seen_rows = len(msg.seen_rows) // msg.cols
+    if len(msg.seen_rows) % msg.cols or not (0 <= msg.seen_first_row and msg.seen_first_row + n_seen_rows <= msg.rows):
+        raise ValueError(f"seen rows: {len(msg.seen_rows)} bits from row {msg.seen_first_row} do not fit "
+                         f"{msg.rows} rows of {msg.cols}")
     ncells = msg.rows * msg.cols
     cells = np.asarray(msg.cells, dtype=np.int64)
     values = np.asarray(msg.values, dtype=np.int64)
@@ -185,7 +197,7 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
         if values.min() < 0 or values.max() > 255:
             raise ValueError("recency values must be 0..255")
     flags = ((FLAG_HAS_TARGET if msg.target is not None else 0) | (FLAG_SNAPSHOT if msg.snapshot else 0)
-             | (FLAG_GATE_BITS if with_gates else 0))
+             | (FLAG_GATE_BITS if with_gates else 0) | (FLAG_SEEN_ROWS if n_seen_rows else 0))
     out = bytearray(_HEAD.pack(MAGIC, VERSION, flags, msg.sender, msg.seq & 0xFFFF, msg.rows & 0xFF, msg.cols))
     out += _POSE.pack(*_check_pose("pose", msg.pose))
     if msg.target is not None:
@@ -215,6 +227,9 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
         out += values.astype(np.uint8).tobytes()
         if with_gates:
             out += np.packbits(np.asarray(msg.gates, dtype=bool), bitorder="little").tobytes()
+    if n_seen_rows:
+        out += bytes([msg.seen_first_row, n_seen_rows])
+        out += np.packbits(np.asarray(msg.seen_rows, dtype=bool), bitorder="little").tobytes()
     out += _U16.pack(crc.x25(bytes(out)))
     if len(out) > mtu:
         raise ValueError(f"team message of {len(out)} bytes exceeds the MTU of {mtu}")
@@ -344,10 +359,22 @@ def decode(
                 raise TeamMessageError("bad_field", at, "gate bitmap present but no gate in it")
     else:
         raise TeamMessageError("bad_field", enc_at, f"unknown landmark encoding {enc}")
+    seen_first, seen_rows = 0, ()
+    if flags & FLAG_SEEN_ROWS:
+        at = r.pos
+        seen_first, n_rows = r.take(2, "seen rows header")
+        if n_rows == 0 or seen_first + n_rows > mrows:
+            raise TeamMessageError("bad_field", at, f"seen rows {seen_first}..{seen_first + n_rows - 1} outside "
+                                                    f"the {mrows}-row map")
+        nbits = n_rows * mcols
+        bits = np.unpackbits(np.frombuffer(r.take((nbits + 7) // 8, "seen rows"), np.uint8), bitorder="little")
+        if bits[nbits:].any():
+            raise TeamMessageError("bad_field", at, "seen bits set beyond the rows")
+        seen_rows = tuple(bool(b) for b in bits[:nbits])
     if r.pos != r.end:
-        raise TeamMessageError("trailing_bytes", r.pos, f"{r.end - r.pos} bytes after the landmark block")
+        raise TeamMessageError("trailing_bytes", r.pos, f"{r.end - r.pos} bytes after the last block")
     return TeamMessage(sender, seq, mrows, mcols, own, target, tuple(acks), cells, values,
-                       bool(flags & FLAG_SNAPSHOT), gates)
+                       bool(flags & FLAG_SNAPSHOT), gates, seen_first, seen_rows)
 
 
 # Merge -------------------------------------------------------------------------------------------------------
@@ -484,6 +511,7 @@ class TeamNode:
         log_window: int = 32,
         follow_retractions: bool = False,
         share_min_recency: int = 1,
+        seen_bytes: int = 0,
     ) -> None:
         if not 0 <= robot_id < NO_ID:
             raise ValueError(f"robot id {robot_id} outside 0..{NO_ID - 1}")
@@ -502,6 +530,10 @@ class TeamNode:
         self.log_window = log_window
         self.follow_retractions = follow_retractions
         self.share_min_recency = share_min_recency
+        # Beyond the paper: up to this many bytes per message carry rows of our seen mask (0 = off, the paper);
+        # a teammate ORs them into its own, so its frontiers leave out floor we have already looked at.
+        self.seen_rows_per_message = max(1, seen_bytes * 8 // cols) if seen_bytes > 0 else 0
+        self._seen_cursor = 0
         margin = 4 * cell_mm
         self.bounds_mm = (-margin, -margin, cols * cell_mm + margin, rows * cell_mm + margin)
         self.counters = TeamCounters()
@@ -521,11 +553,13 @@ class TeamNode:
     # -- receiving --
 
     def receive(
-        self, data: bytes, now_us: int, grid: np.ndarray | None = None, kind: np.ndarray | None = None
+        self, data: bytes, now_us: int, grid: np.ndarray | None = None, kind: np.ndarray | None = None,
+        seen: np.ndarray | None = None,
     ) -> TeamMessage | None:
         """Decode, update the teammates table and acks, merge landmarks into `grid` (in place) if given, and
         their classes (WALL/GATE) into `kind` where we take the landmark or had no class for it.
-        Bad input is counted and logged, and None returned."""
+        `seen` (our seen-cells mask) takes the sender's seen rows (OR). Bad input is counted and logged, and None
+        returned."""
         self.counters.bytes_received += len(data)
         try:
             msg = decode(data, rows=self.rows, cols=self.cols, bounds_mm=self.bounds_mm)
@@ -541,11 +575,11 @@ class TeamNode:
         if rx is None:
             self._rx[msg.sender] = _RxState(msg.seq)
         else:
-            seen = rx.see(msg.seq)
-            if seen == "duplicate":
+            state = rx.see(msg.seq)
+            if state == "duplicate":
                 self.counters.duplicate += 1
                 return None
-            if seen == "restart":  # it lost what it had of ours: start its model from scratch
+            if state == "restart":  # it lost what it had of ours: start its model from scratch
                 self.counters.restarts += 1
                 self._peers.pop(msg.sender, None)
                 log.info("robot %d restarted (seq %d)", msg.sender, msg.seq)
@@ -570,6 +604,11 @@ class TeamNode:
                 taken = self._merge(grid, msg.sender, cells, values.astype(np.int64))
                 if kind is not None:
                     self._merge_kind(grid, kind, cells, values, msg.gates, taken)
+        if seen is not None and msg.seen_rows:
+            n_rows = len(msg.seen_rows) // self.cols
+            block = np.asarray(msg.seen_rows, dtype=bool).reshape(n_rows, self.cols)
+            rows = seen[msg.seen_first_row:msg.seen_first_row + n_rows]
+            rows[block] = True if seen.dtype == bool else 1
         return msg
 
     @staticmethod
@@ -676,10 +715,12 @@ class TeamNode:
         now_us: int | None = None,
         mtu: int | None = None,
         kind: np.ndarray | None = None,
+        seen: np.ndarray | None = None,
     ) -> bytes:
         """Our next message: pose, target, acks, and the landmark changes our peers lack, most important first,
         as many as fit in the MTU (`mtu` overrides the node's, e.g. the smallest a peer negotiated). Never exceeds
-        it. `now_us` (if given) expires silent peers first; `kind` (the map's WALL/GATE array) adds gate bits."""
+        it. `now_us` (if given) expires silent peers first; `kind` (the map's WALL/GATE array) adds gate bits;
+        `seen` (our seen-cells mask) adds the next rows of it, in turn, if the node has `seen_bytes`."""
         mtu = self.mtu if mtu is None else mtu
         if mtu < MIN_MTU:
             raise ValueError(f"MTU {mtu} below the L2CAP minimum {MIN_MTU}")
@@ -704,7 +745,15 @@ class TeamNode:
         base = header_size(0, has_target)
         max_acks = max(0, min(MAX_ACKS, (mtu - base) // _ACK.size))
         acks = acks[:max_acks]
-        budget = mtu - header_size(len(acks), has_target)
+        n_seen = 0
+        if seen is not None and self.seen_rows_per_message:
+            if seen.shape != grid.shape:
+                raise ValueError(f"seen of shape {seen.shape}, the grid is {grid.shape}")
+            n_seen = min(self.seen_rows_per_message, self.rows - self._seen_cursor)
+            if header_size(len(acks), has_target) + seen_block_size(n_seen, self.cols) > mtu:
+                n_seen = 0
+        seen_first = self._seen_cursor
+        budget = mtu - header_size(len(acks), has_target) - seen_block_size(n_seen, self.cols)
 
         wanted = self._pending.copy()
         urgent = self._pending & (current > 0)
@@ -747,8 +796,12 @@ class TeamNode:
             None if target is None else _clamp_pose(target), tuple(acks),
             tuple(chosen.tolist()), tuple(values.tolist()), snapshot,
             tuple(bool(g) for g in gate_flags) if gate_flags.any() else (),
+            seen_first if n_seen else 0,
+            tuple(bool(b) for b in np.asarray(seen[seen_first:seen_first + n_seen]).reshape(-1)) if n_seen else (),
         )
         data = encode(msg, mtu)
+        if n_seen:
+            self._seen_cursor = (seen_first + n_seen) % self.rows
         self._pending[chosen] = False
         self._last_sent_seq[chosen] = seq
         self._last_sent_val[chosen] = values

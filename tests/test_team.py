@@ -421,3 +421,37 @@ def test_absolute_worst_case_16x16_message_fits_the_default_mtu():
                         True, (True,) * 256)
     data = encode(worst, mtu=team.DEFAULT_MTU)
     assert len(data) == 423 and decode(data) == worst
+
+
+# -- seen rows (beyond the paper, off by default) ----------------------------------------------------------------
+
+def test_seen_rows_round_trip_and_malformed_blocks_are_rejected():
+    bits = tuple(bool((i * 7) % 3 == 0) for i in range(3 * 16))
+    msg = TeamMessage(sender=1, seq=9, rows=16, cols=16, pose=(100, 200, 300), seen_first_row=5, seen_rows=bits)
+    data = encode(msg)
+    assert decode(data, rows=16, cols=16) == msg
+    assert len(data) == len(encode(TeamMessage(1, 9, 16, 16, (100, 200, 300)))) + 2 + 6
+    with pytest.raises(ValueError, match="seen rows"):
+        encode(TeamMessage(1, 9, 16, 16, (0, 0, 0), seen_first_row=14, seen_rows=bits))  # rows 14..16: off the map
+    body = bytearray(data[:-2])
+    at = len(body) - 6 - 2
+    body[at + 1] = 12  # 12 rows from row 5 leave a 16-row map
+    with pytest.raises(TeamMessageError, match="outside the 16-row map"):
+        decode(bytes(body) + team._U16.pack(team.crc.x25(bytes(body))), rows=16, cols=16)
+
+
+def test_seen_rows_travel_in_turn_and_are_ored_into_the_receivers_mask():
+    grid = np.zeros((16, 16), np.uint8)
+    seen = np.zeros((16, 16), np.uint8)
+    seen[2, 3] = seen[9, 9] = seen[15, 0] = 1
+    a = TeamNode(0, 16, 16, seen_bytes=8)  # 4 rows of 16 cells per message
+    b = TeamNode(1, 16, 16)
+    theirs = np.zeros((16, 16), np.uint8)
+    theirs[0, 0] = 1
+    for k in range(4):
+        msg = b.receive(a.make_message(grid, (0, 0, 0), seen=seen), now_us=k, seen=theirs)
+        assert msg.seen_first_row == 4 * k and len(msg.seen_rows) == 64
+    assert theirs[2, 3] and theirs[9, 9] and theirs[15, 0] and theirs[0, 0]  # ORed, nothing lost
+    assert int(theirs.sum()) == 4
+    plain = TeamNode(2, 16, 16)  # seen_bytes 0: the paper's message, no block
+    assert b.receive(plain.make_message(grid, (0, 0, 0), seen=seen), now_us=9, seen=theirs).seen_rows == ()
