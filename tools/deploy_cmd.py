@@ -16,6 +16,11 @@ from contextlib import contextmanager
 from tools import deploy as dp
 from tools.errors import UsageError
 
+# The SDK waits about 34 ms for a status packet (twice its 16 ms USB latency timer plus the packet time): a host
+# that stalls longer, or an adapter with a slow latency timer, loses a reply now and then. Servo reads, writes and
+# pings are idempotent, so they are resent at least this often.
+SDK_MIN_RETRIES = 4
+
 log = logging.getLogger(__name__)
 
 
@@ -31,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="check the files and the device, show what would be written, write nothing")
     parser.add_argument("--block-size", type=int, default=dp.DEFAULT_BLOCK, help="FLASH_WRITE block (bytes)")
     parser.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each reply (default 0.5)")
-    parser.add_argument("--retries", type=int, default=2, help="resends of an unanswered request (default 2)")
+    parser.add_argument("--retries", type=int, default=2,
+                        help=f"resends of an unanswered request (default 2; servo reads and writes through the SDK "
+                             f"at least {SDK_MIN_RETRIES})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     servo = parser.add_argument_group("bare servo bus")
     servo.add_argument("--servo-config", metavar="FILE", help="write EEPROM settings from FILE (JSON) to the servos")
@@ -179,7 +186,7 @@ def deploy_servo_config(args: argparse.Namespace) -> int:
     except ClientError as exc:
         raise dp.NoDevice(f"{exc}; {dp.START_EMULATOR_HINT}") from None
     try:
-        engine = dp.ServoConfigurator(port, config, scan_ids, port_name, retries=args.retries)
+        engine = dp.ServoConfigurator(port, config, scan_ids, port_name, retries=max(args.retries, SDK_MIN_RETRIES))
         scan = engine.scan()
         if not scan.found:
             raise dp.NoDevice(f"{port_name}: no servo answered a ping on ids {args.scan} at {args.baud} bps")
