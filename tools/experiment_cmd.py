@@ -20,10 +20,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from phone_app.explore import Policy
 from tools.errors import UsageError
 from tools.run_cmd import add_mission_arguments, positive_int
 
-POLICIES = ("paper", "coordinated")  # phone_app.explore target policies
+POLICIES = tuple(p.value for p in Policy)  # the explorer's target policies
 
 # two-sided 95 % Student t quantiles for n-1 degrees of freedom
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
