@@ -187,7 +187,7 @@ class ParticleFilter:
             sigma = p.sigma_mm + ((br[:, 1] * p.sigma_permille) >> 10)
             scores.append(_gauss_q8(miss * miss, (sigma * sigma)[None, :]))
             certs.append(np.minimum(255, (br[:, 2] * p.border_weight_q8) >> 8))
-        faces = getattr(result, "faces", None)
+        faces = result.faces
         if p.use_faces and faces:
             fa = np.array([f.angle_bau for f in faces], dtype=np.int64)
             fsd = np.array([f.sd_bau for f in faces], dtype=np.int64)

@@ -57,16 +57,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_arguments(parser)
 
 
-def run(args: argparse.Namespace) -> int:
-    from tools.mission import Mission, MissionConfig
-    from tools.report import summary_table
+def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
+    """The arena, the run folder (created) and the MissionConfig the mission options describe: shared by
+    `maslam run` and `maslam world`, so both read the options the same way. Bad input is a UsageError."""
+    from tools.mission import MissionConfig
     from world.arena import ArenaFormatError, load_arena
 
     try:
         arena = load_arena(args.arena)
     except ArenaFormatError as exc:
         raise UsageError(str(exc)) from None
-    out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}"
+    out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}{folder_suffix}"
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -76,6 +77,14 @@ def run(args: argparse.Namespace) -> int:
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
         resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4",
     )
+    return cfg, out
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.mission import Mission
+    from tools.report import summary_table
+
+    cfg, out = mission_from_args(args)
     started = time.monotonic()
     mission = Mission(cfg)
     try:

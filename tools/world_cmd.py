@@ -50,10 +50,9 @@ def run(args: argparse.Namespace) -> int:
     from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
     from tools import world_link as wl
     from tools.cli import UsageError
-    from tools.mission import MissionConfig
     from tools.report import summary_table
+    from tools.run_cmd import mission_from_args
     from tools.world_proc import NoRobotError, World, WorldOptions
-    from world.arena import ArenaFormatError, load_arena
 
     try:
         for endpoint in args.listen + args.connect:
@@ -69,21 +68,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--listen ENDPOINT is required (where robots connect), e.g. --listen tcp/127.0.0.1:7447")
     if args.agents > 254:
         raise UsageError(f"--agents {args.agents}: at most 254 robots")
-    try:
-        arena = load_arena(args.arena)
-    except ArenaFormatError as exc:
-        raise UsageError(str(exc)) from None
-    out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}-world"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot create run folder {out}: {exc}") from None
     if args.particles > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
-    cfg = MissionConfig(arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed,
-                        phone_mhz=args.phone_mhz, particles=args.particles, policy=args.policy,
-                        resampler=args.resampler, deploy_interval_s=args.deploy_interval,
-                        video_path=None if args.no_video else out / "map.mp4")
+    cfg, out = mission_from_args(args, "-world")
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
                            else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)
     stop = threading.Event()
