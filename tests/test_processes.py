@@ -137,7 +137,8 @@ def missions(tmp_path_factory):
     """Two wall-time missions at once (they take real minutes, so they overlap to keep CI short), in two realms:
 
     "full": peers on a unix socket: a world, robots alpha and beta, and a third robot gamma that finds the
-    mission full. 45 s, because the second robot enters only when the first has left the start cell (~20-28 s).
+    mission full. 60 s, because the second robot enters only when the first has left the start cell (~20-28 s in a
+    single process, later on a loaded box) and must still finish a motion.
     "kill": the multi-host layout on loopback, everything a Zenoh client of one `maslam router`: a world, robot
     doomed (SIGKILLed 4 s after it is deployed) and robot survivor.
     """
@@ -147,7 +148,7 @@ def missions(tmp_path_factory):
         full = {"out": out / "full", "endpoint": full_ep}
         kill = {"out": out / "kill"}
         router = start("router", "--listen", "tcp/127.0.0.1:0")
-        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "0.75", "--seed", "0",
+        full["world"] = start("world", "--listen", full_ep, "--agents", "2", "--minutes", "1", "--seed", "0",
                               "--out", str(full["out"]), "--no-video", "--realm", "full")
         kill_ep = kill["endpoint"] = router.wait_line("tcp/127.0.0.1:", timeout=30)
         client = ("--mode", "client", "--connect", kill_ep, "--realm", "kill")
@@ -260,11 +261,11 @@ def test_two_robot_processes_and_a_world_complete_a_scored_mission(missions, sin
 
     metrics = json.loads((out / "metrics.json").read_text())
     assert key_set(metrics) == key_set(single_process_metrics), "scored like `maslam run`"
-    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 45.0 and metrics["wall_seconds"] >= 45.0
+    assert metrics["agents"] == 2 and metrics["sim_seconds"] == 60.0 and metrics["wall_seconds"] >= 60.0
     assert 0 < metrics["accuracy_score"] <= metrics["accuracy_max"] == 256
     assert 0 < metrics["coverage"] <= 1 and metrics["clusters_found"] >= 1
     curve = metrics["coverage_curve"]
-    assert 40 <= len(curve) <= 45 and all(0 <= c <= 1 for _, c in curve)
+    assert 55 <= len(curve) <= 60 and all(0 <= c <= 1 for _, c in curve)
     per = {r["name"]: r for r in metrics["per_robot"]}
     assert set(per) == {"alpha", "beta"}
     for r in per.values():
