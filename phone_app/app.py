@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,6 +26,7 @@ from bridge.phonelink import Message, MsgType
 from phone_app import budget as budget_mod
 from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_side_from_accel
 from phone_app.explore import Explorer, OtherRobot
+from phone_app.explore import _unit_mm as _unit_1024
 from phone_app.localization import FilterParams, ParticleFilter
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
@@ -67,6 +69,11 @@ class PhoneConfig:
     # Beyond the paper: each team message carries this many bytes of our seen-cells mask, a few rows at a time
     # (0 = off: the paper sends pose, landmarks and target only). Teammates' frontiers then skip floor we saw.
     team_seen_bytes: int = 0
+    # Sequential deployment: the next robot enters only once the start cell is empty, so a robot another follows
+    # first walks straight out of it, this far along its start heading while the map shows that way free (0 =
+    # explore at once, the paper; see clear_start_mm_for). Turning on the spot to look into the corner behind the
+    # start kept the entrance blocked 22-27 s.
+    clear_start_mm: int = 0
     join_wait_us: int = 3_000_000  # a robot joining a team listens this long at most for its landmarks
     look_us: int = 300_000  # after a motion the robot stands and looks this long (at least one frame) before moving
     frame_period_us: int = 66_667  # the camera offers at most 15 frames/s
@@ -77,6 +84,15 @@ class PhoneConfig:
     # (one image row is 4 cm of range there) and a heading error moves them more.
     recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=64,
                                                                           max_range_mm=1200, clear_before_hits=True))
+
+
+CLEAR_START_MM = 400
+
+
+def clear_start_mm_for(index: int, agents: int) -> int:
+    """PhoneConfig.clear_start_mm for robot `index` (0-based, in deployment order) of `agents`: every robot but
+    the last has another waiting behind it at the start cell."""
+    return CLEAR_START_MM if index < agents - 1 else 0
 
 
 @dataclass
@@ -133,6 +149,7 @@ class PhoneApp:
         self._accel: list[tuple[int, int, int]] = []
         self._next_team_us = 0
         self.target: tuple[int, int, int] | None = None
+        self._clearing_start = cfg.clear_start_mm > 0
 
     def attach_radio(self, radio) -> None:
         """Switch the Bluetooth radio on (a robot's phone joins the team when the robot is deployed)."""
@@ -247,6 +264,11 @@ class PhoneApp:
         if nearest is not None:
             others = [OtherRobot(nearest.pose, nearest.target)] + [o for o in others if o.pose != nearest.pose]
         self._check_fall()
+        if self._clearing_start:
+            cmd = self._clear_start_command(pose)
+            if cmd is not None:
+                self._send_command(cmd)
+                return
         plan = self.explorer.update(now_us, self.map.grid, self.map.seen, pose, others,
                                     gates=(self.map.grid > 0) & (self.map.kind == GATE))
         self.target = plan.target_pose
@@ -254,6 +276,28 @@ class PhoneApp:
                                           bumped=self._bumped, target_pose=plan.target_pose)
         self._bumped = False
         self._send_command(cmd)
+
+    def _clear_start_command(self, pose: tuple[int, int, int]) -> Command | None:
+        """Walk out of the start cell along the start heading; None (and never again) once out, after a bump or
+        fall, or when the map shows a landmark in the way."""
+        sx, sy, sth = self.cfg.start_pose
+        if self._fallen or self._bumped or (pose[0] - sx) ** 2 + (pose[1] - sy) ** 2 >= self.cfg.clear_start_mm ** 2:
+            self._clearing_start = False
+            return None
+        near = self.cfg.clear_start_mm + self.cfg.cell_mm + self.cfg.cell_mm // 2
+        if any((m.pose[0] - sx) ** 2 + (m.pose[1] - sy) ** 2 < near ** 2 for m in self.team.teammates.values()):
+            self._clearing_start = False  # the robot before us is still out there: leave it to the explorer
+            return None
+        ux, uy = _unit_1024(sth)
+        for reach in range(self.cfg.cell_mm // 2, self.cfg.clear_start_mm + self.cfg.cell_mm, self.cfg.cell_mm // 2):
+            r, c = self.explorer.cell_of(sx + ux * reach // 1024, sy + uy * reach // 1024)
+            if self.map.grid[r, c] > 0:
+                self._clearing_start = False
+                return None
+        cfg = self.behaviour.config
+        left = self.cfg.clear_start_mm - math.isqrt((pose[0] - sx) ** 2 + (pose[1] - sy) ** 2)
+        return Command("forward", min(max((left + cfg.step_mm - 1) // cfg.step_mm, 1), cfg.max_forward_steps),
+                       "clear_start")
 
     def _check_fall(self) -> None:
         if not self._accel:

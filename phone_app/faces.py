@@ -33,6 +33,7 @@ class Face:
     points: int
     length_mm: int
     range_mm: int  # mean forward distance of the face's points
+    lateral_mm: int = 0  # mean sideways offset of the face's points (left +): with range_mm, the face's centroid
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ def _fit(x: np.ndarray, y: np.ndarray, p: FaceParams) -> Face | None:
     # slope sd of a least-squares line: sqrt(lam_min / ((n - 2) lam_max)) radians
     sd_q16 = int(isqrt_array([(lam_min << 32) // max(1, (n - 2) * lam_max)])[0])
     sd = max(p.min_sd_bau, (sd_q16 * BAU_PER_RAD_Q0) >> 16)
-    return Face(angle, sd, n, length, mx)
+    return Face(angle, sd, n, length, mx, my)
 
 
 def find_faces(forward_mm: np.ndarray, tan_q14: np.ndarray, params: FaceParams | None = None) -> list[Face]:

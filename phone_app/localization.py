@@ -87,6 +87,14 @@ class FilterParams:
     # this / 256 x 255: above the contacts', since one face is fitted from dozens of columns, not one.
     use_faces: bool = True
     face_weight_q8: int = 1024
+    # ...and, walls filling whole cells, every face lies on a grid line: the face's centroid puts the robot's
+    # position across the face modulo one cell, again with no map. A wall not yet mapped then still localises, and
+    # its first sighting lands in the right cell. The centroid's sd is face_offset_sigma_mm + range x permille/1024.
+    use_face_offsets: bool = True
+    face_offset_weight_q8: int = 256
+    face_offset_sigma_mm: int = 50
+    face_offset_permille: int = 60
+    face_offset_max_range_mm: int = 1000
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
 
@@ -194,6 +202,10 @@ class ParticleFilter:
             res = quarter_turn_residual(self.th[:, None] + fa[None, :])
             scores.append(_gauss_q8(res * res, (fsd * fsd)[None, :]))
             certs.append(np.full(len(faces), 255 * p.face_weight_q8 >> 8, dtype=np.int64))
+            near = [f for f in faces if f.range_mm <= p.face_offset_max_range_mm]
+            if p.use_face_offsets and near:
+                scores.append(self._face_offset_scores(near, cell))
+                certs.append(np.full(len(near), 255 * p.face_offset_weight_q8 >> 8, dtype=np.int64))
         if result.free_rays and occ.any():
             fr = np.array(result.free_rays, dtype=np.int64)
             step = p.free_ray_step_mm
@@ -231,6 +243,22 @@ class ParticleFilter:
                 self._recover(rows * cell, cols * cell)
         self.last_cycles = cycles
         return cycles
+
+    def _face_offset_scores(self, faces, cell: int) -> np.ndarray:
+        """(n, k) match of each face's line to the nearest grid line across it, per particle (0..256)."""
+        p = self.params
+        fx = np.array([f.range_mm for f in faces], dtype=np.int64)[None, :]
+        fy = np.array([f.lateral_mm for f in faces], dtype=np.int64)[None, :]
+        fa = np.array([f.angle_bau for f in faces], dtype=np.int64)[None, :]
+        ct, st = cos_q14(self.th)[:, None], sin_q14(self.th)[:, None]
+        cx = self.x[:, None] + ((fx * ct - fy * st) >> 14)
+        cy = self.y[:, None] + ((fx * st + fy * ct) >> 14)
+        along_y = ((self.th[:, None] + fa + 8192) >> 14) & 1  # the face runs north-south: its line is x = k cell
+        across = np.where(along_y == 1, cx, cy)
+        half = cell >> 1
+        res = (across + half) % cell - half
+        sigma = p.face_offset_sigma_mm + ((fx * p.face_offset_permille) >> 10)
+        return _gauss_q8(res * res, sigma * sigma)
 
     def _track_health(self, best_score: int) -> None:
         if self._ema_slow == 0:

@@ -90,7 +90,7 @@ def test_short_ragged_or_far_contacts_give_no_face():
 def test_faces_weigh_particles_by_heading_modulo_a_quarter_turn():
     m = RecencyMap(16, 16, 250)  # no map at all: the cue needs none
     pf = ParticleFilter(4, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
-                        params=FilterParams(resampler="systematic"))
+                        params=FilterParams(resampler="systematic", use_face_offsets=False))
     pf.th[:] = [bau_from_deg(d) for d in (10, 14, 100, 30)]
     face = Face(angle_bau=bau_from_deg(80), sd_bau=bau_from_deg(2), points=40, length_mm=400, range_mm=900)
     pf.update(VisionResult(faces=[face]), m)  # world face at 90 deg for a heading of 10 (or 100) deg
@@ -107,3 +107,66 @@ def test_faces_can_be_switched_off():
     face = Face(angle_bau=bau_from_deg(80), sd_bau=bau_from_deg(2), points=40, length_mm=400, range_mm=900)
     pf.update(VisionResult(faces=[face]), m)
     assert pf.w[0] == pf.w[1]
+
+
+@pytest.mark.parametrize("yaw_deg", [-15, 0, 10])
+@pytest.mark.parametrize("dist", [0.45, 0.7, 0.95])
+def test_a_wall_face_centroid_lies_on_its_grid_line_seen_from_the_true_pose(yaw_deg, dist):
+    """The position cue: from the true pose, the fitted face's centroid is on the wall's grid line (x = 2.5 m)."""
+    wall = arena_with([(r, 10) for r in range(2, 14)])
+    x0, y0, yaw = 2.5 - dist, 2.0, math.radians(yaw_deg)
+    frame = R.render(wall, (x0, y0, 0.32, yaw, PITCH, 0.0), [], np.random.default_rng(6))
+    faces = VISION.process(frame).faces
+    assert faces, "no face found"
+    f = max(faces, key=lambda f: f.points)
+    cx = x0 * 1000 + f.range_mm * math.cos(yaw) - f.lateral_mm * math.sin(yaw)
+    assert abs(cx - 2500) <= 30 + 60 * dist  # within the cue's sigma at that range (50 mm + 6 %)
+
+
+def test_face_offsets_weigh_particles_by_position_across_the_face_modulo_one_cell():
+    m = RecencyMap(16, 16, 250)  # no map: a face is on some grid line, whichever
+    pf = ParticleFilter(4, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
+                        params=FilterParams(resampler="systematic", use_faces=True))
+    # heading 0 (east), face 500 mm ahead running north-south: its line is x = particle x + 500
+    pf.x[:] = [2000, 2060, 2250, 2125]  # on a line / 60 mm off / one cell over (same) / half a cell off
+    pf.y[:] = 2000
+    pf.th[:] = 0
+    face = Face(angle_bau=bau_from_deg(90), sd_bau=bau_from_deg(2), points=40, length_mm=400, range_mm=500,
+                lateral_mm=0)
+    pf.update(VisionResult(faces=[face]), m)
+    assert pf.w[0] == pf.w[2]  # a cell apart: the cue cannot tell them
+    assert pf.w[0] > pf.w[1] > pf.w[3] > 0
+
+
+def test_face_offsets_use_the_axis_the_face_runs_along():
+    m = RecencyMap(16, 16, 250)
+    pf = ParticleFilter(2, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
+                        params=FilterParams(resampler="systematic"))
+    # heading north, a face 500 mm ahead runs east-west: only y matters, so moving x changes nothing...
+    pf.x[:] = [2000, 2100]
+    pf.y[:] = [2000, 2000]
+    pf.th[:] = bau_from_deg(90)
+    face = Face(angle_bau=bau_from_deg(90), sd_bau=bau_from_deg(2), points=40, length_mm=400, range_mm=500)
+    pf.update(VisionResult(faces=[face]), m)
+    assert pf.w[0] == pf.w[1]
+    # ...and moving y does
+    pf2 = ParticleFilter(2, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
+                         params=FilterParams(resampler="systematic"))
+    pf2.x[:] = 2000
+    pf2.y[:] = [2000, 2100]
+    pf2.th[:] = bau_from_deg(90)
+    pf2.update(VisionResult(faces=[face]), m)
+    assert pf2.w[0] > pf2.w[1]
+
+
+def test_face_offsets_can_be_switched_off_and_skip_far_faces():
+    m = RecencyMap(16, 16, 250)
+    for params, face_range in ((FilterParams(resampler="systematic", use_face_offsets=False), 500),
+                               (FilterParams(resampler="systematic"), 1500)):
+        pf = ParticleFilter(2, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0, params=params)
+        pf.x[:] = [2000, 2125]
+        pf.th[:] = 0
+        face = Face(angle_bau=bau_from_deg(90), sd_bau=bau_from_deg(2), points=40, length_mm=400,
+                    range_mm=face_range)
+        pf.update(VisionResult(faces=[face]), m)
+        assert pf.w[0] == pf.w[1]

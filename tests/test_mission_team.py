@@ -42,3 +42,18 @@ def test_a_late_joiner_starts_from_the_others_landmarks():
     assert at_first_frame, "Storm processed frames after joining"
     assert at_first_frame[0] > 0, "landmarks from Rogue were in Storm's map before its own first frame"
     assert storm.phone.team.counters.landmarks_merged > 0
+
+
+def test_the_first_robot_walks_out_of_the_start_cell_so_the_next_enters_soon():
+    mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=2, minutes=0.25, seed=0))
+    rogue, storm = mission.robots
+    sent = []
+    send = rogue.phone._send_command
+    rogue.phone._send_command = lambda cmd: (sent.append(cmd), send(cmd))
+    try:
+        mission.run()
+    finally:
+        mission.close()
+    assert [c.reason for c in sent[:2]] == ["clear_start", "clear_start"]
+    assert all(c.kind == "forward" for c in sent[:2])
+    assert storm.deployed_at_us is not None and storm.deployed_at_us <= 12 * US_PER_S

@@ -30,7 +30,7 @@ from firmware_emu.controller import Controller
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
-from phone_app.app import PhoneApp, PhoneConfig
+from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
 from phone_app.vision import Vision
 from tools import report
 from world.accelerometer import Accelerometer
@@ -161,7 +161,8 @@ class Robot:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=arena.rows, cols=arena.cols, cell_mm=int(round(arena.cell_m * 1000)),
             start_pose=start, commands=mission.motion_set.commands, seed=cfg.seed * 1000 + index, mhz=cfg.phone_mhz,
-            particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler), self.ir_phone, None, mission.vision)
+            particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler,
+            clear_start_mm=clear_start_mm_for(index, cfg.agents)), self.ir_phone, None, mission.vision)
         self.rng = np.random.default_rng([cfg.seed, index, 7])
         self.body: Body | None = None
         self.accel = Accelerometer(self.rng)

@@ -27,7 +27,7 @@ import zenoh
 from bridge.l2cap import BluetoothDevice
 from firmware_emu.motion.project_format import load_project
 from motions import default_motion_path
-from phone_app.app import PhoneApp, PhoneConfig
+from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
 from phone_app.vision import Vision
 from tools import world_link as wl
 from tools.mission import SAMPLE_PERIOD_US, TICK_US, build_hardware
@@ -146,7 +146,8 @@ class RobotProcess:
         self.phone = PhoneApp(PhoneConfig(
             robot_id=index, name=self.name, rows=w.rows, cols=w.cols, cell_mm=w.cell_mm, start_pose=w.start_pose,
             commands=self.motion_set.commands, seed=seed * 1000 + index, mhz=w.phone_khz / 1000,
-            particles=w.particles, policy=w.policy, resampler=w.resampler), self.ir_phone, None,
+            particles=w.particles, policy=w.policy, resampler=w.resampler,
+            clear_start_mm=clear_start_mm_for(index, w.agents)), self.ir_phone, None,
             Vision(CameraModel(mount_height_m=w.camera_height_m, pitch_down_deg=w.camera_pitch_deg)))
         log.info("%s assembled as robot %d (%s)", self.name, index, self.addr)
 
