@@ -130,10 +130,7 @@ class PhoneApp:
                                  params=FilterParams(resampler=cfg.resampler))
         self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm,
                              share_min_recency=cfg.share_min_recency, seen_bytes=cfg.team_seen_bytes)
-        # The paper's rule keeps targets farther than the maximum sensor range from the nearest other robot: the
-        # range out to which this phone maps what it sees.
-        self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy,
-                                 sensor_range_mm=cfg.recency.max_range_mm or 1500)
+        self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
         self.behaviour = Behaviour(cfg.rows, cfg.cols, cfg.cell_mm)
         self.budget = budget_mod.Budget(cfg.mhz)
         self.degrader = budget_mod.Degrader(nominal_particles=cfg.particles, min_particles=min(25, cfg.particles))
