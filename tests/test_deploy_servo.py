@@ -19,7 +19,8 @@ from tools.cli import main
 from tools.serial_client import sdk_port
 
 REPO = Path(__file__).resolve().parents[1]
-LATENCY = "25"  # ms: the emulator shares a small CI box with the SDK's busy-polling client; replies can lag
+LATENCY = "60"  # ms: the emulator shares a small CI box with the SDK's busy-polling client; replies can lag
+# (at 25 ms a CI run once lost five replies in a row to one read: a stall of over 250 ms)
 
 
 @contextmanager
