@@ -25,8 +25,7 @@ from bridge.l2cap.mesh import MeshLinks
 from bridge.phonelink import Message, MsgType
 from phone_app import budget as budget_mod
 from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_side_from_accel
-from phone_app.explore import Explorer, OtherRobot
-from phone_app.explore import _unit_mm as _unit_1024
+from phone_app.explore import Explorer, OtherRobot, unit_vector_1024
 from phone_app.localization import FilterParams, ParticleFilter
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
@@ -281,21 +280,22 @@ class PhoneApp:
         """Walk out of the start cell along the start heading; None (and never again) once out, after a bump or
         fall, or when the map shows a landmark in the way."""
         sx, sy, sth = self.cfg.start_pose
-        if self._fallen or self._bumped or (pose[0] - sx) ** 2 + (pose[1] - sy) ** 2 >= self.cfg.clear_start_mm ** 2:
+        out = math.isqrt((pose[0] - sx) ** 2 + (pose[1] - sy) ** 2)
+        if self._fallen or self._bumped or out >= self.cfg.clear_start_mm:
             self._clearing_start = False
             return None
         near = self.cfg.clear_start_mm + self.cfg.cell_mm + self.cfg.cell_mm // 2
         if any((m.pose[0] - sx) ** 2 + (m.pose[1] - sy) ** 2 < near ** 2 for m in self.team.teammates.values()):
             self._clearing_start = False  # the robot before us is still out there: leave it to the explorer
             return None
-        ux, uy = _unit_1024(sth)
+        ux, uy = unit_vector_1024(sth)
         for reach in range(self.cfg.cell_mm // 2, self.cfg.clear_start_mm + self.cfg.cell_mm, self.cfg.cell_mm // 2):
             r, c = self.explorer.cell_of(sx + ux * reach // 1024, sy + uy * reach // 1024)
             if self.map.grid[r, c] > 0:
                 self._clearing_start = False
                 return None
         cfg = self.behaviour.config
-        left = self.cfg.clear_start_mm - math.isqrt((pose[0] - sx) ** 2 + (pose[1] - sy) ** 2)
+        left = self.cfg.clear_start_mm - out
         return Command("forward", min(max((left + cfg.step_mm - 1) // cfg.step_mm, 1), cfg.max_forward_steps),
                        "clear_start")
 

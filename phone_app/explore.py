@@ -174,7 +174,7 @@ class Explorer:
         a replan. Returns the marked cell, or None when that way lies the arena border (not an obstacle cell)."""
         here = self.cell_of(pose[0], pose[1])
         heading = (int(pose[2]) + int(bearing_bau)) % BAU_PER_TURN
-        ux, uy = _unit_mm(heading)
+        ux, uy = unit_vector_1024(heading)
         cell: tuple[int, int] | None = None
         for reach in (self.cell_mm // 2 + self.cell_mm // 4, self.cell_mm):
             x, y = int(pose[0]) + ux * reach // 1024, int(pose[1]) + uy * reach // 1024
@@ -392,7 +392,7 @@ def _sign(v: int) -> int:
 _UNIT = [(round(1024 * math.cos(math.tau * i / 64)), round(1024 * math.sin(math.tau * i / 64))) for i in range(64)]
 
 
-def _unit_mm(theta_bau: int) -> tuple[int, int]:
+def unit_vector_1024(theta_bau: int) -> tuple[int, int]:
     """Unit vector scaled by 1024 for a heading, to 1/64 turn."""
     return _UNIT[((int(theta_bau) + 512) // 1024) % 64]
 
