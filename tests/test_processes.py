@@ -287,7 +287,8 @@ def test_a_killed_robot_does_not_stop_the_world_and_all_runs_through_a_router(mi
     _, kill = missions
     world, doomed, survivor = kill["world"], kill["doomed"], kill["survivor"]
     assert doomed.wait(timeout=10) == -signal.SIGKILL
-    # Its body leaves the start cell free: the survivor enters, and the mission runs to its end.
+    # The survivor enters once the start cell is free (the doomed robot walks out of it first, or its body is
+    # removed when it dies), and the mission runs to its end.
     survivor.wait_line("DEPLOYED", timeout=30)
     assert world.wait() == 0, world.err[-20:]
     assert survivor.wait(timeout=30) == 0, survivor.err[-20:]
@@ -296,6 +297,7 @@ def test_a_killed_robot_does_not_stop_the_world_and_all_runs_through_a_router(mi
     per = {r["name"]: r for r in metrics["per_robot"]}
     assert per["doomed"]["deployed_at_s"] == 0.0
     assert per["doomed"]["frames_processed"] > 0, "its reports before dying still count"
-    assert per["survivor"]["deployed_at_s"] >= 4.0 and per["survivor"]["commands"] > 0
+    # sequential deployment: not before the --deploy-interval of 2 s
+    assert per["survivor"]["deployed_at_s"] >= 2.0 and per["survivor"]["commands"] > 0
     assert len(metrics["coverage_curve"]) >= 13
     assert kill["router"].popen.poll() is None, "the router routed for every client and is still up"
