@@ -35,6 +35,19 @@ def test_summary_keeps_policies_apart():
     assert rows[0]["covered_runs"] == 0 and rows[0]["time_to_cover_s"] == 300.0  # not covered: the full time
 
 
+def test_team_time_against_one_robot_pairs_seeds_where_both_covered():
+    runs = [run_metrics("paper", 1, 0, 240, 200.0), run_metrics("paper", 1, 1, 240, None),
+            run_metrics("paper", 1, 2, 240, 100.0)]
+    runs += [run_metrics("paper", 2, 0, 240, 120.0), run_metrics("paper", 2, 1, 240, 50.0),
+             run_metrics("paper", 2, 2, 240, None)]
+    runs += [run_metrics("coordinated", 2, 0, 240, 90.0)]  # no one-robot run of this policy: nothing to pair
+    rows = {(r["policy"], r["agents"]): r for r in summarise(runs)}
+    two = rows[("paper", 2)]
+    assert two["paired_runs"] == 1 and two["time_vs_one_robot"] == 0.6  # seed 0 only: 120 / 200
+    assert rows[("paper", 1)]["time_vs_one_robot"] is None
+    assert rows[("coordinated", 2)]["paired_runs"] == 0 and rows[("coordinated", 2)]["time_vs_one_robot"] is None
+
+
 def test_experiment_compares_policies_and_writes_every_output(tmp_path):
     out = tmp_path / "exp"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena3",

@@ -127,7 +127,21 @@ def summarise(runs: list[dict]) -> list[dict]:
         row["paper_coverage"] = paper[1] if paper else None
         row["paper_time_s"] = paper[2] if paper else None
         rows.append(row)
+    _add_time_against_one_robot(rows, cells)
     return rows
+
+
+def _add_time_against_one_robot(rows: list[dict], cells: dict[tuple[str, int, str], list[dict]]) -> None:
+    """A team's time to cover over one robot's, on the seeds where both covered (the runs share a seed, so the
+    same arena noise draws): the sum of the team's times over the sum of one robot's, and how many seeds paired.
+    None where nothing pairs or there is no one-robot run of the same policy and arena."""
+    for row in rows:
+        alone = {m["seed"]: m["time_to_cover_s"] for m in cells.get((row["policy"], 1, row["arena"]), [])}
+        team = {m["seed"]: m["time_to_cover_s"] for m in cells[(row["policy"], row["agents"], row["arena"])]}
+        pairs = [(alone[s], t) for s, t in team.items() if t is not None and alone.get(s) is not None]
+        row["paired_runs"] = len(pairs)
+        row["time_vs_one_robot"] = (round(sum(t for _, t in pairs) / sum(a for a, _ in pairs), 3)
+                                    if pairs and row["agents"] != 1 else None)
 
 
 def _mean(values: list) -> float:
@@ -137,7 +151,7 @@ def _mean(values: list) -> float:
 
 def format_table(rows: list[dict]) -> str:
     head = ("policy", "agents", "arena", "accuracy", "blank", "coverage %", "time to cover s", "T50 s", "T90 s",
-            "overlap", "bytes/s/robot", "paper acc", "paper cov %", "paper time")
+            "overlap", "bytes/s/robot", "vs 1 robot", "paper acc", "paper cov %", "paper time")
     lines = [head]
     for r in rows:
         lines.append((
@@ -146,6 +160,7 @@ def format_table(rows: list[dict]) -> str:
             f"{100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f}",
             f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']})",
             f"{r['t50_s']:.0f}", f"{r['t90_s']:.0f}", f"{r['overlap']:.2f}", f"{r['team_bytes_per_s_per_robot']:.0f}",
+            "" if r["time_vs_one_robot"] is None else f"{r['time_vs_one_robot']:.2f} ({r['paired_runs']})",
             "" if r["paper_accuracy"] is None else str(r["paper_accuracy"]),
             "" if r["paper_coverage"] is None else f"{100 * r['paper_coverage']:.2f}",
             "" if r["paper_time_s"] is None else "5:00",
