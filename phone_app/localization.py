@@ -46,14 +46,16 @@ class StepModel:
 
 def default_motion_profile(turn_xy_sd_mm: int = 15) -> dict[str, StepModel]:
     """The body's default noise profile (issue 5): forward 5 cm sd 30 %, drift sd 3 deg/step, side 3 cm sd 1 cm,
-    turn 15 deg sd 4 deg, crawl 2 cm sd 1 cm; forward/back sd inflated to 18 mm for the +-10 % per-robot bias.
+    turn 15 deg sd 4 deg, crawl 2 cm sd 1 cm. Forward/back sd is the body's 15 mm, not inflated for its +-10 %
+    per-robot bias: a bias is not noise (the cloud would still drift with it, only wider), and the wider cloud
+    agreed on fewer detections' cells, so it mapped less (docs/perception.md).
     A turn in place also shuffles the feet: turn_xy_sd_mm of position noise keeps the cloud able to correct a
     position error while the robot only turns (with 5 mm the cloud froze on a corner and lost its heading)."""
     drift = bau_from_deg(3.0)
     turn = bau_from_deg(15.0)
     return {
-        "forward": StepModel(50, 0, 0, 18, 0, drift),
-        "back": StepModel(-50, 0, 0, 18, 0, drift),
+        "forward": StepModel(50, 0, 0, 15, 0, drift),
+        "back": StepModel(-50, 0, 0, 15, 0, drift),
         "side_left": StepModel(0, 30, 0, 4, 11, drift),
         "side_right": StepModel(0, -30, 0, 4, 11, drift),
         "turn_left": StepModel(0, 0, turn, turn_xy_sd_mm, turn_xy_sd_mm, bau_from_deg(4.0)),

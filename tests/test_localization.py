@@ -9,6 +9,7 @@ from phone_app.fixedpoint import bau_from_deg, rad_from_bau
 from phone_app.localization import WEIGHT_TOTAL, DeadReckoning, FilterParams, ParticleFilter
 from phone_app.recency_map import RecencyMap
 from phone_app.vision import Detection, VisionResult
+from world.body import NoiseProfile
 
 
 def float_step(x, y, th, fwd, left, turn):
@@ -36,13 +37,16 @@ def test_dead_reckoning_matches_float_within_2mm_per_10_steps(kind, fwd, left, t
 def test_predict_mean_and_spread_match_float_reference():
     pf = ParticleFilter(2000, (2000, 2000, 0), seed=3, start_sd_mm=0, start_sd_bau=0)
     pf.predict("forward", 10)
-    # float reference: 10 steps of N(50, 18) with heading drift N(0, 3 deg) per step
+    # float reference: 10 steps of the body's N(50, 15) with heading drift N(0, 3 deg) per step
+    body = NoiseProfile()
+    sd_mm = 1000 * body.step_sigma_frac * body.step_m
+    assert sd_mm == pytest.approx(15)
     rng = np.random.default_rng(0)
     xs = []
     for _ in range(4000):
         x = y = th = 0.0
         for _ in range(10):
-            x, y, th = float_step(x, y, th, rng.normal(50, 18), 0.0, rng.normal(0, math.radians(3)))
+            x, y, th = float_step(x, y, th, rng.normal(50, sd_mm), 0.0, rng.normal(0, math.radians(3)))
         xs.append((x, y))
     ref = np.array(xs)
     assert abs((pf.x - 2000).mean() - ref[:, 0].mean()) < 8
