@@ -44,6 +44,11 @@ class RecencyParams:
     max_range_mm: int | None = 1500  # ignore detections beyond this (None = all the vision reports)
     clear_before_hits: bool = False  # extension: the ray up to a detection (less a margin) is an empty ray too
     clear_margin_mm: int = 80  # ... ending clear_margin_mm + range/16 before the contact
+    # How many of one frame's empty rays may each take `decrement` off the same landmark (0 = all of them, the
+    # paper's per-ray reading). A frame casts a ray per few image columns, so at 1 m four or five cross one
+    # landmark circle: one frame with the pose a little off, or one blurred frame that missed the wall, erased a
+    # landmark however often it had been seen.
+    max_crossings_per_frame: int = 0
 
 
 class RecencyMap:
@@ -53,7 +58,8 @@ class RecencyMap:
         self.rows, self.cols, self.cell_mm = int(rows), int(cols), int(cell_mm)
         self.params = params or RecencyParams()
         p = self.params
-        if not (1 <= p.new_value <= 255 and 0 <= p.increment <= 255 and 0 <= p.decrement <= 255):
+        if not (1 <= p.new_value <= 255 and 0 <= p.increment <= 255 and 0 <= p.decrement <= 255
+                and p.max_crossings_per_frame >= 0):
             raise ValueError(f"RecencyMap: bad parameters {p}")
         self.radius_mm = self.cell_mm * 2 // 5 if p.circle_radius_mm is None else int(p.circle_radius_mm)
         self.depth_mm = None if p.depth_offset_mm is None else int(p.depth_offset_mm)
@@ -154,7 +160,10 @@ class RecencyMap:
                 dy = (length * sin_q14(ang)) >> 14
                 hits = segment_hits_circles(x0, y0, dx, dy, cx, cy, self.radius_mm)  # (R, L) bool
                 circle_tests += int(hits.size)
-                count = hits.sum(axis=0).astype(np.int64) * p.decrement
+                crossings = hits.sum(axis=0).astype(np.int64)
+                if p.max_crossings_per_frame > 0:
+                    crossings = np.minimum(crossings, p.max_crossings_per_frame)
+                count = crossings * p.decrement
                 newv = np.maximum(0, self.grid[lr, lc].astype(np.int64) - count)
                 self.grid[lr, lc] = newv.astype(np.uint8)
                 self.kind[lr[newv == 0], lc[newv == 0]] = FREE

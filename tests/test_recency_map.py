@@ -98,6 +98,22 @@ def test_decrement_saturates_at_zero_and_clears_the_landmark():
     assert m.grid[8, 6] == 0 and m.kind[8, 6] == 0 and not m.occupied().any()
 
 
+def test_crossings_per_frame_can_be_capped():
+    fan = VisionResult(free_rays=[(bau_from_deg(d), 2000) for d in (-2, -1, 0, 1, 2)])  # all five cross (8, 8)
+    per_ray = RecencyMap(16, 16, 250, RecencyParams(decrement=64))
+    per_ray.grid[8, 8] = 255
+    per_ray.observe(POSE, fan)
+    assert per_ray.grid[8, 8] == 0  # the paper's per-ray reading: one frame erases even a saturated landmark
+    capped = RecencyMap(16, 16, 250, RecencyParams(decrement=64, max_crossings_per_frame=1))
+    capped.grid[8, 8] = 255
+    capped.observe(POSE, fan)
+    assert capped.grid[8, 8] == 255 - 64
+    capped.observe(POSE, fan)
+    assert capped.grid[8, 8] == 255 - 128  # each frame takes one decrement
+    with pytest.raises(ValueError, match="bad parameters"):
+        RecencyMap(16, 16, 250, RecencyParams(max_crossings_per_frame=-1))
+
+
 def test_ray_grazing_outside_the_circle_does_not_decrement():
     m = RecencyMap(16, 16, 250, RecencyParams(circle_radius_mm=100))
     m.grid[7, 8] = 10  # centre (2125, 2125): 250 mm north of the ray through y = 1875
