@@ -132,9 +132,9 @@ def summarise(runs: list[dict]) -> list[dict]:
 
 
 def _add_time_against_one_robot(rows: list[dict], cells: dict[tuple[str, int, str], list[dict]]) -> None:
-    """A team's time to cover over one robot's, on the seeds where both covered (the runs share a seed, so the
-    same arena noise draws): the sum of the team's times over the sum of one robot's, and how many seeds paired.
-    None where nothing pairs or there is no one-robot run of the same policy and arena."""
+    """A team's time to cover over one robot's: the sum of the team's times over the sum of one robot's, on the
+    seeds where both covered, and how many seeds paired. A run that did not cover has no time to compare, and a
+    mean over different seeds would mix easy runs with hard ones. None where nothing pairs."""
     for row in rows:
         alone = {m["seed"]: m["time_to_cover_s"] for m in cells.get((row["policy"], 1, row["arena"]), [])}
         team = {m["seed"]: m["time_to_cover_s"] for m in cells[(row["policy"], row["agents"], row["arena"])]}
