@@ -68,3 +68,26 @@ def test_unknown_policy_is_a_usage_error(tmp_path):
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "greedy" in proc.stderr
+
+
+def test_times_past_the_minutes_pair_too_and_the_in_time_ratio_keeps_only_quick_runs():
+    def late(agents, seed, ttc):
+        m = run_metrics("paper", agents, seed, 240, ttc)
+        m["cover_horizon_s"] = 600.0
+        return m
+
+    runs = [late(1, 0, 200.0), late(1, 1, 450.0), late(1, 2, None), late(2, 0, 150.0), late(2, 1, 180.0),
+            late(2, 2, 250.0)]
+    rows = {r["agents"]: r for r in summarise(runs)}
+    one, two = rows[1], rows[2]
+    assert one["covered_runs"] == 2 and one["covered_in_time_runs"] == 1 and one["cover_horizon_s"] == 600.0
+    assert one["time_to_cover_s"] == pytest.approx((200 + 450 + 600) / 3)  # not covered: the horizon
+    assert two["paired_runs"] == 2 and two["time_vs_one_robot"] == round(330 / 650, 3)  # seeds 0 and 1
+    assert two["paired_runs_in_time"] == 1 and two["time_vs_one_robot_in_time"] == 0.75  # seed 0 only: 150 / 200
+
+
+def test_cover_minutes_below_minutes_is_a_usage_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--minutes", "5", "--cover-minutes", "3",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "--cover-minutes 3" in proc.stderr

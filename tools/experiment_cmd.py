@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="worker processes (default: one per CPU)")
     parser.add_argument("--out", type=Path, default=Path("runs/experiment"), help="output folder")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--cover-minutes", type=float, default=None,
+                        help="keep a run that has not covered everything by --minutes going, up to this many "
+                             "simulated minutes, only to time the cover; the other columns stay at --minutes "
+                             "(default: twice --minutes; 0: stop at --minutes)")
     parser.add_argument("--policies", default=None,
                         help="compare target policies in one table, e.g. paper,coordinated (default: --policy)")
     add_mission_arguments(parser)
@@ -86,7 +90,8 @@ def one_run(job: dict) -> dict:
     arena = load_arena(job["arena"])
     cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
                         phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
-                        deploy_interval_s=job["deploy_interval"], resampler=job["resampler"])
+                        deploy_interval_s=job["deploy_interval"], resampler=job["resampler"],
+                        cover_minutes=job.get("cover_minutes"))
     started = time.monotonic()
     mission = Mission(cfg)
     try:
@@ -106,7 +111,9 @@ def summarise(runs: list[dict]) -> list[dict]:
         cells.setdefault((m.get("policy", "paper"), m["agents"], m["arena"]), []).append(m)
     rows = []
     for (policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][2], kv[0][1], kv[0][0])):
-        ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else m["sim_seconds"] for m in ms]
+        horizon = [m.get("cover_horizon_s", m["sim_seconds"]) for m in ms]
+        ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else h
+               for m, h in zip(ms, horizon, strict=True)]
         t50 = [first_time(m["coverage_curve"], 0.5) or m["sim_seconds"] for m in ms]
         t90 = [first_time(m["coverage_curve"], 0.9) or m["sim_seconds"] for m in ms]
         overlap = [sum(r["coverage"] for r in m["per_robot"]) - m["coverage"] for m in ms]
@@ -123,6 +130,8 @@ def summarise(runs: list[dict]) -> list[dict]:
                           ("mean_pose_error_m", [_mean([r["mean_pose_error_m"] for r in m["per_robot"]]) for m in ms])):
             row[key], row[key + "_ci95"] = mean_ci([float(v) for v in vals])
         row["covered_runs"] = sum(1 for m in ms if m["time_to_cover_s"] is not None)
+        row["covered_in_time_runs"] = sum(1 for m in ms if _in_time(m))
+        row["cover_horizon_s"] = max(horizon)
         row["paper_accuracy"] = paper[0] if paper else None
         row["paper_coverage"] = paper[1] if paper else None
         row["paper_time_s"] = paper[2] if paper else None
@@ -131,17 +140,25 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
+def _in_time(m: dict) -> bool:
+    return m["time_to_cover_s"] is not None and m["time_to_cover_s"] <= m["sim_seconds"]
+
+
 def _add_time_against_one_robot(rows: list[dict], cells: dict[tuple[str, int, str], list[dict]]) -> None:
     """A team's time to cover over one robot's: the sum of the team's times over the sum of one robot's, on the
     seeds where both covered, and how many seeds paired. A run that did not cover has no time to compare, and a
-    mean over different seeds would mix easy runs with hard ones. None where nothing pairs."""
+    mean over different seeds would mix easy runs with hard ones. None where nothing pairs. `time_vs_one_robot`
+    pairs runs that covered within the cover horizon; `time_vs_one_robot_in_time` only those that covered within
+    --minutes, which leaves out every slow run of one robot."""
     for row in rows:
-        alone = {m["seed"]: m["time_to_cover_s"] for m in cells.get((row["policy"], 1, row["arena"]), [])}
-        team = {m["seed"]: m["time_to_cover_s"] for m in cells[(row["policy"], row["agents"], row["arena"])]}
-        pairs = [(alone[s], t) for s, t in team.items() if t is not None and alone.get(s) is not None]
-        row["paired_runs"] = len(pairs)
-        row["time_vs_one_robot"] = (round(sum(t for _, t in pairs) / sum(a for a, _ in pairs), 3)
-                                    if pairs and row["agents"] != 1 else None)
+        alone = {m["seed"]: m for m in cells.get((row["policy"], 1, row["arena"]), [])}
+        team = {m["seed"]: m for m in cells[(row["policy"], row["agents"], row["arena"])]}
+        for key, ok in (("", lambda m: m["time_to_cover_s"] is not None), ("_in_time", _in_time)):
+            pairs = [(alone[s]["time_to_cover_s"], t["time_to_cover_s"]) for s, t in team.items()
+                     if ok(t) and s in alone and ok(alone[s])]
+            row["paired_runs" + key] = len(pairs)
+            row["time_vs_one_robot" + key] = (round(sum(t for _, t in pairs) / sum(a for a, _ in pairs), 3)
+                                              if pairs and row["agents"] != 1 else None)
 
 
 def _mean(values: list) -> float:
@@ -149,18 +166,26 @@ def _mean(values: list) -> float:
     return sum(vals) / len(vals) if vals else math.nan
 
 
+def _ratio(row: dict, key: str) -> str:
+    value = row.get("time_vs_one_robot" + key)
+    return "" if value is None else f"{value:.2f} ({row['paired_runs' + key]})"
+
+
 def format_table(rows: list[dict]) -> str:
-    head = ("policy", "agents", "arena", "accuracy", "blank", "coverage %", "time to cover s", "T50 s", "T90 s",
-            "overlap", "bytes/s/robot", "vs 1 robot", "paper acc", "paper cov %", "paper time")
+    horizon = max((r.get("cover_horizon_s", 0) for r in rows), default=0)
+    head = ("policy", "agents", "arena", "accuracy", "blank", "coverage %", f"time to cover s (<= {horizon:.0f} s)",
+            "T50 s", "T90 s", "overlap", "bytes/s/robot", "vs 1 robot", "vs 1 robot in time", "paper acc",
+            "paper cov %", "paper time")
     lines = [head]
     for r in rows:
         lines.append((
             r["policy"], str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}",
             f"{r['blank_map']:.0f}",
             f"{100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f}",
-            f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']})",
+            f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']}, "
+            f"{r['covered_in_time_runs']} in time)",
             f"{r['t50_s']:.0f}", f"{r['t90_s']:.0f}", f"{r['overlap']:.2f}", f"{r['team_bytes_per_s_per_robot']:.0f}",
-            "" if r["time_vs_one_robot"] is None else f"{r['time_vs_one_robot']:.2f} ({r['paired_runs']})",
+            _ratio(r, ""), _ratio(r, "_in_time"),
             "" if r["paper_accuracy"] is None else str(r["paper_accuracy"]),
             "" if r["paper_coverage"] is None else f"{100 * r['paper_coverage']:.2f}",
             "" if r["paper_time_s"] is None else "5:00",
@@ -191,7 +216,11 @@ def run(args: argparse.Namespace) -> int:
     unknown = [p for p in policies if p not in POLICIES]
     if unknown or not policies:
         raise UsageError(f"--policies: {', '.join(unknown) or 'none given'}: choose from {', '.join(POLICIES)}")
-    jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "phone_mhz": args.phone_mhz,
+    cover = 2 * args.minutes if args.cover_minutes is None else args.cover_minutes
+    if not (cover == 0 or cover >= args.minutes) or not math.isfinite(cover):
+        raise UsageError(f"--cover-minutes {cover:g}: must be 0 or at least --minutes ({args.minutes:g})")
+    jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "cover_minutes": cover or None,
+             "phone_mhz": args.phone_mhz,
              "particles": args.particles, "policy": pol, "deploy_interval": args.deploy_interval,
              "resampler": args.resampler}
             for a in arenas for n in args.agents for pol in policies

@@ -65,6 +65,11 @@ class MissionConfig:
     irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
     video_path: Path | None = None  # write an MP4 of the maps being built (one frame per simulated second)
+    # Keep a run that has not covered every cluster by `minutes` going, up to this many simulated minutes, only to
+    # time the cover; every other metric is taken at `minutes` (None = stop at `minutes`). A time to cover cut at
+    # 5 minutes exists only for the runs that were quick, so comparing one robot's with a team's on the runs
+    # where both finished in 5 minutes compares one robot's lucky runs with a team's ordinary ones.
+    cover_minutes: float | None = None
 
 
 def robot_name(i: int) -> str:
@@ -312,7 +317,16 @@ class Mission:
             for s in range(1, seconds + 1):
                 self.clock.run_until(min(s * US_PER_S, end_us))
                 bar.update(1)
-        return self.metrics()
+        metrics = self.metrics()
+        horizon_us = int((self.cfg.cover_minutes or 0) * 60 * US_PER_S)
+        if horizon_us > end_us:
+            s = end_us // US_PER_S  # on from the last whole second: the sample there may be the first past the end
+            while self.time_to_cover_s is None and s * US_PER_S < horizon_us:
+                s += 1
+                self.clock.run_until(min(s * US_PER_S, horizon_us))
+            metrics["time_to_cover_s"] = self.time_to_cover_s
+            metrics["cover_horizon_s"] = horizon_us / US_PER_S
+        return metrics
 
     def metrics(self) -> dict:
         cfg = self.cfg
@@ -358,6 +372,7 @@ class Mission:
             "resampler": cfg.resampler,
             **team.as_dict(),
             "time_to_cover_s": self.time_to_cover_s,
+            "cover_horizon_s": cfg.minutes * 60,
             "coverage_curve": [[t, round(c, 4)] for t, c in self.coverage_curve],
             "per_robot": per_robot,
         }
