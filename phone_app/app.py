@@ -62,6 +62,11 @@ class PhoneConfig:
     # Share a landmark once it has been seen twice (128 + one re-sighting): a single misplaced sighting stays in
     # this robot's map, where its own empty rays can clear it, instead of being copied into every teammate's.
     share_min_recency: int = 144
+    # ...and with this many teammates or more (0 = never), only landmarks seen three times more (128 + 3 x 16). A
+    # landmark a robot mapped one cell off reaches everyone's map through the max merge, so the more robots, the
+    # more shifted copies the team map holds: four robots' arena2 map scored 231 with 144 for everyone.
+    share_min_recency_crowded: int = 176
+    crowded_teammates: int = 2
     # Put a detection on the map only if at least this share (of 256) of the particles, by weight, put it in the
     # same cell as the estimate does; 0 maps every detection (the paper). The others still clear the floor in front.
     map_min_agreement_q8: int = 200
@@ -368,6 +373,8 @@ class PhoneApp:
         if not channels:
             return
         mtu = min(ch.outgoing_mtu or 672 for ch in channels)
+        crowded = 0 < self.cfg.crowded_teammates <= len(channels)
+        self.team.share_min_recency = self.cfg.share_min_recency_crowded if crowded else self.cfg.share_min_recency
         data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu,
                                       kind=self.map.kind, seen=self.map.seen)
         sent = self.mesh.broadcast(data)

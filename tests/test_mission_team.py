@@ -57,3 +57,30 @@ def test_the_first_robot_walks_out_of_the_start_cell_so_the_next_enters_soon():
     assert [c.reason for c in sent[:2]] == ["clear_start", "clear_start"]
     assert all(c.kind == "forward" for c in sent[:2])
     assert storm.deployed_at_us is not None and storm.deployed_at_us <= 12 * US_PER_S
+
+
+def test_a_crowded_team_shares_only_landmarks_seen_more_often():
+    mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=3, minutes=0.5, seed=1, deploy_interval_s=2.0))
+    phones = [r.phone for r in mission.robots]
+    seen = []  # (open channels, share threshold) after each team message of each robot
+
+    def spy(phone):
+        send = phone._send_team
+
+        def send_and_note(now_us: int) -> None:
+            send(now_us)
+            if phone.mesh is not None and phone.mesh.open_channels:
+                seen.append((len(phone.mesh.open_channels), phone.team.share_min_recency))
+        phone._send_team = send_and_note
+
+    for p in phones:
+        spy(p)
+    try:
+        mission.run()
+    finally:
+        mission.close()
+    cfg = phones[0].cfg
+    assert cfg.crowded_teammates == 2 and cfg.share_min_recency_crowded > cfg.share_min_recency
+    assert (2, cfg.share_min_recency_crowded) in seen, "all three robots met on the radio"
+    assert (1, cfg.share_min_recency) in seen, "a pair is not a crowd"
+    assert all(share == (cfg.share_min_recency_crowded if n >= 2 else cfg.share_min_recency) for n, share in seen)
