@@ -306,7 +306,8 @@ def test_eeprom_persists_across_restart_ram_and_lock_do_not(tmp_path) -> None:
         assert ph.write1ByteTxRx(port, 18, ct.ID, 40) == (COMM_SUCCESS, 0)
         assert ph.write1ByteTxRx(port, 12, ct.LED, 1) == (COMM_SUCCESS, 0)
         assert ph.write1ByteTxRx(port, 12, ct.LOCK, 1) == (COMM_SUCCESS, 0)
-    assert sorted(os.listdir(state)) == ["slot_a.img", "slot_b.img"]
+    # the A/B flash slots, and nothing else (a burst is written once the EEPROM stops changing, or at the stop)
+    assert "slot_a.img" in os.listdir(state) and set(os.listdir(state)) <= {"slot_a.img", "slot_b.img"}
     with server("--state", state) as srv, sdk(srv.path) as (port, ph):
         assert ph.read1ByteTxRx(port, 12, ct.RETURN_DELAY)[0] == 0
         assert ph.read2ByteTxRx(port, 12, ct.TORQUE_LIMIT)[0] == 700  # reloaded from Max Torque

@@ -25,6 +25,11 @@ from tools.errors import UsageError
 
 log = logging.getLogger(__name__)
 
+# EEPROM writes reach the state folder once the servos' EEPROM has not changed for this long: a flash update
+# (file, fsync, rename) can take tens of milliseconds on a busy disk, and a client writing several EEPROM
+# registers back to back would otherwise see the next reply come after its packet timeout. Stopping always saves.
+PERSIST_IDLE_US = 100_000
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     where = parser.add_mutually_exclusive_group()
@@ -177,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
         host.close()
         raise UsageError(f"--state {args.state}: {exc}") from exc
     restore_eeproms(servobus, controller.flash)
-    saved = eeprom_image(servobus)
+    saved = pending = eeprom_image(servobus)
+    changed_at = 0
     stop = False
 
     def on_signal(signum: int, frame: object) -> None:
@@ -220,9 +226,11 @@ def run(args: argparse.Namespace) -> int:
                 controller.poll_host(now)
             if args.state:
                 image = eeprom_image(servobus)
-                if image != saved:
-                    controller.flash.update(**{fl.SECTION_SERVOS: image})
-                    saved = image
+                if image != pending:
+                    pending, changed_at = image, now
+                elif pending != saved and now - changed_at >= PERSIST_IDLE_US:
+                    controller.flash.update(**{fl.SECTION_SERVOS: pending})
+                    saved = pending
     finally:
         if args.state:
             image = eeprom_image(servobus)
