@@ -62,7 +62,7 @@ class PhoneConfig:
     # Share a landmark once it has been seen twice (128 + one re-sighting): a single misplaced sighting stays in
     # this robot's map, where its own empty rays can clear it, instead of being copied into every teammate's.
     share_min_recency: int = 144
-    # ...and with this many teammates or more (0 = never), only landmarks seen three times more (128 + 3 x 16). A
+    # ...and with this many teammates or more (0 = never), only landmarks seen four times (128 + 3 x 16). A
     # landmark a robot mapped one cell off reaches everyone's map through the max merge, so the more robots, the
     # more shifted copies the team map holds: four robots' arena2 map scored 231 with 144 for everyone.
     share_min_recency_crowded: int = 176

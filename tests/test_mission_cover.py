@@ -17,7 +17,7 @@ def _run(cfg: MissionConfig) -> tuple[Mission, dict]:
 
 
 def test_a_run_past_its_minutes_times_the_cover_and_stops_there():
-    short, at_minutes = _run(MissionConfig(arena=WALL_AHEAD, agents=1, minutes=0.01, seed=5))
+    _, at_minutes = _run(MissionConfig(arena=WALL_AHEAD, agents=1, minutes=0.01, seed=5))
     assert at_minutes["time_to_cover_s"] is None and at_minutes["cover_horizon_s"] == pytest.approx(0.6)
     mission, metrics = _run(MissionConfig(arena=WALL_AHEAD, agents=1, minutes=0.01, seed=5, cover_minutes=1.0))
     ttc = metrics["time_to_cover_s"]
