@@ -150,7 +150,7 @@ def _detection_ms(freeze: bool) -> float:
     repo = Path(__file__).resolve().parents[1]
     with open_session() as session:
         dev = BluetoothDevice("host", A, session, realm=f"benchdet{os.getpid()}")
-        cmd = [sys.executable, "-m", "bridge.l2cap.echo_peer", "--connect", first_locator(session), "--addr", B,
+        cmd = [sys.executable, "-m", "sim.echo_peer", "--connect", first_locator(session), "--addr", B,
                "--realm", dev.realm] + (["--lease-ms", "1000"] if freeze else [])
         proc = subprocess.Popen(cmd, cwd=repo, env=dict(os.environ, PYTHONPATH=str(repo)), stdin=subprocess.PIPE,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from phone_app.budget import DEFAULT_COST, PhoneCpu
+from phone_app.budget import DEFAULT_COST, PHONE_MHZ, PhoneCpu
 from phone_app.fixedpoint import bau_from_rad
 from phone_app.localization import ParticleFilter
 from phone_app.recency_map import RecencyMap
@@ -79,7 +79,7 @@ def run() -> list[dict]:
                      "reference": budget_cycles / 1e6, "ratio": cyc / budget_cycles})
     rows.append({"name": "phone frame total (ARM9 model, 235 MHz)", "value": total_cycles / 1e6, "unit": "Mcycles",
                  "reference": budget_cycles / 1e6, "ratio": total_cycles / budget_cycles})
-    for mhz in (235, 60):
+    for mhz in (PHONE_MHZ, 60):
         c = PhoneCpu(mhz)
         ms = c.duration_us(total_cycles) / 1000
         rows.append({"name": f"phone frame latency at {mhz} MHz (model)", "value": ms, "unit": "ms",

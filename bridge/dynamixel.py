@@ -11,6 +11,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from bridge.errors import ProtocolError
+
 HEADER = b"\xff\xff"
 BROADCAST_ID = 0xFE
 MAX_ID = 0xFD  # 0..253 address one device
@@ -32,8 +34,9 @@ class Instruction(enum.IntEnum):
     BULK_READ = 0x92  # MX series only; an AX bus ignores it (it is always broadcast)
 
 
-PING, READ, WRITE, REG_WRITE, ACTION, FACTORY_RESET = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-SYNC_WRITE, BULK_READ = 0x83, 0x92
+# Plain-int names of the same codes and bits, for the engines' hot paths (an IntEnum member costs a lookup).
+PING, READ, WRITE, REG_WRITE, ACTION, FACTORY_RESET = (int(i) for i in tuple(Instruction)[:6])
+SYNC_WRITE, BULK_READ = int(Instruction.SYNC_WRITE), int(Instruction.BULK_READ)
 
 
 class ErrorBit(enum.IntFlag):
@@ -46,11 +49,11 @@ class ErrorBit(enum.IntFlag):
     INSTRUCTION = 0x40
 
 
-ERR_VOLTAGE, ERR_ANGLE, ERR_OVERHEAT, ERR_RANGE = 0x01, 0x02, 0x04, 0x08
-ERR_CHECKSUM, ERR_OVERLOAD, ERR_INSTRUCTION = 0x10, 0x20, 0x40
+ERR_VOLTAGE, ERR_ANGLE, ERR_OVERHEAT, ERR_RANGE = (int(b) for b in tuple(ErrorBit)[:4])
+ERR_CHECKSUM, ERR_OVERLOAD, ERR_INSTRUCTION = (int(b) for b in tuple(ErrorBit)[4:])
 
 
-class DynamixelError(ValueError):
+class DynamixelError(ProtocolError):
     """A packet that cannot be built (bad ID, too many parameters) — says which field and why."""
 
 
@@ -221,6 +224,3 @@ class PacketParser:
         return out
 
 
-def split_status(data: bytes) -> list[Packet]:
-    """All good packets in `data` (a convenience for tests and tools reading a captured reply)."""
-    return PacketParser().feed(data)

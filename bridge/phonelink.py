@@ -16,6 +16,7 @@ import struct
 from dataclasses import dataclass, field
 
 from bridge import crc
+from bridge.errors import ProtocolError
 
 SYNC = b"\xa5\x5a"
 VERSION = 1
@@ -226,7 +227,7 @@ def flash_read(seq: int, offset: int, length: int) -> Message:
 # Typed payload views (decoding) ---------------------------------------------------------------------------------
 
 
-class PayloadError(ValueError):
+class PayloadError(ProtocolError):
     """A message whose payload does not match its type's layout; the text says which message and why."""
 
 

@@ -15,32 +15,30 @@ import tty
 
 import serial
 
+from bridge.stream import StreamBase
 
-class PtyEnd:
+
+class PtyEnd(StreamBase):
     """One end of a pty (master or slave side) as a non-blocking byte stream."""
 
     def __init__(self, fd: int, path: str, name: str) -> None:
+        super().__init__(name)
         self.fd = fd
         self.path = path
-        self.name = name
-        self.closed = False
         self.peer: PtyEnd | None = None
-        self.bytes_written = 0
-        self.bytes_read = 0
         os.set_blocking(fd, False)
 
-    def write(self, data: bytes) -> int:
-        view = memoryview(bytes(data))
+    def _write(self, data: bytes) -> int:
+        view = memoryview(data)
         sent = 0
         while sent < len(view):
             try:
                 sent += os.write(self.fd, view[sent:])
             except BlockingIOError:
                 select.select([], [self.fd], [], 0.05)
-        self.bytes_written += sent
         return sent
 
-    def read(self, size: int = -1, timeout: float = 0.0) -> bytes:
+    def _read(self, size: int, timeout: float) -> bytes:
         if timeout > 0:
             select.select([self.fd], [], [], timeout)
         out = bytearray()
@@ -56,7 +54,6 @@ class PtyEnd:
             if not chunk:
                 break
             out += chunk
-        self.bytes_read += len(out)
         return bytes(out)
 
     def drain(self, timeout: float = 5.0) -> bytes:
@@ -73,24 +70,53 @@ class PtyEnd:
             out += self.read(want - len(out), timeout=min(left, 0.05))
         return bytes(out)
 
-    @property
-    def in_waiting(self) -> int:
+    def _in_waiting(self) -> int:
         r, _, _ = select.select([self.fd], [], [], 0)
         return 1 if r else 0
 
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
-            try:
-                os.close(self.fd)
-            except OSError:
-                pass
+    def fileno(self) -> int:
+        return self.fd
 
-    def __enter__(self) -> PtyEnd:
-        return self
+    def _close(self) -> None:
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+
+class SerialStream(StreamBase):
+    """A pyserial port (a device path or any URL) as a ByteStream: `read()` returns what is there now, which
+    pyserial's own `read(-1)` does not."""
+
+    def __init__(self, port: serial.SerialBase, name: str | None = None) -> None:
+        super().__init__(name or str(port.port))
+        self.port = port
+
+    def _write(self, data: bytes) -> int:
+        return self.port.write(data) or 0
+
+    def _read(self, size: int, timeout: float) -> bytes:
+        waiting = self.port.in_waiting
+        if not waiting and timeout > 0:
+            deadline = time.monotonic() + timeout
+            while not waiting and time.monotonic() < deadline:
+                time.sleep(0.0005)
+                waiting = self.port.in_waiting
+        if not waiting:
+            return b""
+        return self.port.read(waiting if size < 0 else min(size, waiting))
+
+    def _in_waiting(self) -> int:
+        return self.port.in_waiting
+
+    def fileno(self) -> int | None:
+        try:
+            return self.port.fileno()
+        except Exception:  # URL handlers (loop://, socket://) may have none
+            return None
+
+    def _close(self) -> None:
+        self.port.close()
 
 
 def open_pty() -> tuple[int, str]:
@@ -115,6 +141,6 @@ def pty_pair(name_a: str = "a", name_b: str = "b") -> tuple[PtyEnd, PtyEnd]:
     return a, b
 
 
-def open_serial(url: str, baudrate: int = 1_000_000, timeout: float = 0.0) -> serial.SerialBase:
-    """Open a device path or any pyserial URL (`loop://`, `socket://`, `spy://`, ...)."""
-    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
+def open_serial(url: str, baudrate: int = 1_000_000, timeout: float = 0.0) -> SerialStream:
+    """Open a device path or any pyserial URL (`loop://`, `socket://`, `spy://`, ...) as a stream."""
+    return SerialStream(serial.serial_for_url(url, baudrate=baudrate, timeout=timeout), url)

@@ -14,6 +14,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
+from bridge.errors import LinkError
+
 Tap = Callable[[str, bytes], None]  # (direction "a->b" / "b->a", data)
 
 
@@ -29,8 +31,93 @@ class ByteStream(Protocol):
     def close(self) -> None: ...
 
 
-class StreamClosedError(OSError):
+class StreamClosedError(LinkError, OSError):
     """Raised by a write to a stream whose peer or self has been closed."""
+
+
+class StreamBase:
+    """The shared work of every concrete stream, so a transport writes only `_write`, `_read` and `_close`.
+
+    As in python-can's bus base: the public methods keep the byte counters that deterministic delivery relies on
+    (`bytes_written` / `bytes_read`, read by a peer's `drain`), show writes to an optional tap, refuse writes after
+    close, and make `close()` idempotent and a context manager; the hooks only move bytes.
+    """
+
+    def __init__(self, name: str, tap: Tap | None = None) -> None:
+        self.name = name
+        self.closed = False
+        self.bytes_written = 0
+        self.bytes_read = 0
+        self._tap = tap
+
+    def write(self, data: bytes) -> int:
+        if self.closed:
+            raise StreamClosedError(f"write on closed stream {self.name}")
+        data = bytes(data)
+        if not data:
+            return 0
+        sent = self._write(data)
+        self.bytes_written += sent
+        if self._tap is not None:
+            self._tap(self.name, data)
+        return sent
+
+    def read(self, size: int = -1, timeout: float = 0.0) -> bytes:
+        """Up to `size` bytes (all when -1) that are there now, waiting at most `timeout` s for the first."""
+        out = self._read(size, timeout)
+        self.bytes_read += len(out)
+        return out
+
+    @property
+    def in_waiting(self) -> int:
+        return self._in_waiting()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._close()
+
+    def __enter__(self) -> StreamBase:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- hooks
+    def _write(self, data: bytes) -> int:
+        raise NotImplementedError
+
+    def _read(self, size: int, timeout: float) -> bytes:
+        raise NotImplementedError
+
+    def _in_waiting(self) -> int:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        pass
+
+
+class StreamWrapper(StreamBase):
+    """A stream that adds behaviour on the way out (a tap, wire pacing) around another; reads pass straight through,
+    and so does `drain` when the inner stream has one (ptys), so deterministic delivery is kept."""
+
+    def __init__(self, inner: ByteStream, name: str | None = None, tap: Tap | None = None) -> None:
+        super().__init__(name or getattr(inner, "name", type(inner).__name__), tap)
+        self.inner = inner
+        if hasattr(inner, "drain"):
+            self.drain = inner.drain  # type: ignore[attr-defined]
+
+    def _write(self, data: bytes) -> int:
+        return self.inner.write(data)
+
+    def _read(self, size: int, timeout: float) -> bytes:
+        return self.inner.read(size)
+
+    def _in_waiting(self) -> int:
+        return self.inner.in_waiting
+
+    def _close(self) -> None:
+        self.inner.close()
 
 
 class _Buffer:
@@ -41,36 +128,28 @@ class _Buffer:
         self.ready = threading.Condition(self.lock)
 
 
-class MemoryStream:
+class MemoryStream(StreamBase):
     """One end of an in-memory byte pipe; made in pairs by `memory_pair`."""
 
     def __init__(self, inbox: _Buffer, outbox: _Buffer, name: str, tap: Tap | None) -> None:
+        super().__init__(name, tap)
         self._inbox = inbox
         self._outbox = outbox
-        self.name = name
-        self._tap = tap
-        self.closed = False
         self.peer: MemoryStream | None = None
-        self.bytes_written = 0
-        self.bytes_read = 0
 
     def write(self, data: bytes) -> int:
-        if self.closed or (self.peer is not None and self.peer.closed):
-            raise StreamClosedError(f"write on closed stream {self.name}")
-        data = bytes(data)
-        if not data:
-            return 0
+        if self.peer is not None and self.peer.closed:
+            raise StreamClosedError(f"write on stream {self.name} whose peer is closed")
+        return super().write(data)
+
+    def _write(self, data: bytes) -> int:
         with self._outbox.ready:
             self._outbox.chunks.append(data)
             self._outbox.size += len(data)
             self._outbox.ready.notify_all()
-        self.bytes_written += len(data)
-        if self._tap is not None:
-            self._tap(self.name, data)
         return len(data)
 
-    def read(self, size: int = -1, timeout: float = 0.0) -> bytes:
-        """Return up to `size` bytes (all when -1) that are there now, waiting at most `timeout` s for the first."""
+    def _read(self, size: int, timeout: float) -> bytes:
         with self._inbox.ready:
             if not self._inbox.size and timeout > 0:
                 self._inbox.ready.wait(timeout)
@@ -82,15 +161,10 @@ class MemoryStream:
                 if take < len(chunk):
                     self._inbox.chunks.appendleft(chunk[take:])
             self._inbox.size -= len(out)
-        self.bytes_read += len(out)
         return bytes(out)
 
-    @property
-    def in_waiting(self) -> int:
+    def _in_waiting(self) -> int:
         return self._inbox.size
-
-    def close(self) -> None:
-        self.closed = True
 
 
 def memory_pair(name_a: str = "a", name_b: str = "b", tap: Tap | None = None) -> tuple[MemoryStream, MemoryStream]:
@@ -102,31 +176,8 @@ def memory_pair(name_a: str = "a", name_b: str = "b", tap: Tap | None = None) ->
     return a, b
 
 
-class TapStream:
-    """Wraps any ByteStream and shows every byte written through it to `tap(name, data)` (traces and tests).
-
-    Reads pass straight through, `drain` too when the inner stream has one (ptys), so deterministic delivery is kept.
-    """
+class TapStream(StreamWrapper):
+    """Wraps any ByteStream and shows every byte written through it to `tap(name, data)` (traces and tests)."""
 
     def __init__(self, inner: ByteStream, name: str, tap: Tap) -> None:
-        self.inner = inner
-        self.name = name
-        self._tap = tap
-        if hasattr(inner, "drain"):
-            self.drain = inner.drain  # type: ignore[attr-defined]
-
-    def write(self, data: bytes) -> int:
-        n = self.inner.write(data)
-        if data:
-            self._tap(self.name, bytes(data))
-        return n
-
-    def read(self, size: int = -1) -> bytes:
-        return self.inner.read(size)
-
-    @property
-    def in_waiting(self) -> int:
-        return self.inner.in_waiting
-
-    def close(self) -> None:
-        self.inner.close()
+        super().__init__(inner, name, tap)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import zenoh
 
+from bridge.errors import UsageError
+
 log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
@@ -30,7 +32,7 @@ _HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _LOCAL_PROTOCOLS = ("unixsock-stream",)
 
 
-class EndpointError(ValueError):
+class EndpointError(UsageError):
     """An endpoint string that is malformed, of an unknown protocol, or not loopback when loopback is required."""
 
 

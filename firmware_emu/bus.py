@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 
 from bridge import dynamixel as dx
 from bridge.stream import Tap
+from bridge.uart import BITS_PER_BYTE
 from firmware_emu import control_table as ct
 from firmware_emu.servo import AX12, Battery
 
 log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
-BITS_PER_BYTE = 10  # 8N1
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -92,7 +92,7 @@ class ServoBus:
                 s.supply = self.battery
                 s._update_conditions()
         self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True)
-        self._index()
+        self.reindex()
 
     @classmethod
     def humanoid(cls, count: int = 18, battery: Battery | None = None, gravity: bool = False,
@@ -111,7 +111,7 @@ class ServoBus:
         return cls(servos, battery=bat, **kwargs)
 
     # ------------------------------------------------------------------------------------------------ lookup
-    def _index(self) -> None:
+    def reindex(self) -> None:
         self._by_id: dict[int, list[AX12]] = {}
         for s in self.servos:
             self._by_id.setdefault(s.id, []).append(s)
@@ -217,7 +217,7 @@ class ServoBus:
             if answers:
                 out.append(self._status(s, error, data, reply_id=old_id))
         if reindex:
-            self._index()
+            self.reindex()
         return out
 
     @staticmethod
@@ -269,7 +269,7 @@ class ServoBus:
                 error, _ = self._execute(s, inst, params)
                 if self.faults.reply_to_broadcast and inst == dx.WRITE:
                     replies.append(self._status(s, error))
-            self._index()
+            self.reindex()
         return replies
 
     def _sync_write(self, params: bytes) -> None:
@@ -282,7 +282,7 @@ class ServoBus:
                        for s in self._by_id.get(params[i], ()) if self._listening(s)]
             for s, chunk in targets:
                 s.write(addr, chunk)
-            self._index()
+            self.reindex()
             return
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 TABLE_SIZE = 50  # addresses 0..49
 MODEL_NUMBER = 12
 FIRMWARE_VERSION = 24  # an AX-12A firmware revision seen in the field; any value is legal here
+DEG_PER_UNIT = 300.0 / 1023.0  # position units: 300 degrees over 0..1023, about 0.29 deg per unit
 
 
 @dataclass(frozen=True)

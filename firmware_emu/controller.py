@@ -28,7 +28,7 @@ from firmware_emu import control_table as ct
 from firmware_emu import flash as fl
 from firmware_emu.load_guard import REDUCED_TORQUE_LIMIT, LoadGuard
 from firmware_emu.motion.model import MotionSet
-from firmware_emu.motion.playback import PlaybackBusyError, PlaybackEngine, UnknownPageError
+from firmware_emu.motion.playback import DEFAULT_TICK_US, PlaybackBusyError, PlaybackEngine, UnknownPageError
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +131,7 @@ class Controller:
     motion_set: MotionSet | None
     bus: ByteStream
     host: ByteStream
-    tick_us: int = 8000
+    tick_us: int = DEFAULT_TICK_US
     state_dir: str | None = None
     name: str = DEVICE_NAME
     guard: LoadGuard = field(default_factory=LoadGuard)

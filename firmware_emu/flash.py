@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bridge.atomic_file import atomic_write
+from bridge.errors import FileFormatError
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,7 @@ SECTION_SERVOS = "servo_eeprom"  # (id byte + 24 EEPROM bytes) per servo, in bus
 SECTION_MOTION = "motion_set"  # the motion set as project-format JSON (UTF-8), plain or zlib-compressed
 
 
-class FlashError(ValueError):
+class FlashError(FileFormatError):
     """An image that cannot be decoded: says which slot/offset and what is wrong."""
 
 

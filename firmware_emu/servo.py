@@ -22,9 +22,9 @@ from bridge.dynamixel import (
     ERR_VOLTAGE,
 )
 from firmware_emu import control_table as ct
+from firmware_emu.control_table import DEG_PER_UNIT
 
 # Mechanics (AX-12A datasheet values at 12 V; see docs/firmware.md).
-DEG_PER_UNIT = 300.0 / 1023.0  # 0.29 deg per position unit
 RPM_PER_SPEED_UNIT = 0.111
 NO_LOAD_RPM_12V = 59.0
 STALL_TORQUE_12V_NM = 1.5

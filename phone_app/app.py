@@ -21,12 +21,15 @@ import numpy as np
 
 from bridge import phonelink
 from bridge.l2cap import SduReceived
+from bridge.l2cap.constants import DEFAULT_MTU
 from bridge.l2cap.mesh import MeshLinks
 from bridge.phonelink import Message, MsgType
 from phone_app import budget as budget_mod
 from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_side_from_accel
+from phone_app.budget import PHONE_MHZ
 from phone_app.explore import Explorer, OtherRobot, unit_vector_1024
-from phone_app.localization import FilterParams, ParticleFilter
+from phone_app.fixedpoint import BAU_PER_TURN
+from phone_app.localization import PARTICLES, FilterParams, ParticleFilter
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
 from phone_app.vision import Vision
@@ -35,7 +38,6 @@ log = logging.getLogger(__name__)
 
 TEAM_PSM = 0x1001
 ACCEL_WINDOW = 20  # samples (0.2 s at 100 Hz) to tell stepping from standing
-BAU_PER_TURN = 65536
 TURN_STEP_BAU = 2731  # a nominal turn step, 15 degrees
 FALL_HEADING_SD_BAU = 2731  # after a fall and a getup the heading is uncertain by about one turn step...
 FALL_POSITION_SD_MM = 60  # ...and the position by about a step
@@ -50,8 +52,8 @@ class PhoneConfig:
     start_pose: tuple[int, int, int]  # mm, mm, bau — the shared origin of sequential deployment
     commands: dict[str, int]  # motion kind -> controller page
     seed: int = 0
-    mhz: float = 235.0
-    particles: int = 100
+    mhz: float = PHONE_MHZ
+    particles: int = PARTICLES
     policy: str = "paper"
     resampler: str = "select"  # the paper's select-with-replacement, or "systematic" (N_eff-gated, low variance)
     team_period_us: int = 1_000_000
@@ -372,7 +374,7 @@ class PhoneApp:
         channels = list(self.mesh.open_channels.values())
         if not channels:
             return
-        mtu = min(ch.outgoing_mtu or 672 for ch in channels)
+        mtu = min(ch.outgoing_mtu or DEFAULT_MTU for ch in channels)
         crowded = 0 < self.cfg.crowded_teammates <= len(channels)
         self.team.share_min_recency = self.cfg.share_min_recency_crowded if crowded else self.cfg.share_min_recency
         data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu,

@@ -19,11 +19,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from phone_app.fixedpoint import BAU_PER_TURN, HALF_TURN, QUARTER_TURN, atan2_bau
+from phone_app.fixedpoint import wrap_bau_signed as wrap_bau
 from phone_app.planner import Path
-
-BAU_PER_TURN = 65536
-HALF_TURN = 32768
-QUARTER_TURN = 16384
 
 KINDS = ("forward", "back", "turn_left", "turn_right", "side_left", "side_right", "crawl", "stand",
          "getup_front", "getup_back")
@@ -34,36 +32,6 @@ MOTION_BEARING_BAU = {"forward": 0, "crawl": 0, "back": HALF_TURN, "side_left": 
                       "side_right": BAU_PER_TURN - QUARTER_TURN}
 # Backing off moves away from whatever was hit.
 _BACK_OFF = {"back": "forward", "side_left": "side_right", "side_right": "side_left"}
-
-
-def bau_of_degrees(deg: int) -> int:
-    return deg * BAU_PER_TURN // 360
-
-
-_ATAN_STEPS = 1024
-# atan(i / 1024) in bau for i = 0..1024, built once with floats; lookups are integer.
-_ATAN = [round(math.atan(i / _ATAN_STEPS) * BAU_PER_TURN / math.tau) for i in range(_ATAN_STEPS + 1)]
-
-
-def atan2_bau(dy: int, dx: int) -> int:
-    """Heading of the vector (dx east, dy north) in bau, 0 = east, counter-clockwise, 0..65535."""
-    if dx == 0 and dy == 0:
-        return 0
-    ax, ay = abs(dx), abs(dy)
-    if ax >= ay:
-        a = _ATAN[(ay * _ATAN_STEPS + ax // 2) // ax]
-    else:
-        a = QUARTER_TURN - _ATAN[(ax * _ATAN_STEPS + ay // 2) // ay]
-    if dx < 0:
-        a = HALF_TURN - a
-    if dy < 0:
-        a = -a
-    return a % BAU_PER_TURN
-
-
-def wrap_bau(a: int) -> int:
-    """An angle difference into -32768..32767."""
-    return (int(a) + HALF_TURN) % BAU_PER_TURN - HALF_TURN
 
 
 @dataclass(frozen=True)
@@ -118,10 +86,6 @@ class Behaviour:
     def start_look_around(self, now_us: int) -> None:
         self._look_left = self.config.look_chunks
         self._last_look_us = now_us
-
-    @property
-    def looking(self) -> bool:
-        return self._look_left > 0
 
     def next_command(
         self,

@@ -230,7 +230,7 @@ class Degrader:
     Decisions use the last frame's cost, in integer microseconds.
     """
 
-    def __init__(self, nominal_particles: int = 100, min_particles: int = 25, high_permille: int = 900,
+    def __init__(self, nominal_particles: int, min_particles: int = 25, high_permille: int = 900,
                  low_permille: int = 500) -> None:
         if not 1 <= min_particles <= nominal_particles:
             raise ValueError(f"Degrader: need 1 <= min_particles <= nominal ({min_particles}, {nominal_particles})")

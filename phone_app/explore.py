@@ -26,13 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from phone_app import planner
-from phone_app.behaviour import atan2_bau as _bearing
-from phone_app.behaviour import wrap_bau as _wrap
+from phone_app.fixedpoint import BAU_PER_TURN
+from phone_app.fixedpoint import atan2_bau as _bearing
+from phone_app.fixedpoint import wrap_bau_signed as _wrap
 from phone_app.planner import CostModel, Path, Terrain
 
 log = logging.getLogger(__name__)
 
-BAU_PER_TURN = 65536
 _TURN_STEP_BAU = 2731  # 15 degrees, one turn step of the gait
 
 # Heading (bau) of the unit vector (dx east, dy north) for each of the 8 neighbour directions.

@@ -16,6 +16,8 @@ import numpy as np
 
 BAU_PER_TURN = 65536
 BAU_MASK = BAU_PER_TURN - 1
+HALF_TURN = BAU_PER_TURN >> 1
+QUARTER_TURN = BAU_PER_TURN >> 2
 Q14 = 1 << 14
 
 # 4096-entry sine table (16 bau per entry, 0.088 deg): 8 KB of int16 on the phone, error < 2e-3.
@@ -29,6 +31,7 @@ ATAN_TABLE_BITS = 10
 ATAN_TABLE_SIZE = 1 << ATAN_TABLE_BITS
 ATAN_BAU = np.round(np.arctan(np.arange(ATAN_TABLE_SIZE + 1) / ATAN_TABLE_SIZE) * (BAU_PER_TURN / (2 * math.pi)))
 ATAN_BAU = ATAN_BAU.astype(np.int32)
+_ATAN_LIST = [int(v) for v in ATAN_BAU]  # the same table as Python ints, for the scalar path
 
 _ROUND_SHIFT = 1 << (_SIN_SHIFT - 1)
 
@@ -36,6 +39,11 @@ _ROUND_SHIFT = 1 << (_SIN_SHIFT - 1)
 def bau_from_rad(rad: float) -> int:
     """Start-up/boundary conversion (world radians -> phone bau); not for hot paths."""
     return int(round(rad * BAU_PER_TURN / (2 * math.pi))) & BAU_MASK
+
+
+def bau_of_degrees(deg: int) -> int:
+    """Whole degrees -> bau, in integers (floor), for parameters given in degrees on the phone."""
+    return deg * BAU_PER_TURN // 360
 
 
 def bau_from_deg(deg: float) -> int:
@@ -73,8 +81,10 @@ def atan2_bau(y, x):
     """Binary angle of the vector (x, y), 0..65535; (0, 0) gives 0.
 
     Octant reduction plus one table lookup of atan(min/max): error below 0.1 deg, enough for bearings and means.
-    Works elementwise on int arrays.
+    Works elementwise on int arrays; two ints take a plain-integer path (numpy on one value costs far more).
     """
+    if type(y) is int and type(x) is int:
+        return _atan2_bau_int(y, x)
     y_arr = np.asarray(y, dtype=np.int64)
     x_arr = np.asarray(x, dtype=np.int64)
     ay = np.abs(y_arr)
@@ -91,6 +101,21 @@ def atan2_bau(y, x):
     if ang.ndim == 0:
         return int(ang)
     return ang
+
+
+def _atan2_bau_int(y: int, x: int) -> int:
+    if x == 0 and y == 0:
+        return 0
+    ax, ay = abs(x), abs(y)
+    if ax >= ay:
+        a = _ATAN_LIST[(ay * ATAN_TABLE_SIZE + (ax >> 1)) // ax]
+    else:
+        a = QUARTER_TURN - _ATAN_LIST[(ax * ATAN_TABLE_SIZE + (ay >> 1)) // ay]
+    if x < 0:
+        a = HALF_TURN - a
+    if y < 0:
+        a = -a
+    return a & BAU_MASK
 
 
 def isqrt_array(v) -> np.ndarray:
@@ -182,10 +207,6 @@ class IntRng:
         if bound <= 0:
             raise ValueError(f"IntRng.below: bound must be > 0, got {bound}")
         return (self.u32(n) * int(bound)) >> 32
-
-    def randint(self, bound: int) -> int:
-        """One integer in 0..bound-1."""
-        return int(self.below(1, bound)[0])
 
     def normal(self, n: int, sigma: int) -> np.ndarray:
         """n integers ~ N(0, sigma^2): Irwin-Hall sum of 4 uniforms (tails cut at +-3.46 sigma).

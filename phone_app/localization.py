@@ -27,7 +27,16 @@ import numpy as np
 
 from phone_app import budget
 from phone_app.faces import quarter_turn_residual
-from phone_app.fixedpoint import IntRng, atan2_bau, bau_from_deg, cos_q14, isqrt_array, sin_q14, wrap_bau
+from phone_app.fixedpoint import (
+    BAU_PER_TURN,
+    IntRng,
+    atan2_bau,
+    bau_from_deg,
+    cos_q14,
+    isqrt_array,
+    sin_q14,
+    wrap_bau,
+)
 
 WEIGHT_TOTAL = 1 << 20
 
@@ -98,6 +107,9 @@ class FilterParams:
     face_offset_permille: int = 60
     face_offset_max_range_mm: int = 1000
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
+
+
+PARTICLES = 100  # the paper's particle count
 
 
 class ParticleFilter:
@@ -277,7 +289,7 @@ class ParticleFilter:
         idx = self.rng.below(k, self.n)
         self.x[idx] = self.rng.below(k, width_mm)
         self.y[idx] = self.rng.below(k, height_mm)
-        self.th[idx] = self.rng.below(k, 65536)
+        self.th[idx] = self.rng.below(k, BAU_PER_TURN)
         self.recovered += k
         self._ema_fast = self._ema_slow
 
@@ -379,7 +391,7 @@ _GAUSS_Q8 = np.round(256 * np.exp(-np.arange(4096) / 512.0)).astype(np.int64)
 # -log2 of (floor + (1 - floor) * g) in Q8 is computed through this table of log2(v / 256) * 256, v = 1..256.
 _LOG2_Q8 = np.round(np.log2(np.maximum(np.arange(257), 1) / 256.0) * 256).astype(np.int64)
 # 2^(-k / 256) in Q16 for k = 0..255.
-_EXP2_NEG_Q16 = np.round(65536 * 2.0 ** (-np.arange(256) / 256.0)).astype(np.int64)
+_EXP2_NEG_Q16 = np.round((1 << 16) * 2.0 ** (-np.arange(256) / 256.0)).astype(np.int64)
 
 
 def _gauss_q8(d2, sigma2):

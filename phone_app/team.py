@@ -32,13 +32,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bridge import crc
+from bridge.errors import ProtocolError
+from bridge.l2cap.constants import DEFAULT_MTU, MIN_MTU
 
 log = logging.getLogger(__name__)
 
 MAGIC = 0x54  # 'T'
 VERSION = 2  # 2: the optional seen-rows block (FLAG_SEEN_ROWS)
-DEFAULT_MTU = 672  # L2CAP default SDU size (links.md)
-MIN_MTU = 48  # L2CAP minimum MTU
 
 FLAG_HAS_TARGET = 0x01
 FLAG_SNAPSHOT = 0x02  # the landmark block carries (part of) a periodic full snapshot
@@ -69,7 +69,7 @@ class Encoding(enum.IntEnum):
     BITMAP = 2
 
 
-class TeamMessageError(ValueError):
+class TeamMessageError(ProtocolError):
     """A team message that cannot be decoded; `reason` names the counter it is counted under."""
 
     def __init__(self, reason: str, offset: int, detail: str) -> None:

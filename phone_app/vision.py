@@ -77,22 +77,23 @@ class VisionParams:
     border_v_min: int = 172
     free_margin_permille: int = 80  # free rays end this share short of a robot/border contact
     stepping_certainty_q8: int = 160
+    # The height under a gate's lintel, as the team measured it on the arena: a gate's bottom edge in the image is
+    # this high, so its range comes from a second row-to-range table.
+    gate_clear_mm: int = 150
     faces: FaceParams | None = field(default_factory=FaceParams)  # None: no face fitting
 
 
 class Vision:
     """Built once from the camera calibration; `process` is the per-frame hot path."""
 
-    def __init__(self, calib, params: VisionParams | None = None, gate_clear_m: float | None = None) -> None:
-        from world import render as _render  # calibration constants only (scene geometry the team measured)
-
+    def __init__(self, calib, params: VisionParams | None = None) -> None:
         self.calib = calib
         self.params = params or VisionParams()
         p = self.params
         if calib.width % p.band_px:
             raise ValueError(f"Vision: band_px {p.band_px} must divide the frame width {calib.width}")
         self.width, self.height = int(calib.width), int(calib.height)
-        clear = _render.GATE_CLEAR_M if gate_clear_m is None else gate_clear_m
+        clear = p.gate_clear_mm / 1000.0
         # Start-up tables (floats allowed here, never in process()).
         fwd_ground = calib.ground_forward_of_row(np.arange(self.height), 0.0)
         fwd_gate = calib.ground_forward_of_row(np.arange(self.height), clear)
@@ -289,11 +290,3 @@ def classify_motion(samples_digits, still_var: int = 9, fallen_z_max: int = 28) 
     # variance of z (a proxy for magnitude while upright), integer: (n*sum(z^2) - sum(z)^2) / n^2
     var = (n * int((z * z).sum()) - int(z.sum()) ** 2) // (n * n)
     return "stepping" if var > still_var else "standing"
-
-
-def default_vision() -> Vision:
-    """Vision for the default camera (what the app builds at start-up)."""
-    from world.render import DEFAULT_CAMERA
-
-    return Vision(DEFAULT_CAMERA)
-

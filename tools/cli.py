@@ -11,8 +11,9 @@ import argparse
 import importlib
 import logging
 import sys
+from contextlib import contextmanager
 
-from tools.errors import UsageError
+from tools.errors import MaslamError, UsageError, error_line, exit_code
 
 # name -> (module, one-line help)
 __all__ = ["SUBCOMMANDS", "UsageError", "main"]
@@ -32,6 +33,28 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+
+
+@contextmanager
+def progress_bar(total: int, desc: str, disabled: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="block", disable=True if disabled else None, file=sys.stderr,
+               leave=False)
+    try:
+        yield bar.update
+    finally:
+        bar.close()
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, client_help: str) -> None:
+    """The Zenoh options `maslam world` and `maslam robot` share (endpoints are each command's own)."""
+    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
+                        help=f"Zenoh mode (client: {client_help})")
+    parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
+    parser.add_argument("--lease-ms", type=int, default=None,
+                        help="Zenoh lease: how soon others notice this process frozen or cut off (default 10000)")
+    parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
@@ -67,9 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._module.run(args) or 0)
-    except UsageError as exc:
-        print(f"maslam {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except MaslamError as exc:
+        print(error_line(args.command, exc), file=sys.stderr)
+        return exit_code(exc)
     except KeyboardInterrupt:
         return 130
 

@@ -1,4 +1,4 @@
-"""`maslam conformance`: Protocol 1.0 conformance checks (tools/conformance.py) against any port, with the official
+"""`maslam conformance`: Protocol 1.0 conformance checks (host/conformance.py) against any port, with the official
 dynamixel_sdk as the client.
 
 Read-only by default so it is safe on a robot someone cares about; `--write` adds checks that change settings
@@ -13,7 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from tools import conformance as cf
+from bridge.errors import DeviceError
+from host import conformance as cf
 from tools.errors import UsageError
 
 EXIT_OK, EXIT_FAILED, EXIT_NO_DEVICE = 0, 1, 3
@@ -45,9 +46,9 @@ def run(args: argparse.Namespace) -> int:
             scope = "servo" if check.per_servo else "bus"
             print(f"{check.name:<26} {'write' if check.writes else 'read ':<5} {scope:<5} {check.summary}")
         return EXIT_OK
-    from tools.deploy import DeployError
-    from tools.deploy_cmd import parse_ids, progress_bar, resolve_port
-    from tools.serial_client import ClientError, sdk_port
+    from bridge.controller_client import sdk_port
+    from host.devices import parse_ids, resolve_port
+    from tools.cli import progress_bar
 
     ids = parse_ids(args.ids, "--ids")
     if not 0 <= args.absent_id <= 253:
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         port_name = resolve_port(args.port, want="bus")
         port = sdk_port(port_name, args.baud, args.latency_ms)
-    except (DeployError, ClientError) as exc:
+    except DeviceError as exc:
         print(f"maslam conformance: {exc}", file=sys.stderr)
         return EXIT_NO_DEVICE
     try:

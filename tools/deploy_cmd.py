@@ -1,6 +1,6 @@
 """`maslam deploy`: a motion set into a controller's flash, or EEPROM settings onto a bare servo bus.
 
-The engines are in tools/deploy.py; this module picks the port, builds the image, shows progress and turns every
+The engines are in host/deploy.py; this module picks the port, builds the image, shows progress and turns every
 failure into one clear line and an exit code (docs/tools.md): 0 done, 1 failed (nothing half-done: the active
 image or the servo's previous value stays), 2 bad arguments or input file, 3 no device, 4 not the expected device
 or a bus that does not match the configuration.
@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
-from contextlib import contextmanager
 
-from tools import deploy as dp
+from host import deploy as dp
+from host.devices import START_EMULATOR_HINT, DeployError, NoDevice, parse_ids, resolve_port
+from tools.cli import progress_bar
 from tools.errors import UsageError
 
 # The SDK waits about 34 ms for a status packet (twice its 16 ms USB latency timer plus the packet time): a host
@@ -49,75 +49,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="USB latency allowance per reply (default the SDK's 16 ms; 1 for a tuned U2D2 or a pty)")
 
 
-def parse_ids(text: str, what: str = "--scan") -> list[int]:
-    """`1-18`, `1,2,5`, `1-4,9` → sorted ids 0..253."""
-    ids: set[int] = set()
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            lo, _, hi = part.partition("-")
-            a, b = int(lo), int(hi) if hi else int(lo)
-            if not 0 <= a <= b <= 253:
-                raise ValueError(part)
-            ids.update(range(a, b + 1))
-    except ValueError:
-        raise UsageError(f"{what} {text!r}: expected ids 0..253 like 1-18 or 1,2,5") from None
-    return sorted(ids)
-
-
-def resolve_port(port: str, want: str = "controller") -> str:
-    """`auto` → the one running emulator, else the one USB serial adapter; NoDevice/UsageError otherwise."""
-    if port != "auto":
-        return port
-    from tools.ports_cmd import list_ports
-
-    entries = list_ports()
-    emulators = [e for e in entries if e.kind == "emulator"]
-    u2d2 = [e for e in entries if e.kind == "u2d2"]
-    adapters = [e for e in entries if e.kind not in ("emulator", "u2d2")]
-    groups = (u2d2, emulators, adapters) if want == "bus" else (emulators, u2d2 + adapters)  # bare bus: a U2D2
-    for group in groups:
-        if len(group) == 1:
-            log.info("--port auto: %s (%s)", group[0].device, group[0].description)
-            return group[0].device
-        if len(group) > 1:
-            listing = ", ".join(f"{e.device} ({e.description})" for e in group)
-            raise UsageError(f"--port auto: several candidates: {listing}; choose one with --port")
-    raise dp.NoDevice(f"--port auto: no serial adapter or running emulator found; {dp.START_EMULATOR_HINT}")
-
-
-@contextmanager
-def progress_bar(total: int, desc: str, disabled: bool):
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=desc, unit="block", disable=True if disabled else None, file=sys.stderr,
-               leave=False)
-    try:
-        yield bar.update
-    finally:
-        bar.close()
-
-
 def run(args: argparse.Namespace) -> int:
     if args.retries < 0 or args.timeout <= 0:
         raise UsageError("--timeout must be positive and --retries at least 0")
-    try:
-        if args.servo_config:
-            if args.motions:
-                raise UsageError("give either MOTIONS or --servo-config, not both")
-            return deploy_servo_config(args)
-        if not args.motions:
-            raise UsageError("nothing to deploy: give a MOTIONS file or --servo-config FILE")
-        return deploy_motions(args)
-    except dp.DeployError as exc:
-        print(f"maslam deploy: {exc}", file=sys.stderr)
-        return exc.exit_code
+    if args.servo_config:
+        if args.motions:
+            raise UsageError("give either MOTIONS or --servo-config, not both")
+        return deploy_servo_config(args)
+    if not args.motions:
+        raise UsageError("nothing to deploy: give a MOTIONS file or --servo-config FILE")
+    return deploy_motions(args)
 
 
 def deploy_motions(args: argparse.Namespace) -> int:
+    from bridge.controller_client import ClientError, PhonelinkClient
     from firmware_emu.motion.loader import load_motion_file
     from firmware_emu.motion.model import MotionFormatError
-    from tools.serial_client import ClientError, PhonelinkClient
 
     if not 1 <= args.block_size <= dp.WRITE_MAX:
         raise UsageError(f"--block-size {args.block_size}: must be 1..{dp.WRITE_MAX}")
@@ -136,7 +83,7 @@ def deploy_motions(args: argparse.Namespace) -> int:
                f"{blocks} blocks of {args.block_size}")
     try:
         port_name = resolve_port(args.port)
-    except dp.NoDevice:
+    except NoDevice:
         if args.dry_run:
             print(summary)
             print("dry run: no device found, so nothing was checked on a device")
@@ -145,7 +92,7 @@ def deploy_motions(args: argparse.Namespace) -> int:
     try:
         client = PhonelinkClient.open(port_name, timeout_s=args.timeout, retries=args.retries)
     except (OSError, ValueError) as exc:
-        raise dp.NoDevice(f"--port {port_name}: cannot open: {exc}; {dp.START_EMULATOR_HINT}") from None
+        raise NoDevice(f"--port {port_name}: cannot open: {exc}; {START_EMULATOR_HINT}") from None
     with client:
         try:
             with progress_bar(blocks, "deploy", args.no_progress or args.dry_run) as update:
@@ -164,7 +111,7 @@ def deploy_motions(args: argparse.Namespace) -> int:
                     return 0
                 result = engine.run()
         except ClientError as exc:
-            raise dp.DeployError(f"{port_name}: {exc}; the active image is unchanged unless the read-back "
+            raise DeployError(f"{port_name}: {exc}; the active image is unchanged unless the read-back "
                                  "of a later deploy says otherwise") from None
     print(summary)
     print(f"deployed to {result.plan.identity.name!r} on {port_name}: wrote {result.written} blocks, "
@@ -173,7 +120,7 @@ def deploy_motions(args: argparse.Namespace) -> int:
 
 
 def deploy_servo_config(args: argparse.Namespace) -> int:
-    from tools.serial_client import ClientError, sdk_port
+    from bridge.controller_client import ClientError, sdk_port
 
     try:
         config = dp.load_servo_config(args.servo_config)
@@ -184,12 +131,12 @@ def deploy_servo_config(args: argparse.Namespace) -> int:
     try:
         port = sdk_port(port_name, args.baud, args.latency_ms)
     except ClientError as exc:
-        raise dp.NoDevice(f"{exc}; {dp.START_EMULATOR_HINT}") from None
+        raise NoDevice(f"{exc}; {START_EMULATOR_HINT}") from None
     try:
         engine = dp.ServoConfigurator(port, config, scan_ids, port_name, retries=max(args.retries, SDK_MIN_RETRIES))
         scan = engine.scan()
         if not scan.found:
-            raise dp.NoDevice(f"{port_name}: no servo answered a ping on ids {args.scan} at {args.baud} bps")
+            raise NoDevice(f"{port_name}: no servo answered a ping on ids {args.scan} at {args.baud} bps")
         engine.check(scan, args.force)
         if args.dry_run:
             print(f"{port_name}: found {sorted(scan.found)}; would configure "

@@ -1,34 +1,17 @@
-"""`maslam experiment`: agents x arenas x seeds, scored in the form of the paper's Table 1.
-
-Each run is an independent single-process mission (deterministic by its seed); runs go to worker processes
-(spawned, never forked: Zenoh sessions do not survive a fork). The table gives mean ± 95 % confidence interval
-(Student t) of accuracy, blank-map score, coverage and time to cover, plus T50/T90, overlap rate, path length per
-robot and team message bytes, with the paper's numbers beside ours. Results also go to CSV, JSON and one
-coverage-versus-time PNG per arena and agent count.
-"""
+"""`maslam experiment`: agents x arenas x seeds, scored in the form of the paper's Table 1 (`sim.experiment`)."""
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
-import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-
-from tqdm import tqdm
 
 from phone_app.explore import Policy
 from tools.errors import UsageError
 from tools.run_cmd import add_mission_arguments, positive_int
 
 POLICIES = tuple(p.value for p in Policy)  # the explorer's target policies
-
-# two-sided 95 % Student t quantiles for n-1 degrees of freedom
-_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
-        15: 2.131, 20: 2.086, 30: 2.042}
 
 
 def int_list(text: str) -> list[int]:
@@ -59,145 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_arguments(parser)
 
 
-def mean_ci(values: list[float]) -> tuple[float, float]:
-    """Mean and the half-width of its 95 % confidence interval (0 for a single value)."""
-    n = len(values)
-    if n == 0:
-        return (math.nan, math.nan)
-    mean = sum(values) / n
-    if n == 1:
-        return (mean, 0.0)
-    var = sum((v - mean) ** 2 for v in values) / (n - 1)
-    dof = n - 1
-    t = _T95.get(dof) or _T95[max(k for k in _T95 if k <= dof)]
-    return (mean, t * math.sqrt(var / n))
-
-
-def first_time(curve: list[list[float]], level: float) -> float | None:
-    for t, c in curve:
-        if c >= level - 1e-9:
-            return t
-    return None
-
-
-def one_run(job: dict) -> dict:
-    """Run one mission in a worker (imports here: the worker is a fresh interpreter)."""
-    import time
-
-    from tools.mission import Mission, MissionConfig
-    from world.arena import load_arena
-
-    arena = load_arena(job["arena"])
-    cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
-                        phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
-                        deploy_interval_s=job["deploy_interval"], resampler=job["resampler"],
-                        cover_minutes=job.get("cover_minutes"))
-    started = time.monotonic()
-    mission = Mission(cfg)
-    try:
-        metrics = mission.run()
-    finally:
-        mission.close()
-    metrics["wall_seconds"] = round(time.monotonic() - started, 3)
-    metrics["arena_arg"] = job["arena"]
-    return metrics
-
-
-def summarise(runs: list[dict]) -> list[dict]:
-    from tools.report import PAPER_TABLE1
-
-    cells: dict[tuple[str, int, str], list[dict]] = {}
-    for m in runs:
-        cells.setdefault((m.get("policy", "paper"), m["agents"], m["arena"]), []).append(m)
-    rows = []
-    for (policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][2], kv[0][1], kv[0][0])):
-        horizon = [m.get("cover_horizon_s", m["sim_seconds"]) for m in ms]
-        ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else h
-               for m, h in zip(ms, horizon, strict=True)]
-        t50 = [first_time(m["coverage_curve"], 0.5) or m["sim_seconds"] for m in ms]
-        t90 = [first_time(m["coverage_curve"], 0.9) or m["sim_seconds"] for m in ms]
-        overlap = [sum(r["coverage"] for r in m["per_robot"]) - m["coverage"] for m in ms]
-        path = [sum(r.get("path_length_m", 0.0) for r in m["per_robot"]) / max(1, len(m["per_robot"])) for m in ms]
-        traffic = [sum(r["team_bytes_sent"] for r in m["per_robot"]) / max(1, len(m["per_robot"])) / m["sim_seconds"]
-                   for m in ms]
-        paper = PAPER_TABLE1.get((agents, arena))
-        row = {"policy": policy, "agents": agents, "arena": arena, "runs": len(ms)}
-        for key, vals in (("accuracy", [m["accuracy_score"] for m in ms]),
-                          ("blank_map", [m["blank_map_score"] for m in ms]),
-                          ("coverage", [m["coverage"] for m in ms]), ("time_to_cover_s", ttc), ("t50_s", t50),
-                          ("t90_s", t90), ("overlap", overlap), ("path_m_per_robot", path),
-                          ("team_bytes_per_s_per_robot", traffic),
-                          ("mean_pose_error_m", [_mean([r["mean_pose_error_m"] for r in m["per_robot"]]) for m in ms])):
-            row[key], row[key + "_ci95"] = mean_ci([float(v) for v in vals])
-        row["covered_runs"] = sum(1 for m in ms if m["time_to_cover_s"] is not None)
-        row["covered_in_time_runs"] = sum(1 for m in ms if _in_time(m))
-        row["cover_horizon_s"] = max(horizon)
-        row["paper_accuracy"] = paper[0] if paper else None
-        row["paper_coverage"] = paper[1] if paper else None
-        row["paper_time_s"] = paper[2] if paper else None
-        rows.append(row)
-    _add_time_against_one_robot(rows, cells)
-    return rows
-
-
-def _in_time(m: dict) -> bool:
-    return m["time_to_cover_s"] is not None and m["time_to_cover_s"] <= m["sim_seconds"]
-
-
-def _add_time_against_one_robot(rows: list[dict], cells: dict[tuple[str, int, str], list[dict]]) -> None:
-    """A team's time to cover over one robot's: the sum of the team's times over the sum of one robot's, on the
-    seeds where both covered, and how many seeds paired. A run that did not cover has no time to compare, and a
-    mean over different seeds would mix easy runs with hard ones. None where nothing pairs. `time_vs_one_robot`
-    pairs runs that covered within the cover horizon; `time_vs_one_robot_in_time` only those that covered within
-    --minutes, which leaves out every slow run of one robot."""
-    for row in rows:
-        alone = {m["seed"]: m for m in cells.get((row["policy"], 1, row["arena"]), [])}
-        team = {m["seed"]: m for m in cells[(row["policy"], row["agents"], row["arena"])]}
-        for key, ok in (("", lambda m: m["time_to_cover_s"] is not None), ("_in_time", _in_time)):
-            pairs = [(alone[s]["time_to_cover_s"], t["time_to_cover_s"]) for s, t in team.items()
-                     if ok(t) and s in alone and ok(alone[s])]
-            row["paired_runs" + key] = len(pairs)
-            row["time_vs_one_robot" + key] = (round(sum(t for _, t in pairs) / sum(a for a, _ in pairs), 3)
-                                              if pairs and row["agents"] != 1 else None)
-
-
-def _mean(values: list) -> float:
-    vals = [v for v in values if v is not None]
-    return sum(vals) / len(vals) if vals else math.nan
-
-
-def _ratio(row: dict, key: str) -> str:
-    value = row.get("time_vs_one_robot" + key)
-    return "" if value is None else f"{value:.2f} ({row['paired_runs' + key]})"
-
-
-def format_table(rows: list[dict]) -> str:
-    horizon = max((r.get("cover_horizon_s", 0) for r in rows), default=0)
-    head = ("policy", "agents", "arena", "accuracy", "blank", "coverage %", f"time to cover s (<= {horizon:.0f} s)",
-            "T50 s", "T90 s", "overlap", "bytes/s/robot", "vs 1 robot", "vs 1 robot in time", "paper acc",
-            "paper cov %", "paper time")
-    lines = [head]
-    for r in rows:
-        lines.append((
-            r["policy"], str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}",
-            f"{r['blank_map']:.0f}",
-            f"{100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f}",
-            f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']}, "
-            f"{r['covered_in_time_runs']} in time)",
-            f"{r['t50_s']:.0f}", f"{r['t90_s']:.0f}", f"{r['overlap']:.2f}", f"{r['team_bytes_per_s_per_robot']:.0f}",
-            _ratio(r, ""), _ratio(r, "_in_time"),
-            "" if r["paper_accuracy"] is None else str(r["paper_accuracy"]),
-            "" if r["paper_coverage"] is None else f"{100 * r['paper_coverage']:.2f}",
-            "" if r["paper_time_s"] is None else "5:00",
-        ))
-    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
-    out = ["  ".join(c.rjust(widths[i]) for i, c in enumerate(line)) for line in lines]
-    out.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(out)
-
-
 def run(args: argparse.Namespace) -> int:
-    from tools import report
+    from sim import experiment
     from world.arena import ArenaFormatError, load_arena
 
     arenas = [a.strip() for a in args.arenas.split(",") if a.strip()]
@@ -225,33 +71,9 @@ def run(args: argparse.Namespace) -> int:
              "resampler": args.resampler}
             for a in arenas for n in args.agents for pol in policies
             for s in range(args.first_seed, args.first_seed + args.seeds)]
-    runs: list[dict] = []
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool, \
-            tqdm(total=len(jobs), unit="run", disable=args.no_progress, desc="experiment") as bar:
-        futures = [pool.submit(one_run, job) for job in jobs]
-        for fut in as_completed(futures):
-            runs.append(fut.result())
-            bar.update(1)
-    runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], m["seed"]))
-    rows = summarise(runs)
-    report.write_json(args.out / "runs.json", runs)
-    report.write_json(args.out / "table.json", rows)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
-    writer.writeheader()
-    writer.writerows(rows)
-    report.atomic_write_bytes(args.out / "table.csv", buf.getvalue().encode())
-    for arena in sorted({m["arena"] for m in runs}):
-        for agents in sorted({m["agents"] for m in runs}):
-            for pol in policies:
-                curves = {f"seed {m['seed']}": [tuple(p) for p in m["coverage_curve"]] for m in runs
-                          if m["arena"] == arena and m["agents"] == agents and m["policy"] == pol}
-                if not curves:
-                    continue
-                suffix = "" if len(policies) == 1 else f"-{pol}"
-                name = f"coverage-{arena}-{agents}r{suffix}.png"
-                report.write_png(args.out / name, report.coverage_plot(
-                    curves, f"coverage vs time, {agents} robot(s), {arena}, {pol} policy"))
-    print(format_table(rows))
+    runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress)
+    rows = experiment.summarise(runs)
+    experiment.write_outputs(args.out, runs, rows, policies)
+    print(experiment.format_table(rows))
     print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png")
     return 0

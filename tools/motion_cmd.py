@@ -7,7 +7,7 @@ import json
 import sys
 
 from firmware_emu.motion.loader import load_motion_file
-from firmware_emu.motion.model import TICK_S, MotionFormatError, MotionSet
+from firmware_emu.motion.model import MotionFormatError, MotionSet
 from firmware_emu.motion.project_format import save_project
 from tools.errors import UsageError
 
@@ -37,7 +37,7 @@ def info_rows(motion_set: MotionSet) -> list[dict]:
         page = motion_set.pages[number]
         rows.append({"number": number, "name": page.name, "steps": len(page.steps), "repeat": page.repeat,
                      "speed_rate": page.speed_rate, "duration_ticks": page.duration_ticks(),
-                     "duration_s": round(page.duration_ticks() * TICK_S, 3), "next": page.next, "exit": page.exit})
+                     "duration_s": round(page.duration_s(), 3), "next": page.next, "exit": page.exit})
     return rows
 
 

@@ -17,6 +17,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tools.cli import add_zenoh_arguments
     from tools.run_cmd import positive_float
 
     parser.add_argument("--name", required=True, help="robot name (1-64 of A-Z a-z 0-9 _ . -)")
@@ -24,12 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Zenoh endpoint of the world or a router (repeatable)")
     parser.add_argument("--listen", action="append", metavar="ENDPOINT",
                         help="Zenoh endpoint to listen on so teammates link directly (default tcp/127.0.0.1:0)")
-    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
-                        help="Zenoh mode (client: everything through the router at --connect)")
-    parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
-    parser.add_argument("--lease-ms", type=int, default=None,
-                        help="Zenoh lease: how soon others notice this process frozen or cut off (default 10000)")
-    parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
+    add_zenoh_arguments(parser, "everything through the router at --connect")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: the world's)")
     parser.add_argument("--join-timeout", type=positive_float, default=60.0,
                         help="seconds to wait for the world's welcome (default 60)")
@@ -38,10 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
+    from bridge import world_link as wl
     from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
-    from tools import world_link as wl
+    from sim.robot_proc import JoinError, RobotProcess
     from tools.cli import UsageError
-    from tools.robot_proc import JoinError, RobotProcess
 
     listen = args.listen
     if args.mode == "client":

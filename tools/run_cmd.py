@@ -7,6 +7,8 @@ import logging
 import time
 from pathlib import Path
 
+from phone_app.budget import PHONE_MHZ
+from phone_app.localization import PARTICLES
 from tools.cli import UsageError
 
 log = logging.getLogger(__name__)
@@ -35,9 +37,10 @@ def positive_float(text: str) -> float:
 def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by `run` and `experiment`."""
     parser.add_argument("--minutes", type=positive_float, default=5.0, help="simulated minutes (default 5)")
-    parser.add_argument("--phone-mhz", type=positive_float, default=235.0,
-                        help="phone CPU clock in MHz for the ARM9 cycle budget (default 235)")
-    parser.add_argument("--particles", type=positive_int, default=100, help="particles per robot (default 100)")
+    parser.add_argument("--phone-mhz", type=positive_float, default=float(PHONE_MHZ),
+                        help=f"phone CPU clock in MHz for the ARM9 cycle budget (default {PHONE_MHZ})")
+    parser.add_argument("--particles", type=positive_int, default=PARTICLES,
+                        help=f"particles per robot (default {PARTICLES})")
     parser.add_argument("--policy", choices=("paper", "coordinated"), default="paper",
                         help="frontier target policy (default: the paper's rule)")
     parser.add_argument("--resampler", choices=("select", "systematic"), default="select",
@@ -60,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     """The arena, the run folder (created) and the MissionConfig the mission options describe: shared by
     `maslam run` and `maslam world`, so both read the options the same way. Bad input is a UsageError."""
-    from tools.mission import MissionConfig
+    from sim.mission import MissionConfig
     from world.arena import ArenaFormatError, load_arena
 
     try:
@@ -81,8 +84,8 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.mission import Mission
-    from tools.report import summary_table
+    from sim.mission import Mission
+    from sim.report import summary_table
 
     cfg, out = mission_from_args(args)
     started = time.monotonic()

@@ -19,6 +19,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tools.cli import add_zenoh_arguments
     from tools.run_cmd import add_mission_arguments, positive_float, positive_int
 
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
@@ -26,12 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "tcp/127.0.0.1:7447 or unixsock-stream/PATH")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="also connect to this endpoint (a `maslam router`; repeatable)")
-    parser.add_argument("--mode", choices=("peer", "client"), default="peer",
-                        help="Zenoh mode (client: attach to a router given with --connect)")
-    parser.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
-    parser.add_argument("--lease-ms", type=int, default=None,
-                        help="Zenoh lease: how soon others notice this process frozen or cut off (default 10000)")
-    parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
+    add_zenoh_arguments(parser, "attach to a router given with --connect")
     parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
     parser.add_argument("--agents", type=positive_int, default=2, help="robots expected (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -47,12 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
+    from bridge import world_link as wl
     from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
-    from tools import world_link as wl
+    from sim.report import summary_table
+    from sim.world_proc import NoRobotError, World, WorldOptions
     from tools.cli import UsageError
-    from tools.report import summary_table
     from tools.run_cmd import mission_from_args
-    from tools.world_proc import NoRobotError, World, WorldOptions
 
     try:
         for endpoint in args.listen + args.connect:

@@ -22,6 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bridge.errors import FileFormatError
+
 FREE, WALL, GATE = 0, 1, 2
 _CHAR_TO_CELL = {".": FREE, "W": WALL, "G": GATE, "S": FREE}
 _CELL_TO_CHAR = {FREE: ".", WALL: "W", GATE: "G"}
@@ -30,7 +32,7 @@ _PNG_COLOURS = {(0, 0, 0): WALL, (255, 255, 0): GATE, (0, 255, 0): "S", (255, 25
 BUILTIN = ("arena1", "arena2", "arena3")
 
 
-class ArenaFormatError(ValueError):
+class ArenaFormatError(FileFormatError):
     """A bad arena file; the message names the place (file:line:column or pixel) and what was expected."""
 
 

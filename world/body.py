@@ -131,11 +131,6 @@ class Body:
     def pose(self) -> tuple[float, float, float]:
         return (self.x, self.y, self.theta)
 
-    @property
-    def crawling(self) -> bool:
-        """Low posture (both knees deeply bent): fits under a gate."""
-        return self.detector.low
-
     def joint_torques(self) -> dict[int, float]:
         """External torque on each servo (N*m, signed along the servo's position axis) from what the body pushes."""
         return dict(self._torques)

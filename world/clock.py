@@ -8,6 +8,7 @@ event order depend on rounding. Events at the same instant run in the order they
 from __future__ import annotations
 
 import heapq
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -92,3 +93,32 @@ class VirtualClock:
             self._now = event.time_us
             event.callback()
         self._now = max(self._now, int(end_us))
+
+
+def run_paced(clock, end_us: int, stop, start_ns: int | None = None) -> int:
+    """Drive a `VirtualClock` at wall-clock pace until `end_us` or `stop` (a threading.Event) is set.
+
+    Both ends of the link keep their periodic work on a VirtualClock (the same schedule as `maslam run`), but here
+    virtual time follows the wall clock: `clock.now_us` advances by the wall time elapsed since `start_ns`
+    (time.monotonic_ns). A late process catches up by running the missed events back to back, so the schedule
+    keeps its order even when the host is slow. Returns the worst lag seen (µs behind the wall clock).
+    """
+    start_us = clock.now_us
+    start_ns = time.monotonic_ns() if start_ns is None else start_ns
+    worst = 0
+    while not stop.is_set():
+        wall = start_us + (time.monotonic_ns() - start_ns) // 1000
+        target = min(wall, end_us)
+        if target > clock.now_us:
+            nxt = clock.next_time_us()
+            if nxt is not None:
+                worst = max(worst, target - nxt)
+            clock.run_until(target)
+        if clock.now_us >= end_us:
+            break
+        nxt = clock.next_time_us()
+        wake = end_us if nxt is None else min(nxt, end_us)
+        wait_us = wake - (start_us + (time.monotonic_ns() - start_ns) // 1000)
+        if wait_us > 0:
+            stop.wait(min(wait_us, 50_000) / 1e6)
+    return max(0, worst)

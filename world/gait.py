@@ -14,8 +14,9 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
+from firmware_emu.control_table import DEG_PER_UNIT
+
 CENTRE = 512
-DEG_PER_UNIT = 0.29  # AX-12A: 300 degrees over 0..1023 (dynamixel-ax12.md)
 
 
 def units(deg: float) -> int:

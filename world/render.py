@@ -82,12 +82,6 @@ class CameraModel:
         u = np.arange(self.width, dtype=np.float64)
         return np.arctan2(self.cx - u, self.focal_px)
 
-    def row_depression(self, pitch_rad: float | None = None) -> np.ndarray:
-        """Angle below the horizontal of each row's ray (radians)."""
-        p = self.pitch_rad if pitch_rad is None else pitch_rad
-        v = np.arange(self.height, dtype=np.float64)
-        return p + np.arctan((v - self.cy) / self.focal_px)
-
     def row_of(self, forward_m, height_m, cam_height_m: float | None = None, pitch_rad: float | None = None):
         """Image row (float) of a point at forward distance X and height z."""
         h = self.mount_height_m if cam_height_m is None else cam_height_m

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bridge.stream import ByteStream
+from bridge.stream import ByteStream, StreamWrapper
 
 
 @dataclass
@@ -96,30 +96,19 @@ class WireFaults:
         return bytes(buf)
 
 
-class FaultyStream:
+class FaultyStream(StreamWrapper):
     """A ByteStream whose writes pass through `WireFaults`; reads (and a pty's `drain`) go straight through."""
 
     def __init__(self, inner: ByteStream, faults: WireFaults, rng: np.random.Generator) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.faults = faults
         self._rng = rng
 
-    def write(self, data: bytes) -> int:
-        out = self.faults.corrupt(bytes(data), self._rng)
+    def _write(self, data: bytes) -> int:
+        out = self.faults.corrupt(data, self._rng)
         if out:
             self.inner.write(out)
         return len(data)
 
-    def read(self, size: int = -1) -> bytes:
-        return self.inner.read(size)
-
-    def drain(self) -> bytes:
-        drain = getattr(self.inner, "drain", None)
-        return drain() if drain is not None else self.inner.read()
-
-    @property
-    def in_waiting(self) -> int:
-        return self.inner.in_waiting
-
-    def close(self) -> None:
-        self.inner.close()
+    def drain(self) -> bytes:  # an inner stream with its own drain replaces this (StreamWrapper)
+        return self.inner.read()

@@ -24,6 +24,10 @@ import logging
 import struct
 from dataclasses import dataclass
 
+from bridge.errors import FrameError
+from bridge.irda.sir import DEFAULT_XBOFS
+from bridge.uart import wire_time_us
+
 log = logging.getLogger(__name__)
 
 # --- spec constants -------------------------------------------------------------------------------------------------
@@ -77,13 +81,10 @@ XBOFS_AT_115200 = (48, 24, 12, 5, 3, 2, 1, 0)  # scaled down by baud / 115200 at
 MIN_TURNAROUND_US = (10_000, 5_000, 1_000, 500, 100, 50, 10, 0)
 LINK_DISCONNECT_S = (3, 8, 12, 16, 20, 25, 30, 40)
 DISCOVERY_BAUD = 9600  # discovery and set-up always run at 9600 baud (§6.3)
-DEFAULT_XBOFS = 10
 
 US_PER_S = 1_000_000
 
 
-class FrameError(ValueError):
-    """A frame or parameter list that cannot be decoded; the message says what and where."""
 
 
 # --- frames ---------------------------------------------------------------------------------------------------------
@@ -272,8 +273,8 @@ def negotiate(local: Qos, remote: Qos) -> LinkParams:
 
 
 def frame_time_us(n_bytes: int, baud: int) -> int:
-    """Time to send n bytes on an asynchronous line: 10 bits per byte (start, 8 data, stop)."""
-    return (n_bytes * 10 * US_PER_S + baud - 1) // baud
+    """Time to send n bytes of a frame on the SIR line."""
+    return wire_time_us(n_bytes, baud)
 
 
 # --- discovery and connection information fields ---------------------------------------------------------------------

@@ -11,12 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 
-US_PER_S = 1_000_000
-BITS_PER_BYTE = 10
-
-
-def byte_time_us(baud: int) -> float:
-    return BITS_PER_BYTE * US_PER_S / baud
+from bridge.uart import BITS_PER_BYTE, US_PER_S, wire_time_us
 
 
 class Pacer:
@@ -74,4 +69,4 @@ class Pacer:
 
     @staticmethod
     def _duration_us(n_bytes: int, baud: int) -> int:
-        return (n_bytes * BITS_PER_BYTE * US_PER_S + baud - 1) // baud
+        return wire_time_us(n_bytes, baud)

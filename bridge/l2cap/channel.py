@@ -9,13 +9,15 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
+from bridge.errors import LinkError
+
 from . import constants as c
 
 if TYPE_CHECKING:
     from .device import BluetoothDevice
 
 
-class L2capError(Exception):
+class L2capError(LinkError):
     """A Symbian-style failure: `code` is the KErr value an S60 application would get."""
 
     def __init__(self, code: int, message: str) -> None:
@@ -23,7 +25,7 @@ class L2capError(Exception):
         self.code = code
 
 
-class VirtualSyncError(RuntimeError):
+class VirtualSyncError(LinkError, RuntimeError):
     """In virtual time, a message due for delivery never physically arrived through Zenoh (sessions not linked?)."""
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from bridge.errors import FrameError
+
 from . import constants as c
 
 ENVELOPE_MAGIC = b"MB"
@@ -23,8 +25,6 @@ _ENVELOPE = struct.Struct("<2sBB6s6sII")  # magic, version, kind, src, dst, seq,
 ENVELOPE_HEADER_LEN = _ENVELOPE.size
 
 
-class FrameError(ValueError):
-    """Malformed bytes from the network."""
 
 
 # --- Bluetooth device addresses

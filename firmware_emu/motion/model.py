@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from fractions import Fraction
 
+from bridge.errors import FileFormatError
+
 MAX_STEPS_PER_PAGE = 7  # both RoboPlus and Motion512 pages hold at most 7 key frames
 MAX_PAGE_NUMBER = 255
 MAX_TICKS_PER_FIELD = 255  # pause and time are bytes in 8 ms units on the controller
@@ -23,7 +25,7 @@ COMMAND_KINDS = (
 )
 
 
-class MotionFormatError(ValueError):
+class MotionFormatError(FileFormatError):
     """A motion file or motion set that cannot be played; the message says file, page, step, line and what."""
 
     def __init__(self, what: str, *, file: str | None = None, page: int | None = None, step: int | None = None,
@@ -144,11 +146,6 @@ class MotionSet:
             if self.pages[number].name == name:
                 return self.pages[number]
         raise KeyError(f"no page named {name!r} in motion set {self.name!r}")
-
-    def page_for_command(self, kind: str) -> MotionPage:
-        if kind not in self.commands:
-            raise KeyError(f"motion set {self.name!r} has no page for command {kind!r}")
-        return self.pages[self.commands[kind]]
 
     def step_count(self) -> int:
         return sum(len(page.steps) for page in self.pages.values())

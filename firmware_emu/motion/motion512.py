@@ -8,7 +8,6 @@ joints to arbitrary positions. Layout: docs/motion-format.md.
 from __future__ import annotations
 
 import struct
-from pathlib import Path
 
 from .model import MAX_STEPS_PER_PAGE, MotionFormatError, MotionPage, MotionSet, MotionStep
 
@@ -41,11 +40,6 @@ def checksum_byte(page: bytes) -> int:
 
 def looks_like_motion512(data: bytes) -> bool:
     return len(data) == FILE_SIZE
-
-
-def load_motion512(path: str | Path, skip_bad_pages: bool = False) -> tuple[MotionSet, list[str]]:
-    path = Path(path)
-    return parse_motion512(path.read_bytes(), str(path), name=path.stem, skip_bad_pages=skip_bad_pages)
 
 
 def bad_pages(data: bytes) -> list[tuple[int, int]]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 from .model import (
     MAX_COMPLIANCE_LEVEL,
@@ -86,11 +85,6 @@ def read_envelope(data: bytes, source: str = "<bytes>") -> Envelope:
     if bom:
         return Envelope(True, end, trailer, newline_after, checksum(body), None)
     return Envelope(False, end, trailer, newline_after, checksum(BOM + body), checksum(body))
-
-
-def load_mtn(path: str | Path) -> tuple[MotionSet, list[str]]:
-    path = Path(path)
-    return parse_mtn(path.read_bytes(), str(path), name=path.stem)
 
 
 def parse_mtn(data: bytes, source: str = "<bytes>", name: str = "") -> tuple[MotionSet, list[str]]:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge.errors import MaslamError, ProtocolError
 from bridge.phonelink import MotionResult
 
 from .model import MotionPage, MotionSet
@@ -28,11 +29,11 @@ DEFAULT_TICK_US = 8000
 _PLAN_CACHE_SIZE = 1024
 
 
-class UnknownPageError(ValueError):
+class UnknownPageError(ProtocolError):
     """PLAY of a page that is empty or not in the motion set."""
 
 
-class PlaybackBusyError(RuntimeError):
+class PlaybackBusyError(MaslamError, RuntimeError):
     """PLAY while a motion is playing (the controller must STOP/HALT first, as the real board does)."""
 
 

@@ -22,10 +22,6 @@ _PAGE_KEYS = {"number", "name", "next", "exit", "repeat", "speed_rate", "accel",
 _STEP_KEYS = {"positions", "pause", "time"}
 
 
-def looks_like_project_file(head: bytes) -> bool:
-    return head.lstrip().startswith(b"{") and FORMAT_NAME.encode() in head
-
-
 def load_project(path: str | os.PathLike[str]) -> tuple[MotionSet, list[str]]:
     path = Path(path)
     try:

@@ -1,0 +1,140 @@
+"""One robot, assembled the way it is bolted together on the bench, from one `RobotSpec`.
+
+18 AX-12A servos on a Dynamixel bus (Protocol 1.0 bytes through `LocalBusPort`), the controller firmware, an IrDA
+link on a real pty between the controller's MCP2150 and the phone, the phone app, and (switched on at
+deployment) a Bluetooth radio on a Zenoh session. The single-process mission and `maslam robot` both build their
+robots here, so the two kinds of run cannot drift apart; every random stream comes from `sim.streams`.
+
+The only non-wire coupling is mechanical and is left to the caller: it reads `joint_positions()` into the body
+and hands the body's reaction torques back with `set_torques()`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from bridge.irda.link import Mcp2150Link, PhoneLink
+from bridge.l2cap import BluetoothDevice
+from bridge.ports import pty_pair
+from bridge.stream import TapStream
+from bridge.world_link import robot_bdaddr
+from firmware_emu.bus import LocalBusPort, ServoBus
+from firmware_emu.controller import Controller
+from firmware_emu.motion.model import MotionSet
+from firmware_emu.servo import AX12
+from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
+from phone_app.budget import PHONE_MHZ
+from phone_app.localization import PARTICLES
+from phone_app.vision import Vision
+from sim.metrics import PhoneRecord
+from sim.phone_units import PhonePose
+from sim.streams import RobotStreams, robot_streams
+from world.render import CameraModel
+
+ROBOT_NAMES = ["Rogue", "Storm", "Blaze", "Comet", "Dash", "Echo", "Flint", "Gale"]
+SERVOS = 18  # a Bioloid humanoid: IDs 1..18
+Tap = Callable[[str, bytes], None]  # (direction, bytes)
+
+
+def robot_name(i: int) -> str:
+    return ROBOT_NAMES[i] if i < len(ROBOT_NAMES) else f"Robot{i + 1}"
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Everything that decides how one robot is built and behaves; the mission or the world's WELCOME gives it."""
+
+    index: int
+    agents: int
+    seed: int
+    rows: int
+    cols: int
+    cell_mm: int
+    start_pose: PhonePose
+    camera: CameraModel  # the phone's calibrated camera model
+    tick_us: int
+    phone_mhz: float = PHONE_MHZ
+    particles: int = PARTICLES
+    policy: str = "paper"
+    resampler: str = "select"
+    name: str | None = None  # default: robot_name(index)
+
+    @property
+    def robot_name(self) -> str:
+        return self.name or robot_name(self.index)
+
+    @property
+    def streams(self) -> RobotStreams:
+        return robot_streams(self.seed, self.index)
+
+
+class AssembledRobot:
+    """The robot's electronics and software: servos, bus, controller, IrDA link, phone and (later) its radio."""
+
+    def __init__(self, spec: RobotSpec, motion_set: MotionSet, bus_tap: Tap | None = None,
+                 irda_tap: Tap | None = None) -> None:
+        self.spec = spec
+        self.name = spec.robot_name
+        self.index = spec.index
+        self.addr = robot_bdaddr(spec.index)
+        streams = spec.streams
+        self.servos = [AX12(i) for i in range(1, SERVOS + 1)]
+        self.bus = ServoBus(self.servos)
+        self.bus_port = LocalBusPort(self.bus, tap=bus_tap)
+        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
+        wires = list(self.pty_ends)
+        if irda_tap is not None:
+            wires = [TapStream(w, w.name, irda_tap) for w in wires]
+        self.ir_phone = PhoneLink(wires[0], seed=streams.int_seed("irda_phone"))
+        self.ir_chip = Mcp2150Link(wires[1], seed=streams.int_seed("irda_chip"))
+        self.controller = Controller(motion_set, self.bus_port, self.ir_chip.host, tick_us=spec.tick_us)
+        self.phone = PhoneApp(PhoneConfig(
+            robot_id=spec.index, name=self.name, rows=spec.rows, cols=spec.cols, cell_mm=spec.cell_mm,
+            start_pose=spec.start_pose, commands=motion_set.commands, seed=streams.int_seed("phone"),
+            mhz=spec.phone_mhz, particles=spec.particles, policy=spec.policy, resampler=spec.resampler,
+            clear_start_mm=clear_start_mm_for(spec.index, spec.agents)), self.ir_phone, None, Vision(spec.camera))
+        self.radio: BluetoothDevice | None = None
+        self._radio_seed = streams.int_seed("radio")
+
+    def switch_radio_on(self, session, realm: str, distance_m: Callable[[str, str], float], clock=None) -> None:
+        """At deployment the phone joins the team: radio on, presence announced (`clock` None = wall time)."""
+        self.radio = BluetoothDevice(self.name, self.addr, session, clock=clock, distance_m=distance_m,
+                                     seed=self._radio_seed, realm=realm)
+        self.phone.attach_radio(self.radio)
+
+    def tick_hardware(self, now_us: int) -> None:
+        """One 8 ms tick of what is under the phone: the IrDA pumps, the controller, the servos' physics."""
+        self.ir_phone.pump(now_us)
+        self.ir_chip.pump(now_us)
+        self.controller.tick(now_us)
+        self.bus.advance(self.spec.tick_us)
+
+    def joint_positions(self) -> list[int]:
+        """Present positions indexed by servo id (index 0 unused), as the body reads the shafts."""
+        return self.bus.positions()
+
+    def set_torques(self, torques: Sequence[float]) -> None:
+        """External torque on each servo (ids 1..18 in order), from the body pushing back."""
+        for servo, torque in zip(self.servos, torques, strict=True):
+            servo.external_torque_nm = torque
+
+    def record(self) -> PhoneRecord:
+        """What the phone says about itself, for scoring and for the world process's REPORT."""
+        phone = self.phone
+        stats = {name: value for name, value in vars(phone.stats).items() if isinstance(value, int)}
+        return PhoneRecord(phone.map.grid, phone.pf.estimate(), phone.pf.dead_reckoning(), phone.target, stats,
+                           dict(phone.budget.totals()))
+
+    def close(self) -> None:
+        if self.radio is not None:
+            with contextlib.suppress(Exception):
+                self.radio.close()
+        for end in self.pty_ends:
+            end.close()
+
+
+def build_robot(spec: RobotSpec, motion_set: MotionSet, bus_tap: Tap | None = None,
+                irda_tap: Tap | None = None) -> AssembledRobot:
+    return AssembledRobot(spec, motion_set, bus_tap, irda_tap)

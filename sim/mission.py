@@ -1,0 +1,278 @@
+"""A single-process mission: the world, N robots, one virtual clock.
+
+Each robot is built by `sim.assembly` (servos, bus, controller, IrDA link on a real pty, phone, and a Bluetooth
+radio on its own Zenoh session) and lives in the world as a `sim.embodiment.Embodiment` (body, accelerometer,
+camera). The only non-wire coupling is mechanical: the body reads the servo shafts and pushes back on them.
+
+Robots enter from the start cell one after another (sequential deployment, as in the paper), so all share one
+origin. Everything runs on one `VirtualClock`, so the same seed gives the same metrics.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from bridge import phonelink, zenoh_conf
+from bridge.stream import memory_pair
+from firmware_emu.bus import LocalBusPort, ServoBus
+from firmware_emu.controller import Controller
+from firmware_emu.motion.playback import DEFAULT_TICK_US
+from firmware_emu.motion.project_format import load_project
+from firmware_emu.servo import AX12
+from motions import default_motion_path
+from phone_app.budget import PHONE_MHZ
+from phone_app.localization import PARTICLES
+from sim.assembly import SERVOS, RobotSpec, build_robot
+from sim.embodiment import Embodied, Embodiment, StepTap
+from sim.metrics import Judged, Scoreboard
+from sim.phone_units import to_phone_pose
+from sim.streams import calibration_generator
+from world.arena import Arena
+from world.body import Body
+from world.clock import US_PER_S, VirtualClock
+from world.render import CameraModel
+
+log = logging.getLogger(__name__)
+
+TICK_US = DEFAULT_TICK_US  # the controller's tick: everything mechanical and electronic advances in these steps
+ACCEL_PERIOD_US = 10_000  # the LIS302DL's 100 Hz output rate
+SAMPLE_PERIOD_US = 1_000_000  # scoring, pose errors and the video: once a simulated second
+
+
+@dataclass
+class MissionConfig:
+    arena: Arena
+    agents: int = 2
+    minutes: float = 5.0
+    seed: int = 0
+    phone_mhz: float = PHONE_MHZ
+    particles: int = PARTICLES
+    policy: str = "paper"
+    deploy_interval_s: float = 5.0
+    resampler: str = "select"  # the paper's select-with-replacement, or "systematic"
+    bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
+    irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
+    step_tap: StepTap | None = None  # callable(robot_name, StepEvent) for every completed step of a body
+    leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
+    video_path: Path | None = None  # write an MP4 of the maps being built (one frame per simulated second)
+    # Keep a run that has not covered every cluster by `minutes` going, up to this many simulated minutes, only to
+    # time the cover; every other metric is taken at `minutes` (None = stop at `minutes`). A time to cover cut at
+    # 5 minutes exists only for the runs that were quick, so comparing one robot's with a team's on the runs
+    # where both finished in 5 minutes compares one robot's lucky runs with a team's ordinary ones.
+    cover_minutes: float | None = None
+
+
+def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
+    """The phone's camera calibration, as a lab would do it: measured on the robot standing in its resting posture
+    after a step (the servos' compliance lets the joints settle a unit or two off their goals, which tilts and
+    lowers the camera: a third of a degree is a 3 % range error at 1.5 m)."""
+    bus = ServoBus([AX12(i) for i in range(1, SERVOS + 1)])
+    phone_end, host = memory_pair("phone", "controller")
+    controller = Controller(motion_set, LocalBusPort(bus), host, tick_us=TICK_US)
+    body = Body("calibration", arena, arena.start_pose(), calibration_generator())
+    phone_end.write(phonelink.play(1, motion_set.commands["forward"], 1).encode())
+    done_at = None
+    for k in range(5000):
+        now = k * TICK_US
+        controller.tick(now)
+        bus.advance(TICK_US)
+        body.update(now, bus.positions(), [])
+        if done_at is None and any(m.type == phonelink.MsgType.MOTION_DONE
+                                   for m in phonelink.MessageParser().feed(phone_end.read())):
+            done_at = k
+        if done_at is not None and k >= done_at + 60:  # half a second of standing still
+            break
+    _, _, z, _, pitch, _ = body.camera_pose()
+    return CameraModel(width=nominal.width, height=nominal.height, hfov_deg=nominal.hfov_deg, mount_height_m=z,
+                       pitch_down_deg=nominal.pitch_down_deg + math.degrees(pitch))
+
+
+class Robot(Embodied):
+    """One robot of the mission: its assembly (electronics and phone) and its embodiment (body, sensors, truth).
+    Not in the world until `deploy()`."""
+
+    def __init__(self, mission: Mission, index: int) -> None:
+        cfg = mission.cfg
+        spec = mission.spec_for(index)
+        self.index = index
+        self.name = spec.robot_name
+        self.mission = mission
+        bus_tap = None if cfg.bus_tap is None else (lambda d, data, _n=self.name: cfg.bus_tap(_n, d, data))
+        irda_tap = None if cfg.irda_tap is None else (lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data))
+        self.hw = build_robot(spec, mission.motion_set, bus_tap, irda_tap)
+        self.phone, self.addr = self.hw.phone, self.hw.addr
+        self.bus, self.controller, self.pty_ends = self.hw.bus, self.hw.controller, self.hw.pty_ends
+        self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
+                                                                           connect=mission.connect_for(index)))
+        self.embodiment = Embodiment(index, self.name, cfg.arena, spec.streams, cfg.step_tap)
+
+    @property
+    def radio(self):  # noqa: ANN201 - bridge.l2cap.BluetoothDevice or None
+        return self.hw.radio
+
+    def deploy(self, now_us: int) -> None:
+        self.embodiment.deploy(now_us)
+        self.hw.switch_radio_on(self.session, self.mission.realm, self.mission.distance_between,
+                                clock=self.mission.clock)
+
+    def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
+        self.hw.tick_hardware(now_us)
+        self.embodiment.move(now_us, self.hw.joint_positions(), others)
+        torques = self.body.joint_torques()
+        self.hw.set_torques([torques.get(sid, 0.0) for sid in range(1, SERVOS + 1)])
+        self.phone.tick(now_us)
+
+    def judged(self) -> Judged:
+        return Judged(self.embodiment, self.hw.record())
+
+    def close(self) -> None:
+        self.hw.close()
+
+
+class Mission:
+    def __init__(self, cfg: MissionConfig) -> None:
+        if cfg.agents < 1:
+            raise ValueError(f"agents must be >= 1, got {cfg.agents}")
+        self.cfg = cfg
+        self.clock = VirtualClock()
+        self.motion_set, _warnings = load_project(default_motion_path())
+        self.camera = CameraModel()
+        self.phone_camera = calibrated_camera(self.motion_set, cfg.arena, self.camera)
+        self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order
+        self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
+        self.realm = f"run{cfg.seed}"
+        self.robots: list[Robot] = []
+        for i in range(cfg.agents):
+            self.robots.append(Robot(self, i))
+        self.score = Scoreboard(cfg.arena, cfg.video_path)
+        self.frames_rendered = 0
+
+    def spec_for(self, index: int) -> RobotSpec:
+        cfg, arena = self.cfg, self.cfg.arena
+        return RobotSpec(index=index, agents=cfg.agents, seed=cfg.seed, rows=arena.rows, cols=arena.cols,
+                         cell_mm=int(round(arena.cell_m * 1000)), start_pose=to_phone_pose(arena.start_pose()),
+                         camera=self.phone_camera, tick_us=TICK_US, phone_mhz=cfg.phone_mhz,
+                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler)
+
+    @property
+    def time_to_cover_s(self) -> float | None:
+        return self.score.time_to_cover_s
+
+    @property
+    def coverage_curve(self) -> list[tuple[float, float]]:
+        return self.score.coverage_curve
+
+    # -- Zenoh endpoints: robot 0 listens on a unix socket; the others connect to it and listen on their own
+    def endpoint_for(self, index: int) -> str:
+        return f"unixsock-stream/{self._dir / f'robot{index}.sock'}"
+
+    def connect_for(self, index: int) -> list[str]:
+        return [self.endpoint_for(j) for j in range(index)]
+
+    def distance_between(self, addr_a: str, addr_b: str) -> float:
+        bodies = {r.addr: r.body for r in self.robots if r.active}
+        a, b = bodies.get(addr_a), bodies.get(addr_b)
+        if a is None or b is None:
+            return 1e9
+        return math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1])
+
+    # -- scheduling
+    def _tick(self) -> None:
+        now = self.clock.now_us
+        for robot in self.robots:
+            if robot.body is None and not robot.embodiment.gone:
+                due = robot.index * self.cfg.deploy_interval_s * US_PER_S
+                if now >= due and start_cell_free(self.cfg.arena, [r.embodiment for r in self.robots]):
+                    robot.deploy(now)
+            leave = self.cfg.leave.get(robot.name)
+            if robot.active and leave is not None and now >= leave * US_PER_S:
+                robot.embodiment.gone = True
+                robot.hw.radio.close()
+        active = [r for r in self.robots if r.active]
+        for robot in active:
+            others = [o.embodiment.xy for o in active if o is not robot]
+            robot.tick(now, others)
+
+    def _accel_tick(self) -> None:
+        for robot in self.robots:
+            if robot.active:
+                robot.phone.on_accel(robot.embodiment.accel_sample())
+
+    def _frame_tick(self) -> None:
+        now = self.clock.now_us
+        for robot in self.robots:
+            if not robot.active:
+                continue
+            phone = robot.phone
+            if not phone.ready_for_frame(now):
+                phone.frame_not_taken(now)
+                continue
+            others = [o.embodiment for o in self.robots if o.active and o is not robot]
+            frame = robot.embodiment.frame(self.camera, others)
+            self.frames_rendered += 1
+            phone.on_frame(now, frame)
+
+    def judged(self) -> list[Judged]:
+        return [r.judged() for r in self.robots]
+
+    def _sample(self) -> None:
+        self.score.sample(self.clock.now_s, self.judged())
+
+    def run(self, progress: bool = False) -> dict:
+        end_us = int(self.cfg.minutes * 60 * US_PER_S)
+        self.clock.every(TICK_US, self._tick)
+        self.clock.every(ACCEL_PERIOD_US, self._accel_tick, start_us=ACCEL_PERIOD_US // 2)
+        self.clock.every(self.robots[0].phone.cfg.frame_period_us, self._frame_tick, start_us=1000)
+        self.clock.every(SAMPLE_PERIOD_US, self._sample, start_us=SAMPLE_PERIOD_US)
+        seconds = int(math.ceil(end_us / US_PER_S))
+        with tqdm(total=seconds, unit="sim s", disable=not progress, leave=False, desc="mission") as bar:
+            for s in range(1, seconds + 1):
+                self.clock.run_until(min(s * US_PER_S, end_us))
+                bar.update(1)
+        metrics = self.metrics()
+        horizon_us = int((self.cfg.cover_minutes or 0) * 60 * US_PER_S)
+        if horizon_us > end_us:
+            s = end_us // US_PER_S  # on from the last whole second: the sample there may be the first past the end
+            while self.score.time_to_cover_s is None and s * US_PER_S < horizon_us:
+                s += 1
+                self.clock.run_until(min(s * US_PER_S, horizon_us))
+            metrics["time_to_cover_s"] = self.score.time_to_cover_s
+            metrics["cover_horizon_s"] = horizon_us / US_PER_S
+        return metrics
+
+    def metrics(self) -> dict:
+        return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+
+    def write_outputs(self, out: Path, metrics: dict) -> None:
+        self.score.write_outputs(out, metrics, self.judged(), coverage_title(self.cfg))
+
+    def map_views(self) -> list[dict]:
+        return self.score.map_views(self.judged())
+
+    def close(self) -> None:
+        self.score.close()
+        for r in self.robots:
+            r.close()
+        self.stack.close()
+
+
+def mission_settings(cfg: MissionConfig) -> dict:
+    """The head of metrics.json: what the run was."""
+    return {"arena": cfg.arena.name, "agents": cfg.agents, "seed": cfg.seed, "phone_mhz": cfg.phone_mhz,
+            "policy": cfg.policy, "resampler": cfg.resampler}
+
+
+def coverage_title(cfg: MissionConfig) -> str:
+    return f"coverage, {cfg.agents} robot(s), {cfg.arena.name}"
+
+
+def start_cell_free(arena: Arena, robots: list[Embodiment]) -> bool:
+    """Sequential deployment: the next robot enters only when no active robot is within 0.3 m of the start."""
+    sx, sy, _ = arena.start_pose()
+    return all(math.hypot(r.body.pose[0] - sx, r.body.pose[1] - sy) > 0.3 for r in robots if r.active)

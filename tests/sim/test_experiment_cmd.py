@@ -1,0 +1,93 @@
+"""`maslam experiment`: the Table 1 layout, policies compared side by side, CSV/JSON/PNG outputs, bad arguments."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from sim.experiment import mean_ci, summarise
+
+
+def test_mean_ci_uses_student_t():
+    mean, half = mean_ci([1.0, 2.0, 3.0])
+    assert mean == 2.0
+    assert half == pytest.approx(4.303 * 1.0 / 3 ** 0.5, rel=1e-3)
+    assert mean_ci([5.0]) == (5.0, 0.0)
+
+
+def run_metrics(policy, agents, seed, accuracy, ttc):
+    return {"policy": policy, "agents": agents, "arena": "arena1", "seed": seed, "accuracy_score": accuracy,
+            "blank_map_score": 228, "coverage": 1.0 if ttc else 0.5, "time_to_cover_s": ttc, "sim_seconds": 300.0,
+            "coverage_curve": [[10.0, 0.5], [ttc or 300.0, 1.0 if ttc else 0.5]],
+            "per_robot": [{"coverage": 1.0, "path_length_m": 10.0, "team_bytes_sent": 3000,
+                           "mean_pose_error_m": 0.1}] * agents}
+
+
+def test_summary_keeps_policies_apart():
+    runs = [run_metrics("paper", 2, s, 240 + s, 100.0 + s) for s in range(3)]
+    runs += [run_metrics("coordinated", 2, s, 230, None) for s in range(3)]
+    rows = summarise(runs)
+    assert [(r["policy"], r["agents"]) for r in rows] == [("coordinated", 2), ("paper", 2)]
+    paper = rows[1]
+    assert paper["accuracy"] == 241.0 and paper["covered_runs"] == 3 and paper["time_to_cover_s"] == 101.0
+    assert rows[0]["covered_runs"] == 0 and rows[0]["time_to_cover_s"] == 300.0  # not covered: the full time
+
+
+def test_team_time_against_one_robot_pairs_seeds_where_both_covered():
+    runs = [run_metrics("paper", 1, 0, 240, 200.0), run_metrics("paper", 1, 1, 240, None),
+            run_metrics("paper", 1, 2, 240, 100.0)]
+    runs += [run_metrics("paper", 2, 0, 240, 120.0), run_metrics("paper", 2, 1, 240, 50.0),
+             run_metrics("paper", 2, 2, 240, None)]
+    runs += [run_metrics("coordinated", 2, 0, 240, 90.0)]  # no one-robot run of this policy: nothing to pair
+    rows = {(r["policy"], r["agents"]): r for r in summarise(runs)}
+    two = rows[("paper", 2)]
+    assert two["paired_runs"] == 1 and two["time_vs_one_robot"] == 0.6  # seed 0 only: 120 / 200
+    assert rows[("paper", 1)]["time_vs_one_robot"] is None
+    assert rows[("coordinated", 2)]["paired_runs"] == 0 and rows[("coordinated", 2)]["time_vs_one_robot"] is None
+
+
+def test_experiment_compares_policies_and_writes_every_output(tmp_path):
+    out = tmp_path / "exp"
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena3",
+                           "--seeds", "1", "--minutes", "0.2", "--policies", "paper,coordinated", "--jobs", "1",
+                           "--no-progress", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader((out / "table.csv").open()))
+    assert sorted(r["policy"] for r in rows) == ["coordinated", "paper"]
+    runs = json.loads((out / "runs.json").read_text())
+    assert sorted(m["policy"] for m in runs) == ["coordinated", "paper"]
+    assert (out / "coverage-arena3-1r-paper.png").stat().st_size > 0
+    assert (out / "coverage-arena3-1r-coordinated.png").stat().st_size > 0
+    assert "coordinated" in proc.stdout and "paper acc" in proc.stdout
+
+
+def test_unknown_policy_is_a_usage_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--policies", "paper,greedy",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "greedy" in proc.stderr
+
+
+def test_times_past_the_minutes_pair_too_and_the_in_time_ratio_keeps_only_quick_runs():
+    def late(agents, seed, ttc):
+        m = run_metrics("paper", agents, seed, 240, ttc)
+        m["cover_horizon_s"] = 600.0
+        return m
+
+    runs = [late(1, 0, 200.0), late(1, 1, 450.0), late(1, 2, None), late(2, 0, 150.0), late(2, 1, 180.0),
+            late(2, 2, 250.0)]
+    rows = {r["agents"]: r for r in summarise(runs)}
+    one, two = rows[1], rows[2]
+    assert one["covered_runs"] == 2 and one["covered_in_time_runs"] == 1 and one["cover_horizon_s"] == 600.0
+    assert one["time_to_cover_s"] == pytest.approx((200 + 450 + 600) / 3)  # not covered: the horizon
+    assert two["paired_runs"] == 2 and two["time_vs_one_robot"] == round(330 / 650, 3)  # seeds 0 and 1
+    assert two["paired_runs_in_time"] == 1 and two["time_vs_one_robot_in_time"] == 0.75  # seed 0 only: 150 / 200
+
+
+def test_cover_minutes_below_minutes_is_a_usage_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--minutes", "5", "--cover-minutes", "3",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "--cover-minutes 3" in proc.stderr

@@ -1,0 +1,25 @@
+"""A slower phone really sees less: the ARM9 budget delays results, drops frames, and degrades the app."""
+
+from sim.mission import Mission, MissionConfig
+from world.arena import load_arena
+
+
+def run(mhz: float) -> dict:
+    mission = Mission(MissionConfig(arena=load_arena("arena3"), agents=1, minutes=1.0, seed=6, phone_mhz=mhz))
+    try:
+        return mission.run()["per_robot"][0]
+    finally:
+        mission.close()
+
+
+def test_a_slow_phone_processes_fewer_frames_and_reports_the_drops():
+    fast, slow = run(235.0), run(60.0)
+    assert fast["frames_processed"] > slow["frames_processed"] > 0
+    assert fast["frames_dropped"] == 0 and slow["frames_dropped"] > 0
+    assert slow["cycles"]["vision"] > 0 and slow["cycles"]["filter_predict"] > 0
+
+
+def test_an_overloaded_phone_sheds_particles_before_vision():
+    robot = run(25.0)  # a frame's work now takes longer than the camera's frame period
+    assert robot["particles_final"] < 100
+    assert robot["frames_processed"] > 0
