@@ -52,7 +52,7 @@ class PhoneConfig:
     start_pose: tuple[int, int, int]  # mm, mm, bau — the shared origin of sequential deployment
     commands: dict[str, int]  # motion kind -> controller page
     seed: int = 0
-    mhz: float = PHONE_MHZ
+    mhz: float = float(PHONE_MHZ)
     particles: int = PARTICLES
     policy: str = "paper"
     resampler: str = "select"  # the paper's select-with-replacement, or "systematic" (N_eff-gated, low variance)

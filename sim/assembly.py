@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
 from bridge.ports import pty_pair
-from bridge.stream import TapStream
+from bridge.stream import TapStream, memory_pair
 from bridge.world_link import robot_bdaddr
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
@@ -35,6 +35,7 @@ from world.render import CameraModel
 
 ROBOT_NAMES = ["Rogue", "Storm", "Blaze", "Comet", "Dash", "Echo", "Flint", "Gale"]
 SERVOS = 18  # a Bioloid humanoid: IDs 1..18
+LINKS = ("pty", "memory")  # what carries the IrDA wire (RobotSpec.links)
 Tap = Callable[[str, bytes], None]  # (direction, bytes)
 
 
@@ -55,11 +56,15 @@ class RobotSpec:
     start_pose: PhonePose
     camera: CameraModel  # the phone's calibrated camera model
     tick_us: int
-    phone_mhz: float = PHONE_MHZ
+    phone_mhz: float = float(PHONE_MHZ)
     particles: int = PARTICLES
     policy: str = "paper"
     resampler: str = "select"
     name: str | None = None  # default: robot_name(index)
+    # The phone <-> MCP2150 IrDA wire: a real pty ("pty"), or an in-process byte pipe ("memory") carrying the
+    # same SIR bytes without the kernel round trip. Both deliver exactly what was written, so a run gives the same
+    # metrics either way (tests/sim/test_mission.py); the pty is for putting a sniffer or a real device on it.
+    links: str = "pty"
 
     @property
     def robot_name(self) -> str:
@@ -83,8 +88,11 @@ class AssembledRobot:
         self.servos = [AX12(i) for i in range(1, SERVOS + 1)]
         self.bus = ServoBus(self.servos)
         self.bus_port = LocalBusPort(self.bus, tap=bus_tap)
-        self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
-        wires = list(self.pty_ends)
+        if spec.links not in LINKS:
+            raise ValueError(f"links {spec.links!r}: choose from {', '.join(LINKS)}")
+        pair = pty_pair if spec.links == "pty" else memory_pair
+        self.ir_wire_ends = pair(f"{self.name}.phone", f"{self.name}.mcp2150")
+        wires = list(self.ir_wire_ends)
         if irda_tap is not None:
             wires = [TapStream(w, w.name, irda_tap) for w in wires]
         self.ir_phone = PhoneLink(wires[0], seed=streams.int_seed("irda_phone"))
@@ -131,7 +139,7 @@ class AssembledRobot:
         if self.radio is not None:
             with contextlib.suppress(Exception):
                 self.radio.close()
-        for end in self.pty_ends:
+        for end in self.ir_wire_ends:
             end.close()
 
 

@@ -51,7 +51,7 @@ class MissionConfig:
     agents: int = 2
     minutes: float = 5.0
     seed: int = 0
-    phone_mhz: float = PHONE_MHZ
+    phone_mhz: float = float(PHONE_MHZ)
     particles: int = PARTICLES
     policy: str = "paper"
     deploy_interval_s: float = 5.0
@@ -59,6 +59,7 @@ class MissionConfig:
     bus_tap: object | None = None  # callable(robot_name, direction, bytes) to record servo-bus traffic
     irda_tap: object | None = None  # callable(robot_name, direction, bytes) to record the IrDA wire (pty) bytes
     step_tap: StepTap | None = None  # callable(robot_name, StepEvent) for every completed step of a body
+    links: str = "memory"  # the IrDA wire: "memory" (in-process bytes, the fast default) or "pty" (sim.assembly)
     leave: dict[str, float] = field(default_factory=dict)  # robot name -> time (s) it is switched off
     video_path: Path | None = None  # write an MP4 of the maps being built (one frame per simulated second)
     # Keep a run that has not covered every cluster by `minutes` going, up to this many simulated minutes, only to
@@ -107,7 +108,7 @@ class Robot(Embodied):
         irda_tap = None if cfg.irda_tap is None else (lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data))
         self.hw = build_robot(spec, mission.motion_set, bus_tap, irda_tap)
         self.phone, self.addr = self.hw.phone, self.hw.addr
-        self.bus, self.controller, self.pty_ends = self.hw.bus, self.hw.controller, self.hw.pty_ends
+        self.bus, self.controller, self.ir_wire_ends = self.hw.bus, self.hw.controller, self.hw.ir_wire_ends
         self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
                                                                            connect=mission.connect_for(index)))
         self.embodiment = Embodiment(index, self.name, cfg.arena, spec.streams, cfg.step_tap)
@@ -158,7 +159,7 @@ class Mission:
         return RobotSpec(index=index, agents=cfg.agents, seed=cfg.seed, rows=arena.rows, cols=arena.cols,
                          cell_mm=int(round(arena.cell_m * 1000)), start_pose=to_phone_pose(arena.start_pose()),
                          camera=self.phone_camera, tick_us=TICK_US, phone_mhz=cfg.phone_mhz,
-                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler)
+                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler, links=cfg.links)
 
     @property
     def time_to_cover_s(self) -> float | None:

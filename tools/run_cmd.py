@@ -9,6 +9,7 @@ from pathlib import Path
 
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
+from sim.assembly import LINKS
 from tools.cli import UsageError
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-video", action="store_true", help="do not write map.mp4 of the maps being built")
+    parser.add_argument("--links", choices=LINKS, default="memory",
+                        help="the phone-controller IrDA wire: in-process bytes (default) or a real pty per robot")
     add_mission_arguments(parser)
 
 
@@ -79,6 +82,7 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
         arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
         resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4",
+        links=getattr(args, "links", "memory"),
     )
     return cfg, out
 

@@ -36,7 +36,7 @@ def traced_run():
         irda.setdefault(direction, bytearray()).extend(data)
 
     mission, metrics = run_mission(agents=2, minutes=0.5, seed=3, deploy_interval_s=2.0, bus_tap=bus_tap,
-                                   irda_tap=irda_tap)
+                                   irda_tap=irda_tap, links="pty")
     return mission, metrics, bus, irda
 
 
@@ -62,7 +62,7 @@ def test_bus_traffic_is_valid_protocol_1(traced_run):
 def test_phone_controller_link_carries_sir_frames_over_a_pty(traced_run):
     mission, _, _, irda = traced_run
     robot = mission.robots[0]
-    assert robot.pty_ends[0].path.startswith("/dev/pts/"), "a real pty"
+    assert robot.ir_wire_ends[0].path.startswith("/dev/pts/"), "a real pty"
     for direction in ("Rogue.phone->Rogue.mcp2150", "Rogue.mcp2150->Rogue.phone"):
         wire = bytes(irda[direction])
         rx = sir.SirReceiver(max_frame=2048)
@@ -106,6 +106,23 @@ def test_team_messages_go_through_zenoh():
     assert all(r.radio.counters.sdus_received > 0 for r in mission.robots)
     with lock:
         assert len(seen) > 0 and sum(len(s) for s in seen) >= sent
+
+
+def test_the_irda_wire_on_a_pty_or_in_memory_gives_the_same_run(traced_run):
+    """The in-process pipe carries the same SIR bytes as the pty (which delivers deterministically by draining
+    exactly what its peer wrote), so only the transport differs: byte for byte the same wire, the same metrics."""
+    mission_pty, on_pty, _, irda_pty = traced_run
+    irda_mem: dict[str, bytearray] = {}
+
+    def irda_tap(robot, direction, data):
+        irda_mem.setdefault(direction, bytearray()).extend(data)
+
+    mission_mem, in_memory = run_mission(agents=2, minutes=0.5, seed=3, deploy_interval_s=2.0, irda_tap=irda_tap,
+                                         links="memory")
+    assert not hasattr(mission_mem.robots[0].ir_wire_ends[0], "path"), "no pty was opened"
+    assert irda_mem == irda_pty
+    on_pty, in_memory = ({k: v for k, v in m.items() if k != "wall_seconds"} for m in (on_pty, in_memory))
+    assert json.dumps(on_pty, sort_keys=True) == json.dumps(in_memory, sort_keys=True)
 
 
 def test_same_seed_same_metrics():
