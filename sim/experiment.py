@@ -1,23 +1,25 @@
 """A sweep of missions (agents x arenas x policies x seeds) and its summary in the form of the paper's Table 1.
 
-Each run is an independent single-process mission (deterministic by its seed); runs go to worker processes
-(spawned, never forked: Zenoh sessions do not survive a fork). The summary gives mean ± 95 % confidence interval
-(Student t) of accuracy, blank-map score, coverage and time to cover, plus T50/T90, overlap rate, path length per
-robot and team message bytes, with the paper's numbers beside ours.
+Each run is an independent single-process mission (deterministic by its seed); runs go to Dask workers (spawned
+processes: Zenoh sessions do not survive a fork). The summary gives mean ± 95 % confidence interval (Student t)
+of accuracy, blank-map score, coverage and time to cover, plus T50/T90, overlap rate, path length per robot and
+team message bytes, with the paper's numbers beside ours.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import logging
 import math
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from tqdm import tqdm
 
 from sim import report
+
+SCHEDULER_TIMEOUT_S = 30  # how long to wait for an existing Dask scheduler to answer
 
 # two-sided 95 % Student t quantiles for n-1 degrees of freedom
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
@@ -159,15 +161,35 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def run_sweep(jobs: list[dict], workers: int, progress: bool = True) -> list[dict]:
-    """Every job's metrics, sorted by arena, agents, policy and seed (the order jobs finish in does not matter)."""
+def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: str | None = None) -> list[dict]:
+    """Every job's metrics, sorted by arena, agents, policy and seed (the order jobs finish in does not matter).
+
+    The runs go through Dask distributed, the cluster engine the field uses, not a scheduler of our own. With no
+    `scheduler`, an embedded local cluster: `workers` single-threaded worker processes (spawned, so no Zenoh
+    session crosses a fork), on loopback, with mutual TLS under certificates made for this sweep, so no other
+    process on the host can submit work to it (a Dask scheduler runs whatever it is sent). With `scheduler`
+    (`tcp://HOST:8786` or `tls://...`), an existing cluster whose workers have maslam installed; its security
+    comes from the Dask configuration (docs/team.md). Each run is deterministic by its seed, so either way the
+    results are the same.
+    """
+    from distributed import Client, LocalCluster, as_completed
+    from distributed.security import Security
+
     runs: list[dict] = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool, \
-            tqdm(total=len(jobs), unit="run", disable=not progress, desc="experiment") as bar:
-        futures = [pool.submit(one_run, job) for job in jobs]
-        for fut in as_completed(futures):
-            runs.append(fut.result())
-            bar.update(1)
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tls",
+                security=Security.temporary(), dashboard_address=None, worker_dashboard_address=None,
+                silence_logs=logging.ERROR))
+            client = stack.enter_context(Client(cluster))
+        else:
+            client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT_S))
+        futures = client.map(one_run, jobs, pure=False)
+        with tqdm(total=len(jobs), unit="run", disable=not progress, desc="experiment") as bar:
+            for fut in as_completed(futures):
+                runs.append(fut.result())
+                bar.update(1)
     runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], m["seed"]))
     return runs
 

@@ -7,6 +7,7 @@ import math
 import os
 from pathlib import Path
 
+from bridge.errors import LinkError
 from phone_app.explore import Policy
 from tools.errors import UsageError
 from tools.run_cmd import add_mission_arguments, positive_int
@@ -30,7 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=positive_int, default=5, help="seeds per cell: 0..N-1 (default 5)")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     parser.add_argument("--jobs", type=positive_int, default=max(1, (os.cpu_count() or 1)),
-                        help="worker processes (default: one per CPU)")
+                        help="worker processes of the embedded Dask cluster (default: one per CPU)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                        help="run on an existing Dask cluster, e.g. tcp://HOST:8786 or tls://HOST:8786 (default: an "
+                             "embedded local cluster, loopback only, mutual TLS)")
     parser.add_argument("--out", type=Path, default=Path("runs/experiment"), help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--cover-minutes", type=float, default=None,
@@ -71,7 +75,12 @@ def run(args: argparse.Namespace) -> int:
              "resampler": args.resampler}
             for a in arenas for n in args.agents for pol in policies
             for s in range(args.first_seed, args.first_seed + args.seeds)]
-    runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress)
+    if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
+        raise UsageError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
+    try:
+        runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress, scheduler=args.scheduler)
+    except OSError as exc:  # the scheduler did not answer (distributed raises OSError subclasses for that)
+        raise LinkError(f"--scheduler {args.scheduler}: {exc}") from None
     rows = experiment.summarise(runs)
     experiment.write_outputs(args.out, runs, rows, policies)
     print(experiment.format_table(rows))
