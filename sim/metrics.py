@@ -15,6 +15,8 @@ import numpy as np
 
 from sim import report
 from sim.embodiment import Embodiment
+from sim.export import ros_map
+from sim.export.tum import TrajectoryLog
 from sim.phone_units import PhonePose, from_phone_point, from_phone_pose
 from world.arena import Arena
 from world.score import score_map, team_map
@@ -64,6 +66,11 @@ class Judged:
         return self.embodiment.name
 
 
+def occupied_cells(grid: np.ndarray) -> list[list[int]]:
+    """[row, col] of every cell > 0, row-major: the map as a list a reader can compare without the grid."""
+    return [[int(r), int(c)] for r, c in np.argwhere(np.asarray(grid) > 0)]
+
+
 def _round(value: float | None, digits: int) -> float | None:
     return None if value is None else round(value, digits)
 
@@ -76,6 +83,7 @@ class Scoreboard:
         self.video = report.MapVideo(video_path) if video_path is not None else None
         self.coverage_curve: list[tuple[float, float]] = []
         self.time_to_cover_s: float | None = None
+        self.trajectories = TrajectoryLog()  # the poses behind the pose errors, for the TUM files
 
     def sample(self, t_s: float, robots: list[Judged]) -> None:
         """Once per sample period: team coverage from every deployed robot's map, errors of the active ones."""
@@ -87,13 +95,16 @@ class Scoreboard:
                 self.time_to_cover_s = t_s
         for r in robots:
             if r.embodiment.active:
-                r.embodiment.judge(from_phone_pose(r.record.estimate), from_phone_pose(r.record.dead_reckoning))
+                estimate, dead_reckoning = from_phone_pose(r.record.estimate), from_phone_pose(r.record.dead_reckoning)
+                r.embodiment.judge(estimate, dead_reckoning)
+                self.trajectories.add(r.name, t_s, r.embodiment.body.pose, estimate, dead_reckoning)
         if self.video is not None:
             self.video.add(report.render_maps(self.arena, self.map_views(robots)))
 
     def metrics(self, robots: list[Judged], settings: dict, minutes: float) -> dict:
         """metrics.json: `settings` (arena, agents, seed, method...) first, then the team's and each robot's score."""
-        team = score_map(team_map([r.record.grid for r in robots]), self.arena)
+        merged = team_map([r.record.grid for r in robots])
+        team = score_map(merged, self.arena)
         seconds = minutes * 60
         per_robot = []
         for r in robots:
@@ -114,6 +125,7 @@ class Scoreboard:
             row["team_bytes_per_s"] = round(row["team_bytes_sent"] / seconds, 2)
             row["team_max_message_bytes"] = int(rec.stats.get("team_max_message", 0))
             row["cycles"] = dict(sorted(rec.cycles.items()))
+            row["map_cells"] = occupied_cells(rec.grid)
             per_robot.append(row)
         return {
             **settings,
@@ -124,6 +136,8 @@ class Scoreboard:
             "cover_horizon_s": seconds,
             "coverage_curve": [[t, round(c, 4)] for t, c in self.coverage_curve],
             "per_robot": per_robot,
+            "team_map_cells": occupied_cells(merged),  # [row, col] of every landmark: what map_team.pgm holds
+            "arena_cells": occupied_cells(self.arena.occupied()),
         }
 
     def map_views(self, robots: list[Judged]) -> list[dict]:
@@ -143,6 +157,9 @@ class Scoreboard:
         report.write_json(out / "metrics.json", metrics)
         report.write_png(out / "map.png", report.render_maps(self.arena, self.map_views(robots)))
         report.write_png(out / "coverage.png", report.coverage_plot({"team": self.coverage_curve}, title))
+        ros_map.write_maps(out, self.arena.cell_m, {r.name: r.record.grid for r in robots},
+                           team_map([r.record.grid for r in robots]), self.arena.occupied())
+        self.trajectories.write(out, [r.name for r in robots])
 
     def close(self) -> None:
         if self.video is not None:

@@ -8,6 +8,7 @@ colours each cell by the robot holding the highest recency for it.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from pathlib import Path
@@ -26,6 +27,8 @@ PAPER_TABLE1 = {
 # BGR colours per robot (the paper used yellow and purple), then more for larger teams
 ROBOT_COLOURS = [(0, 220, 255), (220, 60, 200), (80, 220, 80), (255, 160, 40), (60, 60, 255), (200, 200, 200)]
 CELL_PX = 24
+
+log = logging.getLogger(__name__)
 
 
 atomic_write_bytes = atomic_write  # one atomic writer for every persisted file
@@ -170,29 +173,79 @@ def coverage_plot(curves: dict[str, list[tuple[float, float]]], title: str, widt
     return img
 
 
+# H.264 encoders in the order tried: browsers and web pages play H.264 in yuv420p, not MPEG-4 Part 2
+H264_ENCODERS = ("libx264", "libopenh264", "h264")
+
+
+def h264_encoder() -> str | None:
+    """The first H.264 encoder the installed FFmpeg (through PyAV) has, or None."""
+    import av
+
+    for name in H264_ENCODERS:
+        try:
+            av.codec.Codec(name, "w")
+        except Exception:  # noqa: BLE001 - PyAV raises different errors for unknown and unusable codecs
+            continue
+        return name
+    return None
+
+
 class MapVideo:
     """An MP4 of the maps being built: one frame per sampled instant, written to a temporary name, renamed at the
-    end so a crashed run never leaves a file that looks complete."""
+    end so a crashed run never leaves a file that looks complete.
+
+    H.264 (yuv420p) through PyAV, because that is what plays everywhere; only where the FFmpeg build has no H.264
+    encoder does it fall back to OpenCV's MPEG-4 Part 2, with a warning saying so."""
 
     def __init__(self, path: Path, fps: int = 10) -> None:
         self.path = Path(path)
         self.tmp = self.path.with_name(f".{self.path.stem}.partial.mp4")
         self.fps = fps
         self.writer: cv2.VideoWriter | None = None
+        self.container = None
+        self.stream = None
         self.frames = 0
 
+    def _open(self, image: np.ndarray) -> None:
+        h, w = image.shape[:2]
+        self.size = (w - w % 2, h - h % 2)  # yuv420p halves the chroma planes: even sizes only
+        encoder = h264_encoder()
+        if encoder is not None:
+            import av
+
+            self.container = av.open(str(self.tmp), "w", format="mp4")
+            self.stream = self.container.add_stream(encoder, rate=self.fps)
+            self.stream.width, self.stream.height = self.size
+            self.stream.pix_fmt = "yuv420p"
+            return
+        log.warning("no H.264 encoder in this FFmpeg build: %s is MPEG-4 Part 2, which browsers may not play",
+                    self.path)
+        self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
+        if not self.writer.isOpened():
+            raise OSError(f"OpenCV cannot write MP4 video to {self.tmp}")
+
     def add(self, image: np.ndarray) -> None:
-        if self.writer is None:
-            h, w = image.shape[:2]
-            self.size = (w - w % 2, h - h % 2)
-            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
-            if not self.writer.isOpened():
-                raise OSError(f"OpenCV cannot write MP4 video to {self.tmp}")
-        self.writer.write(np.ascontiguousarray(image[: self.size[1], : self.size[0]]))
+        if self.container is None and self.writer is None:
+            self._open(image)
+        image = np.ascontiguousarray(image[: self.size[1], : self.size[0]])
+        if self.container is not None:
+            import av
+
+            frame = av.VideoFrame.from_ndarray(image, format="bgr24")
+            for packet in self.stream.encode(frame):
+                self.container.mux(packet)
+        else:
+            self.writer.write(image)
         self.frames += 1
 
     def close(self) -> None:
-        if self.writer is not None:
+        if self.container is not None:
+            for packet in self.stream.encode():  # flush the encoder's delayed frames
+                self.container.mux(packet)
+            self.container.close()
+            self.container = None
+            os.replace(self.tmp, self.path)
+        elif self.writer is not None:
             self.writer.release()
             os.replace(self.tmp, self.path)
             self.writer = None
