@@ -67,6 +67,9 @@ class MissionConfig:
     # 5 minutes exists only for the runs that were quick, so comparing one robot's with a team's on the runs
     # where both finished in 5 minutes compares one robot's lucky runs with a team's ordinary ones.
     cover_minutes: float | None = None
+    # A `sim.record.RunRecorder` (or anything with attach/tick/sample): called at the tick and the sample, reads
+    # the robots, changes nothing. The caller closes it after the mission.
+    recorder: object | None = None
 
 
 def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
@@ -153,6 +156,9 @@ class Mission:
             self.robots.append(Robot(self, i))
         self.score = Scoreboard(cfg.arena, cfg.video_path)
         self.frames_rendered = 0
+        self.recorder = cfg.recorder
+        if self.recorder is not None:
+            self.recorder.attach(self)
 
     def spec_for(self, index: int) -> RobotSpec:
         cfg, arena = self.cfg, self.cfg.arena
@@ -199,6 +205,8 @@ class Mission:
         for robot in active:
             others = [o.embodiment.xy for o in active if o is not robot]
             robot.tick(now, others)
+        if self.recorder is not None:
+            self.recorder.tick(now)
 
     def _accel_tick(self) -> None:
         for robot in self.robots:
@@ -224,6 +232,8 @@ class Mission:
 
     def _sample(self) -> None:
         self.score.sample(self.clock.now_s, self.judged())
+        if self.recorder is not None:
+            self.recorder.sample(self.clock.now_us)
 
     def run(self, progress: bool = False) -> dict:
         end_us = int(self.cfg.minutes * 60 * US_PER_S)

@@ -61,6 +61,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--links", choices=LINKS, default="memory",
                         help="the phone-controller IrDA wire: in-process bytes (default) or a real pty per robot")
     add_mission_arguments(parser)
+    add_record_arguments(parser)
+
+
+# run.mcap costs less than 25 % of a run's wall time (docs/foxglove.md has the measurement), so it is on by default
+MCAP_BY_DEFAULT = True
+
+
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535 (0 = any free port), got {value}")
+    return value
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    """Foxglove outputs: the recorded run.mcap and the live WebSocket view (docs/foxglove.md)."""
+    parser.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=MCAP_BY_DEFAULT,
+                        help=f"write run.mcap for Foxglove (default {'on' if MCAP_BY_DEFAULT else 'off'})")
+    parser.add_argument("--live", action="store_true",
+                        help="serve the run live to Foxglove over WebSocket on localhost, paced to real time")
+    parser.add_argument("--port", type=port_number, default=8765, help="live WebSocket port (default 8765)")
+    parser.add_argument("--live-speed", type=positive_float, default=1.0,
+                        help="live: simulated seconds per wall second (default 1)")
+
+
+def recorder_from_args(args: argparse.Namespace, out: Path):
+    """The RunRecorder the options ask for, or None. A port that cannot be bound is a UsageError."""
+    if not (args.mcap or args.live):
+        return None
+    from sim.record import RunRecorder
+
+    try:
+        recorder = RunRecorder(out / "run.mcap" if args.mcap else None, args.port if args.live else None,
+                               args.live_speed)
+    except (OSError, RuntimeError) as exc:
+        raise UsageError(f"cannot start the Foxglove live server on 127.0.0.1:{args.port}: {exc}") from None
+    if recorder.port is not None:
+        print(f"Foxglove live view: ws://127.0.0.1:{recorder.port}", flush=True)
+    return recorder
 
 
 def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
@@ -92,15 +134,24 @@ def run(args: argparse.Namespace) -> int:
     from sim.report import summary_table
 
     cfg, out = mission_from_args(args)
+    cfg.recorder = recorder_from_args(args, out)
     started = time.monotonic()
-    mission = Mission(cfg)
     try:
-        metrics = mission.run(progress=not args.no_progress)
-    finally:
-        mission.close()
+        mission = Mission(cfg)
+        try:
+            metrics = mission.run(progress=not args.no_progress)
+        finally:
+            mission.close()
+    except BaseException:
+        if cfg.recorder is not None:
+            cfg.recorder.abandon()
+        raise
+    if cfg.recorder is not None:
+        cfg.recorder.close()
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
     mission.write_outputs(out, metrics)
     print(summary_table(metrics))
-    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"]) \
+        + (["run.mcap"] if args.mcap else []) + ["map_*.pgm/.yaml", "traj_*.tum"]
     print(f"\nwrote {', '.join(str(out / f) for f in files)}")
     return 0
