@@ -174,7 +174,7 @@ class RunRecorder:
         if live_port is not None:
             self.server = foxglove.start_server(name="maslam", host=live_host, port=live_port, context=self.ctx,
                                                 capabilities=[foxglove.Capability.Time])
-            log.info("Foxglove live view on ws://%s:%d", live_host, self.server.port())
+            log.info("Foxglove live view on ws://%s:%d", live_host, self.server.port)
         self.arena_channel = fc.GridChannel("/arena", context=self.ctx)
         self.team_map = fc.GridChannel("/team/map", context=self.ctx)
         self.tf = fc.FrameTransformsChannel("/tf", context=self.ctx)
@@ -184,7 +184,7 @@ class RunRecorder:
 
     @property
     def port(self) -> int | None:
-        return None if self.server is None else self.server.port()
+        return None if self.server is None else self.server.port
 
     # -- hooks the mission calls -----------------------------------------------------------------------------------
 
