@@ -1,4 +1,4 @@
-"""`maslam arena`: list the built-in arenas, check an arena file, convert between text and PNG."""
+"""`maslam arena`: list the built-in arenas, check or show an arena file (text, PNG, JPEG), convert to text or PNG."""
 
 from __future__ import annotations
 
@@ -14,16 +14,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("list", help="the built-in arenas with their obstacle clusters")
     check = sub.add_parser("check", help="parse an arena (name or file) and describe it")
     check.add_argument("arena")
+    show = sub.add_parser("show", help="what was read from an arena (name or file): the picture's cell size, the grid")
+    show.add_argument("arena")
     conv = sub.add_parser("convert", help="write an arena (name or file) as .txt or .png")
     conv.add_argument("arena")
     conv.add_argument("output", type=Path)
+    for p in (check, show, conv):
+        p.add_argument("--cell-px", type=cell_px_number, default=None,
+                       help="PNG/JPEG: pixels per cell side (default: found from the picture)")
 
 
-def _load(name: str):
+def cell_px_number(text: str) -> int:
     try:
-        return load_arena(name)
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of pixels, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 pixel, got {value}")
+    return value
+
+
+def _load(name: str, cell_px: int | None = None):
+    try:
+        return load_arena(name, cell_px)
     except ArenaFormatError as exc:
         raise UsageError(str(exc)) from None
+
+
+def show(name: str, cell_px: int | None) -> str:
+    """The arena as read: for a picture, its size, the cell size found (or given) and whether the start was marked;
+    then the grid in the text format, so what the picture meant can be checked by eye."""
+    lines = []
+    path = Path(name)
+    if path.suffix.lower() in (".png", ".jpg", ".jpeg") and path.exists():
+        from world.arena_image import load_image_grid, read_image
+
+        try:
+            grid, start, found_px, marked = load_image_grid(path, cell_px)
+            h, w = read_image(path).shape[:2]
+        except ArenaFormatError as exc:
+            raise UsageError(str(exc)) from None
+        how = "given" if cell_px is not None else "found"
+        where = "marked" if marked else "not marked: the southernmost free cell nearest the middle"
+        lines.append(f"{path}: {w}x{h} px, cells of {found_px} px ({how}), {grid.shape[0]}x{grid.shape[1]} cells, "
+                     f"start {start} {where}")
+    arena = _load(name, cell_px)
+    lines.append(describe(arena))
+    lines.append(arena.to_text().rstrip("\n"))
+    return "\n".join(lines)
 
 
 def describe(arena) -> str:
@@ -38,9 +76,11 @@ def run(args: argparse.Namespace) -> int:
         for name in BUILTIN:
             print(describe(load_arena(name)))
     elif args.action == "check":
-        print(describe(_load(args.arena)))
+        print(describe(_load(args.arena, args.cell_px)))
+    elif args.action == "show":
+        print(show(args.arena, args.cell_px))
     else:
-        arena = _load(args.arena)
+        arena = _load(args.arena, args.cell_px)
         suffix = args.output.suffix.lower()
         if suffix == ".png":
             arena.to_png(args.output)

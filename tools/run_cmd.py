@@ -10,6 +10,7 @@ from pathlib import Path
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
 from sim.assembly import LINKS
+from tools.arena_cmd import cell_px_number
 from tools.cli import UsageError
 
 log = logging.getLogger(__name__)
@@ -53,7 +54,10 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=positive_int, default=2, help="number of robots (default 2)")
-    parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
+    parser.add_argument("--arena", default="arena1",
+                        help="built-in arena name, a text file or a PNG/JPEG picture (default arena1)")
+    parser.add_argument("--cell-px", type=cell_px_number, default=None,
+                        help="PNG/JPEG arena: pixels per cell side (default: found from the picture)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -112,7 +116,7 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     from world.arena import ArenaFormatError, load_arena
 
     try:
-        arena = load_arena(args.arena)
+        arena = load_arena(args.arena, getattr(args, "cell_px", None))
     except ArenaFormatError as exc:
         raise UsageError(str(exc)) from None
     out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}{folder_suffix}"

@@ -204,9 +204,12 @@ def parse_arena_png(path: str | Path) -> Arena:
     return Arena(Path(path).stem, 0.25, 90.0, grid, starts[0])
 
 
-def load_arena(name_or_path: str | Path) -> Arena:
-    """A built-in arena by name, or a text / PNG arena file."""
+def load_arena(name_or_path: str | Path, cell_px: int | None = None) -> Arena:
+    """A built-in arena by name, or a text arena file, or a PNG / JPEG picture (`world.arena_image`: any size of
+    uniform square cells, `cell_px` pixels each or found from the picture)."""
     key = str(name_or_path)
+    if cell_px is not None and Path(key).suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise ArenaFormatError(f"{key}: --cell-px applies to PNG and JPEG arenas only")
     if key in BUILTIN:
         text = resources.files("world").joinpath(f"arenas/{key}.txt").read_text()
         return parse_arena_text(text, f"{key}.txt")
@@ -214,8 +217,11 @@ def load_arena(name_or_path: str | Path) -> Arena:
     if not path.exists():
         raise ArenaFormatError(f"{key}: no such arena file, and not a built-in arena (built-ins: "
                                f"{', '.join(BUILTIN)})")
-    if path.suffix.lower() == ".png":
-        return parse_arena_png(path)
+    if path.suffix.lower() in (".png", ".jpg", ".jpeg"):
+        from world.arena_image import load_image_grid  # it builds on this module's error and cell classes
+
+        grid, start, _cell_px, _marked = load_image_grid(path, cell_px)
+        return Arena(path.stem, 0.25, 90.0, grid, start)
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:

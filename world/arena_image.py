@@ -10,8 +10,10 @@ each cell the class most of its pixels have:
 - anything else, mid grey or coloured (yellow, red, blue...) = gate.
 
 The cell size in pixels is given (`cell_px`) or found: the largest size that divides the picture's width and height
-and makes every cell uniform (its own class in at least `UNIFORM_SHARE` of its pixels, a thin rim left out so JPEG
-ringing at the edges does not count). A one-cell start marker pins the size down; a picture with no start (a black
+and whose grid lines carry nearly every change of colour class (at most `OFF_GRID_SHARE` of them inside cells; a
+thin rim either side of a line counts as on it, so JPEG ringing does not matter). A majority share would not do:
+one whole-picture "cell" of a sparse arena is 95 % floor. Each cell must then be uniform (its class in at least
+`UNIFORM_SHARE` of its pixels inside the rim). A one-cell start marker pins the size down; a picture with no start (a black
 drawing on white) starts at the free cell of the southernmost row nearest the middle, heading north. A picture with
 no uniform size gets one error line naming the worst cell, and `--cell-px` as the way out.
 """
@@ -23,17 +25,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bridge.errors import FileFormatError
+from world.arena import FREE, GATE, WALL, ArenaFormatError
 
-FREE, WALL, GATE, START = 0, 1, 2, 3
+START = 3  # a class of pixels only: the start cell is free floor in the grid
 CLASS_NAMES = {FREE: "free", WALL: "wall", GATE: "gate", START: "start"}
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 UNIFORM_SHARE = 0.9  # a cell is uniform when this share of its inner pixels has its class
+OFF_GRID_SHARE = 0.02  # a cell size fits when at most this share of the colour edges lie inside cells
 MAX_CELLS_PER_SIDE = 400  # past this a picture is not an arena drawn cell by cell (and would take hours to run)
 MAX_LISTED = 5  # an error names at most this many places, then "and N more"
 
 
-class ImageArenaError(FileFormatError):
+class ImageArenaError(ArenaFormatError):
     """A picture that is not an arena; one line naming the place and what was expected."""
 
 
@@ -82,23 +85,46 @@ def _capped(items: list[str]) -> str:
     return "; ".join(items[:MAX_LISTED]) + (f"; and {more} more" if more > 0 else "")
 
 
+def _off_grid_share(classes: np.ndarray, s: int) -> float:
+    """The share of class changes between neighbouring pixels that do not lie on (within the rim of) a line of the
+    s-pixel grid. Every change of a picture made of uniform cells lies on the grid; so does none of a photo's."""
+    rim = _rim(s)
+    total = off = 0
+    # per boundary k (between pixel k-1 and k): the changes across it, columns then rows
+    for per_line in ((classes[:, 1:] != classes[:, :-1]).sum(axis=0), (classes[1:] != classes[:-1]).sum(axis=1)):
+        pos = np.arange(1, len(per_line) + 1) % s
+        on_grid = np.minimum(pos, s - pos) <= rim
+        total += int(per_line.sum())
+        off += int(per_line[~on_grid].sum())
+    return off / total if total else 0.0
+
+
 def find_cell_px(classes: np.ndarray, source: str) -> int:
-    """The largest cell size at which every cell is uniform, or an ImageArenaError naming why none is."""
+    """The largest cell size whose grid lines carry (nearly) every change of class, or an ImageArenaError naming
+    the best size tried and its worst cell."""
     h, w = classes.shape
+    if not (np.any(classes[:, 1:] != classes[:, :-1]) or np.any(classes[1:] != classes[:-1])):
+        raise ImageArenaError(f"{source}: {w}x{h} px of one colour class only: nothing drawn")
     candidates = _candidates(h, w)
     if not candidates:
         raise ImageArenaError(f"{source}: {w}x{h} px has no square cell size that tiles it with at most "
                               f"{MAX_CELLS_PER_SIDE} cells a side; crop it to whole cells or give --cell-px")
-    worst_text = None
+    best: tuple[float, int] | None = None
     for s in candidates:
-        majority, share = cell_votes(classes, s)
-        if share.min() >= UNIFORM_SHARE:
+        off = _off_grid_share(classes, s)
+        if off <= OFF_GRID_SHARE:
             return s
-        if worst_text is None and s > 1:
-            r, c = np.unravel_index(int(share.argmin()), share.shape)
-            worst_text = f"at {s} px, " + _cell_text(int(r), int(c), s, float(share[r, c]), int(majority[r, c]))
-    raise ImageArenaError(f"{source}: {w}x{h} px is not made of uniform square cells (tried "
-                          f"{len(candidates)} sizes; {worst_text or 'every size mixes classes'}); give --cell-px")
+        if s > 1 and (best is None or off < best[0]):
+            best = (off, s)
+    where = ""
+    if best is not None:
+        off, s = best
+        majority, share = cell_votes(classes, s)
+        r, c = np.unravel_index(int(share.argmin()), share.shape)
+        where = (f"; best {s} px with {off * 100:.0f} % of its colour edges inside cells, "
+                 + _cell_text(int(r), int(c), s, float(share[r, c]), int(majority[r, c])))
+    raise ImageArenaError(f"{source}: {w}x{h} px is not made of uniform square cells (tried {len(candidates)} "
+                          f"sizes{where}); give --cell-px")
 
 
 def grid_from_classes(classes: np.ndarray, cell_px: int, source: str) -> tuple[np.ndarray, tuple[int, int] | None]:
@@ -159,6 +185,4 @@ def load_image_grid(path: str | Path, cell_px: int | None = None) -> tuple[np.nd
     marked = start is not None
     if start is None:
         start = default_start(grid, source)
-    elif grid[start] != FREE:
-        raise ImageArenaError(f"{source}: the start cell (row {start[0]}, col {start[1]}) is not free")
     return grid, start, s, marked
