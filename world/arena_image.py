@@ -13,9 +13,9 @@ The cell size in pixels is given (`cell_px`) or found: the largest size that div
 and whose grid lines carry nearly every change of colour class (at most `OFF_GRID_SHARE` of them inside cells; a
 thin rim either side of a line counts as on it, so JPEG ringing does not matter). A majority share would not do:
 one whole-picture "cell" of a sparse arena is 95 % floor. Each cell must then be uniform (its class in at least
-`UNIFORM_SHARE` of its pixels inside the rim). A one-cell start marker pins the size down; a picture with no start (a black
-drawing on white) starts at the free cell of the southernmost row nearest the middle, heading north. A picture with
-no uniform size gets one error line naming the worst cell, and `--cell-px` as the way out.
+`UNIFORM_SHARE` of its pixels inside the rim). A one-cell start marker pins the size down; a picture with no start
+(a black drawing on white) starts at the free cell of the southernmost row nearest the middle, heading north. A
+picture with no uniform size gets one error line naming the worst cell, and `--cell-px` as the way out.
 """
 
 from __future__ import annotations

@@ -15,6 +15,8 @@ import yaml
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from helpers import REPO
+from sim.export.foxglove_layout import layout_json
 from tools.cli import main
 
 MINUTES = 0.5
@@ -111,6 +113,33 @@ def test_mcap_messages_decode_and_agree_with_metrics(run):
     sent = [row for row in team if row["direction"] == "sent"]
     assert len(sent) > 0 and all(row["sender"] == 0 and row["bytes"] > 0 for row in sent)
     assert max(row["bytes"] for row in sent) == metrics["per_robot"][0]["team_max_message_bytes"]
+
+
+def test_shipped_layout_is_generated_and_names_recorded_topics(run):
+    out, metrics = run
+    names = [rb["name"] for rb in metrics["per_robot"]]
+    shipped = (REPO / "docs" / "foxglove-layout.json").read_text()
+    assert shipped == layout_json(names), "regenerate: python -m sim.export.foxglove_layout > docs/foxglove-layout.json"
+    with open(out / "run.mcap", "rb") as f:
+        recorded = {ch.topic for ch in make_reader(f).get_summary().channels.values()}
+    named = set()
+
+    def walk(node):
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key == "topics":
+                    named.update(value)
+                elif key in ("imageTopic", "topicToRender"):
+                    named.add(value)
+                elif key == "value" and isinstance(value, str) and value.startswith("/"):
+                    named.add(value.split(".", 1)[0])
+                walk(value)
+        elif isinstance(node, list):
+            for item in node:
+                walk(item)
+
+    walk(json.loads(shipped))
+    assert len(named) > 10 and named <= recorded, named - recorded
 
 
 def _grid_cells(grid) -> set[tuple[int, int]]:
