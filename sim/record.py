@@ -193,12 +193,17 @@ class RunRecorder:
         self.mission = mission
         self._sim0_us = mission.clock.now_us
         for robot in mission.robots:
-            self.robots[robot.name] = _RobotChannels(robot.name, self.ctx)
+            self._channels(robot.name)
             phone = robot.phone
             phone.vision = _VisionTap(phone.vision, lambda f, r, _rb=robot: self._on_frame(_rb, f, r))
             phone.link = _LinkTap(phone.link, lambda m, _rb=robot: self._on_controller(_rb, m))
         arena = mission.cfg.arena
         self._log(self.arena_channel, grid_message(mission.clock.now_us, arena.grid, arena.cell_m))
+
+    def _channels(self, name: str) -> _RobotChannels:
+        if name not in self.robots:
+            self.robots[name] = _RobotChannels(name, self.ctx)
+        return self.robots[name]
 
     def tick(self, now_us: int) -> None:
         """End of every 8 ms tick: team messages of this tick; poses, particles, transforms and servos at the pose
@@ -218,6 +223,9 @@ class RunRecorder:
         for robot in mission.robots:
             if robot.active:
                 transforms += self._poses(now_us, robot)
+        self._after_poses(now_us, transforms)
+
+    def _after_poses(self, now_us: int, transforms: list) -> None:
         if transforms:
             self._log(self.tf, fm.FrameTransforms(transforms=transforms), now_us)
         if self.server is not None:
@@ -232,11 +240,12 @@ class RunRecorder:
         self._log(self.arena_channel, grid_message(now_us, arena.grid, arena.cell_m), now_us)
         grids = []
         for robot in mission.robots:
-            grid = robot.phone.map.grid
+            grid = self._grid_of(robot)
             grids.append(grid)
-            self._log(self.robots[robot.name].map, grid_message(now_us, grid, arena.cell_m), now_us)
-            self._log(self.robots[robot.name].counters, self._counters(robot), now_us)
-        self._log(self.team_map, grid_message(now_us, np.maximum.reduce(grids), arena.cell_m), now_us)
+            self._log(self._channels(robot.name).map, grid_message(now_us, grid, arena.cell_m), now_us)
+            self._log(self._channels(robot.name).counters, self._counters(robot), now_us)
+        if grids:
+            self._log(self.team_map, grid_message(now_us, np.maximum.reduce(grids), arena.cell_m), now_us)
 
     def close(self) -> None:
         """Finish the MCAP file (renamed into place only now) and stop the live server."""
@@ -265,15 +274,33 @@ class RunRecorder:
         topic = channel.topic()
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
-    def _poses(self, now_us: int, robot: Robot) -> list[fm.FrameTransform]:
-        ch = self.robots[robot.name]
+    def _log_poses(self, now_us: int, name: str, true, est, dr) -> None:
+        ch = self._channels(name)
         ts = stamp(now_us)
-        body = robot.body
+        for channel, pose in ((ch.true, true), (ch.estimate, est), (ch.dead_reckoning, dr)):
+            self._log(channel, fm.PoseInFrame(timestamp=ts, frame_id=WORLD, pose=planar_pose(*pose)), now_us)
+
+    def _transforms(self, now_us: int, name: str, body, est) -> list[fm.FrameTransform]:
+        """world -> robot (truth), world -> robot/estimate, robot -> robot/camera."""
+        ts = stamp(now_us)
         x, y, th = body.pose
+        _cx, _cy, cz, cyaw, cpitch, _roll = body.camera_pose()
+        cam_q = _camera_quaternion(cyaw - th, self.mission.phone_camera.pitch_rad + cpitch)
+        return [
+            fm.FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=name,
+                              translation=fm.Vector3(x=x, y=y, z=0.0), rotation=yaw_quaternion(th)),
+            fm.FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=f"{name}/estimate",
+                              translation=fm.Vector3(x=est[0], y=est[1], z=0.0), rotation=yaw_quaternion(est[2])),
+            fm.FrameTransform(timestamp=ts, parent_frame_id=name, child_frame_id=f"{name}/camera",
+                              translation=fm.Vector3(x=0.0, y=0.0, z=cz), rotation=cam_q),
+        ]
+
+    def _poses(self, now_us: int, robot: Robot) -> list[fm.FrameTransform]:
+        ch = self._channels(robot.name)
+        ts = stamp(now_us)
         est = from_phone_pose(robot.phone.pf.estimate())
         dr = from_phone_pose(robot.phone.pf.dead_reckoning())
-        for channel, pose in ((ch.true, (x, y, th)), (ch.estimate, est), (ch.dead_reckoning, dr)):
-            self._log(channel, fm.PoseInFrame(timestamp=ts, frame_id=WORLD, pose=planar_pose(*pose)), now_us)
+        self._log_poses(now_us, robot.name, robot.body.pose, est, dr)
         pf = robot.phone.pf
         pts = np.zeros((pf.n, 4), np.float32)
         pts[:, 0], pts[:, 1] = pf.x / 1000.0, pf.y / 1000.0
@@ -287,25 +314,18 @@ class RunRecorder:
                                 velocity=math.radians(servo.velocity * DEG_PER_UNIT), effort=servo.motor_torque_nm)
                   for servo in robot.hw.servos]
         self._log(ch.servos, fm.JointStates(timestamp=ts, joints=joints), now_us)
-        cx, cy, cz, cyaw, cpitch, _roll = body.camera_pose()
-        pitch = self.mission.phone_camera.pitch_rad + cpitch
-        cam_q = _camera_quaternion(cyaw - th, pitch)
-        return [
-            fm.FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=robot.name,
-                              translation=fm.Vector3(x=x, y=y, z=0.0), rotation=yaw_quaternion(th)),
-            fm.FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=f"{robot.name}/estimate",
-                              translation=fm.Vector3(x=est[0], y=est[1], z=0.0), rotation=yaw_quaternion(est[2])),
-            fm.FrameTransform(timestamp=ts, parent_frame_id=robot.name, child_frame_id=f"{robot.name}/camera",
-                              translation=fm.Vector3(x=0.0, y=0.0, z=cz), rotation=cam_q),
-        ]
+        return self._transforms(now_us, robot.name, robot.body, est)
+
+    def _log_image(self, now_us: int, name: str, frame: np.ndarray) -> None:
+        ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if ok:
+            self._log(self._channels(name).camera, fm.CompressedImage(
+                timestamp=stamp(now_us), frame_id=f"{name}/camera", data=buf.tobytes(), format="jpeg"), now_us)
 
     def _on_frame(self, robot: Robot, frame: np.ndarray, result) -> None:
         now_us = self.mission.clock.now_us
-        ch = self.robots[robot.name]
-        ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        if ok:
-            self._log(ch.camera, fm.CompressedImage(timestamp=stamp(now_us), frame_id=f"{robot.name}/camera",
-                                                    data=buf.tobytes(), format="jpeg"), now_us)
+        ch = self._channels(robot.name)
+        self._log_image(now_us, robot.name, frame)
         cubes, texts = [], []
         size = robot.mission.cfg.arena.cell_m / 4
         for d in result.detections:
@@ -353,11 +373,15 @@ class RunRecorder:
             summary = (f"seq {msg.seq} from robot {msg.sender}: {len(msg.cells)} cells"
                        f"{' (snapshot)' if msg.snapshot else ''}, pose {msg.pose[0]},{msg.pose[1]} mm"
                        + (f", target {target[0]:.2f},{target[1]:.2f} m" if target else ""))
-        self._log(self.robots[robot.name].team, row, now_us)
+        self._log(self._channels(robot.name).team, row, now_us)
         self._log(self.team_log, fm.Log(timestamp=stamp(now_us), level=fm.LogLevel.Info, name=robot.name,
                                         message=f"{robot.name} {direction} {len(data)} B"
                                                 f"{f' to {peers} peer(s)' if direction == 'sent' else ''}: {summary}"),
                   now_us)
+
+    @staticmethod
+    def _grid_of(robot) -> np.ndarray:
+        return robot.phone.map.grid
 
     def _counters(self, robot: Robot) -> dict:
         hw = robot.hw
@@ -375,6 +399,45 @@ class RunRecorder:
         ahead = due - time.monotonic()
         if ahead > 0:
             time.sleep(ahead)
+
+
+class WorldRecorder(RunRecorder):
+    """`maslam world`: what the world process knows, on the same topics as `maslam run` where it knows them: the
+    arena, each robot's reported map and the team map, true poses, the reported estimate and dead reckoning, the
+    transforms, the camera frames the world rendered for each robot, and the counters the robots report. The
+    particles, detections, servos, team messages and controller events live in the robot processes and are not
+    here. The world runs on the wall clock already, so there is no pacing; robots get channels as they join."""
+
+    def attach(self, world) -> None:  # noqa: ANN001 - sim.world_proc.World (that module imports this one's users)
+        self.mission = world
+        self._sim0_us = world.clock.now_us
+        arena = world.cfg.arena
+        self._log(self.arena_channel, grid_message(world.clock.now_us, arena.grid, arena.cell_m))
+
+    def tick(self, now_us: int) -> None:
+        if (now_us // DEFAULT_TICK_US) % POSE_EVERY_TICKS:
+            return
+        transforms = []
+        for robot in self.mission.robots:
+            if robot.active:
+                est, dr = from_phone_pose(robot.record.estimate), from_phone_pose(robot.record.dead_reckoning)
+                self._log_poses(now_us, robot.name, robot.body.pose, est, dr)
+                transforms += self._transforms(now_us, robot.name, robot.body, est)
+        if transforms:
+            self._log(self.tf, fm.FrameTransforms(transforms=transforms), now_us)
+        if self.server is not None:
+            self.server.broadcast_time(now_us * 1000)
+
+    def frame(self, robot, now_us: int, image: np.ndarray) -> None:  # noqa: ANN001 - a RemoteRobot
+        """A camera frame the world rendered for `robot` (what its phone will process)."""
+        self._log_image(now_us, robot.name, image)
+
+    @staticmethod
+    def _grid_of(robot) -> np.ndarray:
+        return robot.record.grid
+
+    def _counters(self, robot) -> dict:
+        return {"irda_phone": {}, "irda_chip": {}, "l2cap": {}, "phone": dict(robot.record.stats), "team": {}}
 
 
 # RGB 0..1 of the detection cubes by class

@@ -177,6 +177,9 @@ class World:
         self.by_name: dict[str, RemoteRobot] = {}
         self.score = Scoreboard(cfg.arena, cfg.video_path)
         self.frames_rendered = 0
+        self.recorder = cfg.recorder  # a sim.record.WorldRecorder, or None
+        if self.recorder is not None:
+            self.recorder.attach(self)
         self.worst_lag_us = 0
         self.ended = False
         self.inbox = wl.Inbox()
@@ -289,8 +292,13 @@ class World:
             robot.send_torques(now)
         for robot in active:
             for request_id in robot.frame_requests:
-                robot.send(wl.Frame.from_image(request_id, now, self._render(robot), self.options.frame_encoding))
+                image = self._render(robot)
+                robot.send(wl.Frame.from_image(request_id, now, image, self.options.frame_encoding))
+                if self.recorder is not None:
+                    self.recorder.frame(robot, now, image)
             robot.frame_requests.clear()
+        if self.recorder is not None:
+            self.recorder.tick(now)
 
     def _render(self, robot: RemoteRobot) -> np.ndarray:
         others = [o.embodiment for o in self.robots if o.active and o is not robot]
@@ -302,6 +310,8 @@ class World:
 
     def _sample(self) -> None:
         self.score.sample(self.clock.now_s, self.judged())
+        if self.recorder is not None:
+            self.recorder.sample(self.clock.now_us)
 
     def metrics(self) -> dict:
         return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)

@@ -82,26 +82,31 @@ def port_number(text: str) -> int:
     return value
 
 
-def add_record_arguments(parser: argparse.ArgumentParser) -> None:
-    """Foxglove outputs: the recorded run.mcap and the live WebSocket view (docs/foxglove.md)."""
+def add_record_arguments(parser: argparse.ArgumentParser, paced: bool = True) -> None:
+    """Foxglove outputs: the recorded run.mcap and the live WebSocket view (docs/foxglove.md). `paced` False: the
+    run keeps the wall clock anyway (`maslam world`), so there is no --live-speed."""
     parser.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=MCAP_BY_DEFAULT,
                         help=f"write run.mcap for Foxglove (default {'on' if MCAP_BY_DEFAULT else 'off'})")
     parser.add_argument("--live", action="store_true",
-                        help="serve the run live to Foxglove over WebSocket on localhost, paced to real time")
+                        help="serve the run live to Foxglove over WebSocket on localhost"
+                             + (", paced to real time" if paced else ""))
     parser.add_argument("--port", type=port_number, default=8765, help="live WebSocket port (default 8765)")
-    parser.add_argument("--live-speed", type=positive_float, default=1.0,
-                        help="live: simulated seconds per wall second (default 1)")
+    if paced:
+        parser.add_argument("--live-speed", type=positive_float, default=1.0,
+                            help="live: simulated seconds per wall second (default 1)")
 
 
-def recorder_from_args(args: argparse.Namespace, out: Path):
-    """The RunRecorder the options ask for, or None. A port that cannot be bound is a UsageError."""
+def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False):
+    """The RunRecorder (WorldRecorder for `maslam world`) the options ask for, or None. A port that cannot be bound
+    is a UsageError."""
     if not (args.mcap or args.live):
         return None
-    from sim.record import RunRecorder
+    from sim.record import RunRecorder, WorldRecorder
 
     try:
-        recorder = RunRecorder(out / "run.mcap" if args.mcap else None, args.port if args.live else None,
-                               args.live_speed)
+        recorder = (WorldRecorder if world else RunRecorder)(
+            out / "run.mcap" if args.mcap else None, args.port if args.live else None,
+            getattr(args, "live_speed", 1.0))
     except (OSError, RuntimeError) as exc:
         raise UsageError(f"cannot start the Foxglove live server on 127.0.0.1:{args.port}: {exc}") from None
     if recorder.port is not None:

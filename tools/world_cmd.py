@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tools.cli import add_zenoh_arguments
-    from tools.run_cmd import add_mission_arguments, positive_float, positive_int
+    from tools.run_cmd import add_mission_arguments, add_record_arguments, positive_float, positive_int
 
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="Zenoh endpoint robots connect to (repeatable; required in peer mode), e.g. "
@@ -38,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>-world)")
     parser.add_argument("--no-video", action="store_true", help="do not write map.mp4")
     add_mission_arguments(parser)  # --minutes (wall time here), --phone-mhz, --particles, --policy, --deploy-interval
+    add_record_arguments(parser, paced=False)  # --mcap, --live, --port (docs/foxglove.md)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from sim.report import summary_table
     from sim.world_proc import NoRobotError, World, WorldOptions
     from tools.cli import UsageError
-    from tools.run_cmd import mission_from_args
+    from tools.run_cmd import mission_from_args, recorder_from_args
 
     try:
         for endpoint in args.listen + args.connect:
@@ -67,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.particles > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
     cfg, out = mission_from_args(args, "-world")
+    cfg.recorder = recorder_from_args(args, out, world=True)
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
                            else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)
     stop = threading.Event()
@@ -87,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
                 world.write_outputs(out, metrics)
             finally:
                 world.close()
+            if cfg.recorder is not None:
+                cfg.recorder.close()  # complete: run.mcap under its name
     except zenoh.ZError as exc:
         where = ", ".join(args.listen + args.connect)
         print(f"maslam world: error: cannot open Zenoh on {where}: {exc}", file=sys.stderr)
@@ -97,7 +101,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        if cfg.recorder is not None:
+            cfg.recorder.abandon()  # no-op after close(); otherwise no file that looks like a whole recording
     print(summary_table(metrics))
-    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"]) \
+        + (["run.mcap"] if args.mcap else [])
     print(f"\nwrote {', '.join(str(out / f) for f in files)}", flush=True)
     return 0
