@@ -80,6 +80,10 @@ def grid_message(t_us: int, grid: np.ndarray, cell_m: float) -> fm.Grid:
                    data=data.tobytes())
 
 
+class RecorderError(OSError):
+    """The recording cannot start: the MCAP file cannot be written or the live port cannot be bound."""
+
+
 class _VisionTap:
     """In front of the phone's vision: each processed frame and its result go to the recorder."""
 
@@ -168,12 +172,20 @@ class RunRecorder:
         self._pending_team: list[tuple[Robot, str, bytes, int]] = []
         if self.mcap_path is not None:
             self._tmp = self.mcap_path.with_name(f".{self.mcap_path.name}.partial")
-            with contextlib.suppress(FileNotFoundError):
-                self._tmp.unlink()
-            self._writer = foxglove.open_mcap(self._tmp, context=self.ctx, allow_overwrite=True)
+            try:
+                with contextlib.suppress(FileNotFoundError):
+                    self._tmp.unlink()  # left by a run that was killed
+                self._writer = foxglove.open_mcap(self._tmp, context=self.ctx, allow_overwrite=True)
+            except OSError as exc:
+                raise RecorderError(f"cannot write {self.mcap_path}: {exc}") from None
         if live_port is not None:
-            self.server = foxglove.start_server(name="maslam", host=live_host, port=live_port, context=self.ctx,
-                                                capabilities=[foxglove.Capability.Time])
+            try:
+                self.server = foxglove.start_server(name="maslam", host=live_host, port=live_port, context=self.ctx,
+                                                    capabilities=[foxglove.Capability.Time])
+            except RuntimeError as exc:  # the SDK's FoxgloveError
+                self.abandon()
+                raise RecorderError(f"cannot start the Foxglove live server on {live_host}:{live_port}: {exc}") \
+                    from None
             log.info("Foxglove live view on ws://%s:%d", live_host, self.server.port)
         self.arena_channel = fc.GridChannel("/arena", context=self.ctx)
         self.team_map = fc.GridChannel("/team/map", context=self.ctx)
@@ -348,7 +360,10 @@ class RunRecorder:
 
     def _on_controller(self, robot: Robot, msg: phonelink.Message) -> None:
         now_us = self.mission.clock.now_us
-        kind = phonelink.MsgType(msg.type).name if msg.type in phonelink.MsgType._value2member_map_ else str(msg.type)
+        try:
+            kind = phonelink.MsgType(msg.type).name
+        except ValueError:
+            kind = f"type {msg.type}"
         level = fm.LogLevel.Warning if msg.type in (phonelink.MsgType.ALARM, phonelink.MsgType.ERROR) \
             else fm.LogLevel.Info
         detail = ""

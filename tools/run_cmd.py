@@ -101,14 +101,14 @@ def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False)
     is a UsageError."""
     if not (args.mcap or args.live):
         return None
-    from sim.record import RunRecorder, WorldRecorder
+    from sim.record import RecorderError, RunRecorder, WorldRecorder
 
     try:
         recorder = (WorldRecorder if world else RunRecorder)(
             out / "run.mcap" if args.mcap else None, args.port if args.live else None,
             getattr(args, "live_speed", 1.0))
-    except (OSError, RuntimeError) as exc:
-        raise UsageError(f"cannot start the Foxglove live server on 127.0.0.1:{args.port}: {exc}") from None
+    except RecorderError as exc:
+        raise UsageError(str(exc)) from None
     if recorder.port is not None:
         print(f"Foxglove live view: ws://127.0.0.1:{recorder.port}", flush=True)
     return recorder

@@ -58,10 +58,12 @@ def write_map(out: Path, name: str, grid: np.ndarray, cell_m: float) -> tuple[Pa
 
 def write_maps(out: Path, cell_m: float, robot_grids: dict[str, np.ndarray], team: np.ndarray,
                truth: np.ndarray) -> list[Path]:
-    """Every robot's map, `map_team` (the merged map) and `map_truth` (walls and gates of the arena)."""
+    """Every robot's map, `map_team` (the merged map) and `map_truth` (walls and gates of the arena); a robot named
+    team or truth gets `map_robot_<name>`."""
     written: list[Path] = []
     for name, grid in robot_grids.items():
-        written += write_map(out, name, grid, cell_m)
+        # a robot called "team" or "truth" (`maslam robot --name`) must not overwrite the merged map or the truth
+        written += write_map(out, f"robot_{name}" if name in ("team", "truth") else name, grid, cell_m)
     written += write_map(out, "team", team, cell_m)
     written += write_map(out, "truth", np.asarray(truth, bool).astype(np.uint8) * 255, cell_m)
     return written

@@ -159,3 +159,13 @@ def test_world_live_and_recorded(tmp_path):
             "/scout/pose/true": "foxglove.PoseInFrame", "/scout/pose/estimate": "foxglove.PoseInFrame",
             "/scout/camera": "foxglove.CompressedImage", "/tf": "foxglove.FrameTransforms"}.items() <= topics.items()
     assert times and times == sorted(times) and times[-1] <= 18 * 10**9
+
+
+def test_mcap_that_cannot_be_written_is_one_line_exit_2(tmp_path):
+    out = tmp_path / "r"
+    (out / ".run.mcap.partial").mkdir(parents=True)  # in the way of the recording's temporary file
+    proc = subprocess.run([*MASLAM, "run", "--minutes", "0.05", "--out", str(out), "--no-progress"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "run.mcap" in proc.stderr
