@@ -35,6 +35,7 @@ from firmware_emu.control_table import DEG_PER_UNIT
 from firmware_emu.motion.playback import DEFAULT_TICK_US
 from phone_app import team as team_codec
 from phone_app.fixedpoint import BAU_PER_TURN
+from sim.mission import mission_settings
 from sim.phone_units import from_phone_point, from_phone_pose
 
 if TYPE_CHECKING:
@@ -211,6 +212,13 @@ class RunRecorder:
             phone.link = _LinkTap(phone.link, lambda m, _rb=robot: self._on_controller(_rb, m))
         arena = mission.cfg.arena
         self._log(self.arena_channel, grid_message(mission.clock.now_us, arena.grid, arena.cell_m))
+        self._write_settings(mission.cfg)
+
+    def _write_settings(self, cfg) -> None:  # noqa: ANN001 - sim.mission.MissionConfig
+        """What the run was (metrics.json's head) as the MCAP file's metadata, so the file explains itself."""
+        if self._writer is not None:
+            self._writer.write_metadata("maslam.run", {k: str(v) for k, v in mission_settings(cfg).items()}
+                                        | {"minutes": str(cfg.minutes), "time": "simulated"})
 
     def _channels(self, name: str) -> _RobotChannels:
         if name not in self.robots:
@@ -428,6 +436,7 @@ class WorldRecorder(RunRecorder):
         self._sim0_us = world.clock.now_us
         arena = world.cfg.arena
         self._log(self.arena_channel, grid_message(world.clock.now_us, arena.grid, arena.cell_m))
+        self._write_settings(world.cfg)
 
     def tick(self, now_us: int) -> None:
         if (now_us // DEFAULT_TICK_US) % POSE_EVERY_TICKS:

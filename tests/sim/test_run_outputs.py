@@ -45,7 +45,10 @@ def test_mcap_has_every_topic_with_foxglove_schemas(run):
     for rb in metrics["per_robot"]:
         expected.update(_robot_topics(rb["name"]))
     with open(out / "run.mcap", "rb") as f:
-        summary = make_reader(f).get_summary()
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["maslam.run"]["seed"] == "4" and meta["maslam.run"]["arena"] == "arena1"
     got = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
     assert got == expected
     counts = summary.statistics.channel_message_counts
