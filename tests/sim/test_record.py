@@ -169,3 +169,18 @@ def test_mcap_that_cannot_be_written_is_one_line_exit_2(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert "run.mcap" in proc.stderr
+
+
+def test_live_is_paced_to_live_speed():
+    """3 simulated seconds at a quarter of real time: the last paced instant (2.96 s, the last 80 ms pose tick) is
+    due 11.84 s after the first, so the run takes at least that long (unpaced, a few seconds)."""
+    recorder = RunRecorder(None, live_port=0, live_speed=0.25)
+    mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=1, minutes=0.05, seed=2, recorder=recorder))
+    try:
+        started = time.monotonic()
+        mission.run()
+        took = time.monotonic() - started
+    finally:
+        mission.close()
+        recorder.close()
+    assert 11.8 <= took < 40.0
