@@ -10,6 +10,7 @@ from pathlib import Path
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
 from sim.assembly import LINKS
+from tools.arena_cmd import cell_px_number
 from tools.cli import UsageError
 
 log = logging.getLogger(__name__)
@@ -53,7 +54,10 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=positive_int, default=2, help="number of robots (default 2)")
-    parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
+    parser.add_argument("--arena", default="arena1",
+                        help="built-in arena name, a text file or a PNG/JPEG picture (default arena1)")
+    parser.add_argument("--cell-px", type=cell_px_number, default=None,
+                        help="PNG/JPEG arena: pixels per cell side (default: found from the picture)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -61,6 +65,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--links", choices=LINKS, default="memory",
                         help="the phone-controller IrDA wire: in-process bytes (default) or a real pty per robot")
     add_mission_arguments(parser)
+    add_record_arguments(parser)
+
+
+# run.mcap costs less than 25 % of a run's wall time (docs/foxglove.md has the measurement), so it is on by default
+MCAP_BY_DEFAULT = True
+
+
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535 (0 = any free port), got {value}")
+    return value
+
+
+def add_record_arguments(parser: argparse.ArgumentParser, paced: bool = True) -> None:
+    """Foxglove outputs: the recorded run.mcap and the live WebSocket view (docs/foxglove.md). `paced` False: the
+    run keeps the wall clock anyway (`maslam world`), so there is no --live-speed."""
+    parser.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=MCAP_BY_DEFAULT,
+                        help=f"write run.mcap for Foxglove (default {'on' if MCAP_BY_DEFAULT else 'off'})")
+    parser.add_argument("--live", action="store_true",
+                        help="serve the run live to Foxglove over WebSocket on localhost"
+                             + (", paced to real time" if paced else ""))
+    parser.add_argument("--port", type=port_number, default=8765, help="live WebSocket port (default 8765)")
+    if paced:
+        parser.add_argument("--live-speed", type=positive_float, default=1.0,
+                            help="live: simulated seconds per wall second (default 1)")
+
+
+def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False):
+    """The RunRecorder (WorldRecorder for `maslam world`) the options ask for, or None. A port that cannot be bound
+    is a UsageError."""
+    if not (args.mcap or args.live):
+        return None
+    from sim.record import RecorderError, RunRecorder, WorldRecorder
+
+    try:
+        recorder = (WorldRecorder if world else RunRecorder)(
+            out / "run.mcap" if args.mcap else None, args.port if args.live else None,
+            getattr(args, "live_speed", 1.0))
+    except RecorderError as exc:
+        raise UsageError(str(exc)) from None
+    if recorder.port is not None:
+        print(f"Foxglove live view: ws://127.0.0.1:{recorder.port}", flush=True)
+    return recorder
 
 
 def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
@@ -70,7 +121,7 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     from world.arena import ArenaFormatError, load_arena
 
     try:
-        arena = load_arena(args.arena)
+        arena = load_arena(args.arena, getattr(args, "cell_px", None))
     except ArenaFormatError as exc:
         raise UsageError(str(exc)) from None
     out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}{folder_suffix}"
@@ -92,15 +143,24 @@ def run(args: argparse.Namespace) -> int:
     from sim.report import summary_table
 
     cfg, out = mission_from_args(args)
+    cfg.recorder = recorder_from_args(args, out)
     started = time.monotonic()
-    mission = Mission(cfg)
     try:
-        metrics = mission.run(progress=not args.no_progress)
-    finally:
-        mission.close()
+        mission = Mission(cfg)
+        try:
+            metrics = mission.run(progress=not args.no_progress)
+        finally:
+            mission.close()
+    except BaseException:
+        if cfg.recorder is not None:
+            cfg.recorder.abandon()
+        raise
+    if cfg.recorder is not None:
+        cfg.recorder.close()
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
     mission.write_outputs(out, metrics)
     print(summary_table(metrics))
-    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"]) \
+        + (["run.mcap"] if args.mcap else []) + ["map_*.pgm/.yaml", "traj_*.tum"]
     print(f"\nwrote {', '.join(str(out / f) for f in files)}")
     return 0
