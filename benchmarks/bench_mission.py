@@ -1,0 +1,214 @@
+"""Mission speed: how many times faster than real time a whole single-process mission runs, and where the time goes.
+
+Each row is one measurement of this run beside a physical reference:
+
+- real-time factor for 1, 2, 4 and 8 robots (arena1, seed 0, no video): virtual seconds ÷ host wall seconds and
+  ÷ host CPU seconds (the process's, Zenoh's threads included); the reference is 1 (real time: a virtual second
+  per host second), so the ratio is the factor itself;
+- the share of time per subsystem, from a second, instrumented two-robot run: host microseconds per deployed
+  robot per 8 ms tick, beside the 8 ms tick itself (the budget a robot would have if it ran in real time); the
+  ratio is that subsystem's share of the instrumented run's wall time.
+
+The split is taken from the benchmark side only — the mission's per-robot objects get timing wrappers on their
+instance attributes (IrDA pumps, controller, servo bank, body, accelerometer, phone, radio) and the renderer is
+swapped in the mission module — so no timing code sits in a hot path. Times are exclusive: a wrapped call inside
+another is charged to its own subsystem, not its caller's. The wrappers cost about a microsecond a call, which
+is why the real-time factors come from separate, uninstrumented runs.
+
+Robots deploy one every 5 s (sequential deployment), so a short run has fewer robot-seconds than robots × seconds;
+each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 30) sets the
+simulated duration; `python -m benchmarks.bench_mission --seconds 120 --agents 1,2` runs it on its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+
+from tools.mission import Mission, MissionConfig  # the one place this file names the mission's module
+from world.arena import load_arena
+
+TICK_US = 8_000
+DEFAULT_SECONDS = 30.0
+AGENTS = (1, 2, 4, 8)
+SPLIT_AGENTS = 2
+US_PER_S = 1_000_000
+
+
+def _config(agents: int, seconds: float, seed: int = 0) -> MissionConfig:
+    return MissionConfig(arena=load_arena("arena1"), agents=agents, minutes=seconds / 60.0, seed=seed,
+                         video_path=None)
+
+
+def _deployed_robot_seconds(mission: Mission, seconds: float) -> float:
+    end_us = seconds * US_PER_S
+    return sum((end_us - r.deployed_at_us) / US_PER_S for r in mission.robots if r.deployed_at_us is not None)
+
+
+def measure_rtf(agents: int, seconds: float) -> dict:
+    """One uninstrumented mission: setup time, then wall and CPU seconds of `run()` alone."""
+    t0 = time.perf_counter()
+    mission = Mission(_config(agents, seconds))
+    setup_s = time.perf_counter() - t0
+    try:
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        mission.run()
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        robot_s = _deployed_robot_seconds(mission, seconds)
+    finally:
+        mission.close()
+    return {"agents": agents, "seconds": seconds, "wall_s": wall, "cpu_s": cpu, "setup_s": setup_s,
+            "robot_s": robot_s}
+
+
+class SplitTimer:
+    """Exclusive wall time per subsystem for wrapped callables (a nested wrapped call is not charged twice)."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = defaultdict(float)
+        self._child: list[float] = []  # per open call: time spent in wrapped calls inside it
+
+    def wrap(self, category: str, fn: Callable) -> Callable:
+        clock, totals, child = time.perf_counter, self.totals, self._child
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            child.append(0.0)
+            start = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = clock() - start
+                inner = child.pop()
+                totals[category] += elapsed - inner
+                if child:
+                    child[-1] += elapsed
+
+        return timed
+
+    def wrap_attrs(self, category: str, obj: object, names: Sequence[str]) -> None:
+        for name in names:
+            setattr(obj, name, self.wrap(category, getattr(obj, name)))
+
+
+# Subsystem -> (robot attribute path, method names). Applied per robot; the body is wrapped when it is deployed.
+_ROBOT_PARTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("IrDA pumps (pty, SIR, IrLAP, MCP2150)", "ir_phone", ("pump",)),
+    ("IrDA pumps (pty, SIR, IrLAP, MCP2150)", "ir_chip", ("pump",)),
+    ("controller tick (bus round trips, playback, guard)", "controller", ("tick",)),
+    ("servo physics (advance, positions)", "bus", ("advance", "positions")),
+    ("accelerometer", "accel", ("sample",)),
+    ("phone rest (loop, explore, plan, budget)", "phone", ("tick", "on_frame", "on_accel", "ready_for_frame",
+                                                          "frame_not_taken")),
+    ("phone radio (L2CAP over Zenoh, team codec)", "phone", ("_poll_radio", "_send_team")),
+    ("phone particle filter", "phone.pf", ("update",)),
+    ("phone recency map", "phone.map", ("observe",)),
+)
+_BODY_METHODS = ("update", "joint_torques", "camera_pose", "camera_rate", "accel_g")
+
+
+def _resolve(obj: object, path: str) -> object:
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def instrument(mission: Mission, timer: SplitTimer) -> Callable[[], None]:
+    """Wrap the mission's per-robot calls; returns an undo for the one module-level swap (the renderer)."""
+    for robot in mission.robots:
+        for category, path, names in _ROBOT_PARTS:
+            timer.wrap_attrs(category, _resolve(robot, path), names)
+        deploy = robot.deploy
+
+        def deploy_and_wrap(now_us: int, _robot=robot, _deploy=deploy) -> None:
+            _deploy(now_us)
+            timer.wrap_attrs("body (gait, pose, collisions)", _robot.body, _BODY_METHODS)
+
+        robot.deploy = deploy_and_wrap
+    timer.wrap_attrs("vision", mission.vision, ("process",))
+    timer.wrap_attrs("mission loop (scheduling, torques hand-over)", mission, ("_tick", "_accel_tick",
+                                                                            "_frame_tick"))
+    timer.wrap_attrs("scoring and samples (1 Hz)", mission, ("_sample",))
+    module = sys.modules[Mission.__module__]
+    original_render = module.render
+    module.render = timer.wrap("render", original_render)
+
+    def undo() -> None:
+        module.render = original_render
+
+    return undo
+
+
+def measure_split(agents: int, seconds: float) -> dict:
+    """One instrumented mission: exclusive seconds per subsystem, the run's wall seconds and robot-ticks."""
+    timer = SplitTimer()
+    mission = Mission(_config(agents, seconds))
+    undo = instrument(mission, timer)
+    try:
+        wall0 = time.perf_counter()
+        mission.run()
+        wall = time.perf_counter() - wall0
+        robot_ticks = sum(r.controller.counters.ticks for r in mission.robots)
+        robot_s = _deployed_robot_seconds(mission, seconds)
+    finally:
+        undo()
+        mission.close()
+    split = dict(timer.totals)
+    split["other (clock, Zenoh threads, untimed)"] = max(0.0, wall - sum(split.values()))
+    return {"agents": agents, "wall_s": wall, "robot_ticks": robot_ticks, "robot_s": robot_s, "split": split}
+
+
+def rtf_rows(result: dict) -> list[dict]:
+    n, secs = result["agents"], result["seconds"]
+    label = f"mission {n} robot{'s' if n > 1 else ''}, {secs:g} s ({result['robot_s']:.0f} robot-s)"
+    wall_x, cpu_x = secs / result["wall_s"], secs / result["cpu_s"]
+    return [
+        {"name": f"{label}: virtual s / wall s", "value": round(wall_x, 2), "unit": "x real time",
+         "reference": 1.0, "ratio": round(wall_x, 2)},
+        {"name": f"{label}: virtual s / CPU s", "value": round(cpu_x, 2), "unit": "x real time",
+         "reference": 1.0, "ratio": round(cpu_x, 2)},
+    ]
+
+
+def split_rows(result: dict) -> list[dict]:
+    n, wall, ticks = result["agents"], result["wall_s"], max(1, result["robot_ticks"])
+    rows = []
+    for category, seconds in sorted(result["split"].items(), key=lambda kv: -kv[1]):
+        rows.append({"name": f"mission {n} robots, share: {category}", "value": round(seconds / ticks * 1e6, 1),
+                     "unit": "us/robot-tick", "reference": TICK_US, "ratio": round(seconds / wall, 3)})
+    return rows
+
+
+def run(seconds: float | None = None, agents: Sequence[int] = AGENTS,
+        split_agents: int | None = SPLIT_AGENTS) -> list[dict]:
+    """The benchmark's rows: real-time factors for each robot count, then the per-subsystem split."""
+    if seconds is None:
+        seconds = float(os.environ.get("MASLAM_BENCH_MISSION_SECONDS", DEFAULT_SECONDS))
+    rows: list[dict] = []
+    for n in agents:
+        rows.extend(rtf_rows(measure_rtf(n, seconds)))
+    if split_agents:
+        rows.extend(split_rows(measure_split(split_agents, seconds)))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_mission", description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=None, help=f"simulated seconds (default {DEFAULT_SECONDS:g})")
+    parser.add_argument("--agents", default=",".join(map(str, AGENTS)), help="robot counts, comma-separated")
+    parser.add_argument("--split", type=int, default=SPLIT_AGENTS, help="robots in the instrumented run (0 = none)")
+    args = parser.parse_args(argv)
+    from benchmarks.__main__ import format_table
+
+    agents = [int(a) for a in args.agents.split(",") if a]
+    print(format_table(run(args.seconds, agents, args.split)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
