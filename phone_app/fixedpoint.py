@@ -94,19 +94,29 @@ def atan2_bau(y, x):
 
 
 def isqrt_array(v) -> np.ndarray:
-    """Floor integer square root of non-negative int64 values, bit by bit (what a divide-less core would do)."""
-    n = np.asarray(v, dtype=np.int64).copy()
-    if np.any(n < 0):
-        raise ValueError("isqrt_array: negative input")
-    result = np.zeros_like(n)
-    bit = np.int64(1) << np.int64(62)
-    while bit > 0:
-        trial = result + bit
-        take = n >= trial
-        n = np.where(take, n - trial, n)
-        result = np.where(take, (result >> 1) + bit, result >> 1)
-        bit = bit >> np.int64(2)
-    return result
+    """Floor integer square root of non-negative int64 values, bit by bit (what a divide-less core would do).
+
+    Plain Python integers, one value at a time: the callers pass one to a hundred values, where a 32-step loop of
+    numpy calls costs far more than the arithmetic. The loop starts at the highest power of four not above the
+    value (the higher trial bits can never be taken), so the result is the same as the full 32-step loop's.
+    """
+    a = np.asarray(v, dtype=np.int64)
+    out = []
+    for n in a.ravel().tolist():
+        if n < 0:
+            raise ValueError("isqrt_array: negative input")
+        result = 0
+        bit = 1 << ((n.bit_length() - 1) & ~1) if n else 0
+        while bit:
+            trial = result + bit
+            if n >= trial:
+                n -= trial
+                result = (result >> 1) + bit
+            else:
+                result >>= 1
+            bit >>= 2
+        out.append(result)
+    return np.array(out, dtype=np.int64).reshape(a.shape)
 
 
 def isqrt(v: int) -> int:

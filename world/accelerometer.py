@@ -7,6 +7,7 @@ class, modelled as 0.5 digit sd per sample.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -28,14 +29,17 @@ class Accelerometer:
 
     def quantise(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
         """One sample (digits) of acceleration `accel_g` (ax, ay, az) in g."""
+        # Plain floats, not numpy: on three values numpy's call overhead is most of the cost (this runs 100 times
+        # per simulated second per robot). The arithmetic is the same IEEE double sequence as the array form
+        # (a * 1000 / 18 + noise, round half to even, clip), and the noise is the same draw of three normals.
         if len(accel_g) != 3:
             raise ValueError(f"Accelerometer: need (ax, ay, az) in g, got {accel_g!r}")
-        a = np.asarray(accel_g, dtype=np.float64)
-        if not np.all(np.isfinite(a)):
+        ax, ay, az = float(accel_g[0]), float(accel_g[1]), float(accel_g[2])
+        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
             raise ValueError(f"Accelerometer: acceleration must be finite, got {accel_g!r}")
-        digits = a * 1000.0 / MG_PER_DIGIT + self.rng.normal(0.0, self.noise_digits, 3)
-        q = np.clip(np.rint(digits), -128, 127).astype(int)
-        return int(q[0]), int(q[1]), int(q[2])
+        nx, ny, nz = self.rng.normal(0.0, self.noise_digits, 3).tolist()
+        return (_digit(ax * 1000.0 / MG_PER_DIGIT + nx), _digit(ay * 1000.0 / MG_PER_DIGIT + ny),
+                _digit(az * 1000.0 / MG_PER_DIGIT + nz))
 
     def sample(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
         """Alias of `quantise` for a caller that already ticks at 100 Hz."""
@@ -51,3 +55,9 @@ class Accelerometer:
     def samples(self, accel_series_g: Sequence[Sequence[float]]) -> np.ndarray:
         """Quantise a 100 Hz series of accelerations: (n, 3) int8 digits."""
         return np.array([self.quantise(a) for a in accel_series_g], dtype=np.int8).reshape(-1, 3)
+
+
+def _digit(value: float) -> int:
+    """One axis's register value: round half to even (as np.rint), then the 8-bit two's complement range."""
+    q = round(value)
+    return -128 if q < -128 else 127 if q > 127 else q
