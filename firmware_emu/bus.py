@@ -130,10 +130,20 @@ class ServoBus:
 
     def positions(self) -> list[int]:
         """Present positions, index = servo id (index 0 and absent ids are 0)."""
-        top = max((s.id for s in self.servos), default=0)
+        # Called every tick for every robot: `AX12.present_position` inlined (same rounding and clamping), and the
+        # list is new each call because the body keeps it in its joint history.
+        servos = self.servos
+        top = max((s.id for s in servos), default=0)
         out = [0] * (max(top, 18) + 1)
-        for s in self.servos:
-            out[s.id] = s.present_position
+        for s in servos:
+            p = int(round(s.position))
+            if s.wheel_mode:
+                p %= 1024
+            elif p > 1023:
+                p = 1023
+            elif p < 0:
+                p = 0
+            out[s.id] = p
         return out
 
     # ------------------------------------------------------------------------------------------------ time
@@ -290,7 +300,9 @@ class ServoBus:
             for i in range(2, len(params), 3):
                 servo = single.get(params[i])
                 if servo is not None:
-                    servo._write_goal(params[i + 1] | (params[i + 2] << 8))
+                    goal = params[i + 1] | (params[i + 2] << 8)
+                    if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
+                        servo._write_goal(goal)
             return
         for i in range(2, len(params), size + 1):
             servo = single.get(params[i])

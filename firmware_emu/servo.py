@@ -169,6 +169,7 @@ class AX12:
         self._punch_frac = g(ct.PUNCH, 2) / 1023.0
         self._torque_frac = g(ct.TORQUE_LIMIT, 2) / 1023.0
         goal = g(ct.GOAL_POSITION, 2)
+        self._goal = goal  # Goal Position as the table holds it, so an unchanged goal write can be skipped
         lo, hi = min(self.cw_limit, self.ccw_limit), max(self.cw_limit, self.ccw_limit)
         self._target = float(min(max(goal, lo), hi))
         speed = g(ct.MOVING_SPEED, 2)
@@ -185,19 +186,29 @@ class AX12:
         self._sync_present()
         return bytes(self.table)
 
-    def _sync_present(self) -> None:
+    def _sync_present(self, lo: int = 0, hi: int = ct.TABLE_SIZE) -> None:
+        """Write the live registers that overlap addresses lo..hi-1 into the table (each READ computes only the
+        fields it returns: the load guard's 4-byte poll every tick need not compute position, speed or moving).
+        The other live bytes stay stale in the table, which nothing reads without coming through here first."""
         put = self._put
-        put(ct.PRESENT_POSITION, 2, int(round(self.position)) % 1024 if self.wheel_mode
-            else min(1023, max(0, int(round(self.position)))))
-        speed_units = min(1023, int(round(abs(self.velocity) / (RPM_PER_SPEED_UNIT * UNITS_PER_S_PER_RPM))))
-        put(ct.PRESENT_SPEED, 2, speed_units | (1024 if self.velocity < 0 and speed_units else 0))
-        stall = self._stall_nm()
-        load = min(1023, int(round(abs(self.motor_torque_nm) / stall * 1023))) if stall > 0 else 0
-        put(ct.PRESENT_LOAD, 2, load | (1024 if self.motor_torque_nm < 0 and load else 0))
-        put(ct.PRESENT_VOLTAGE, 1, min(255, int(round(self.supply.voltage * 10))))
-        put(ct.PRESENT_TEMPERATURE, 1, min(255, max(0, int(round(self.temperature_c)))))
-        put(ct.REGISTERED, 1, 1 if self._registered else 0)
-        put(ct.MOVING, 1, 1 if self.is_moving else 0)
+        if lo < ct.PRESENT_POSITION + 2 and hi > ct.PRESENT_POSITION:
+            put(ct.PRESENT_POSITION, 2, int(round(self.position)) % 1024 if self.wheel_mode
+                else min(1023, max(0, int(round(self.position)))))
+        if lo < ct.PRESENT_SPEED + 2 and hi > ct.PRESENT_SPEED:
+            speed_units = min(1023, int(round(abs(self.velocity) / (RPM_PER_SPEED_UNIT * UNITS_PER_S_PER_RPM))))
+            put(ct.PRESENT_SPEED, 2, speed_units | (1024 if self.velocity < 0 and speed_units else 0))
+        if lo < ct.PRESENT_LOAD + 2 and hi > ct.PRESENT_LOAD:
+            stall = self._stall_nm()
+            load = min(1023, int(round(abs(self.motor_torque_nm) / stall * 1023))) if stall > 0 else 0
+            put(ct.PRESENT_LOAD, 2, load | (1024 if self.motor_torque_nm < 0 and load else 0))
+        if lo <= ct.PRESENT_VOLTAGE < hi:
+            put(ct.PRESENT_VOLTAGE, 1, min(255, int(round(self.supply.voltage * 10))))
+        if lo <= ct.PRESENT_TEMPERATURE < hi:
+            put(ct.PRESENT_TEMPERATURE, 1, min(255, max(0, int(round(self.temperature_c)))))
+        if lo <= ct.REGISTERED < hi:
+            put(ct.REGISTERED, 1, 1 if self._registered else 0)
+        if lo <= ct.MOVING < hi:
+            put(ct.MOVING, 1, 1 if self.is_moving else 0)
 
     @property
     def errors(self) -> int:
@@ -208,7 +219,7 @@ class AX12:
         """(error, data). Reading past address 49 is a range error with no data."""
         if length < 1 or addr + length > ct.TABLE_SIZE:
             return self._errors | ERR_RANGE, b""
-        self._sync_present()
+        self._sync_present(addr, addr + length)
         return self._errors, bytes(self.table[addr : addr + length])
 
     def _check_write(self, addr: int, data: bytes) -> int:
@@ -262,8 +273,14 @@ class AX12:
 
     def _write_goal(self, goal: int) -> int:
         """Goal Position alone: the write every motion tick makes, so it skips the general table machinery."""
+        if goal == self._goal:
+            # The same goal again (a held pose, a joint the motion does not move): the table, the target and the
+            # angle-limit bit already say what this write would make them say, since every path that changes the
+            # goal or the limits recomputes them.
+            return self._errors
         if goal > 1023:
             return self._errors | ERR_RANGE
+        self._goal = goal
         self.table[ct.GOAL_POSITION] = goal & 0xFF
         self.table[ct.GOAL_POSITION + 1] = goal >> 8
         lo, hi = (self.cw_limit, self.ccw_limit) if self.cw_limit <= self.ccw_limit else (self.ccw_limit,
