@@ -172,9 +172,18 @@ class PacketParser:
                 buf.clear()
             if data:
                 self._last_us = now_us
+        counters = self.counters
+        if not buf and len(data) >= 6 and data[0] == 0xFF and data[1] == 0xFF and data[2] != 0xFF:
+            # The usual case on a bus: exactly one whole, good packet per feed. Same result and counters as the
+            # general hunt below, without staging the bytes in the buffer.
+            length = data[3]
+            if len(data) == length + 4 and 2 <= length <= self.max_params + 2:
+                body = bytes(data[2:-1])
+                if (~sum(body)) & 0xFF == data[-1]:
+                    counters.packets += 1
+                    return [Packet(body[0], body[2], body[3:])]
         buf += data
         out: list[Packet] = []
-        counters = self.counters
         while True:
             start = buf.find(HEADER)
             if start < 0:

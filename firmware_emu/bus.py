@@ -175,6 +175,12 @@ class ServoBus:
         self.counters.instructions += 1
         replies = self._handle(packet)
         faults = self.faults
+        if not (faults.echo or faults.wrong_checksum or faults.stray_byte):  # a faithful bus: replies as built
+            final = [r for r in replies if r.data]
+            if final:
+                self.counters.replies += len(final)
+                self.counters.reply_bytes += sum(len(r.data) for r in final)
+            return final
         if faults.echo and replies is not None:
             replies.insert(0, TimedReply(0, packet.encode() if packet.checksum_ok else b""))
         final: list[TimedReply] = []

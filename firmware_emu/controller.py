@@ -145,6 +145,11 @@ class Controller:
         self._given_motion_set = self.motion_set or empty_motion_set()
         self._event_seq = 0
         self._bus_parser = dx.PacketParser()
+        # Packets that never change, built once: the load guard's READ per servo; and the last goal SYNC WRITE,
+        # re-sent as is while a pose is held (the same goals give the same bytes).
+        self._guard_reads: dict[int, bytes] = {}
+        self._last_goals: dict[int, int] | None = None
+        self._last_goal_packet = b""
         self.boot()
 
     # ------------------------------------------------------------------------------------------------- boot
@@ -225,13 +230,24 @@ class Controller:
                 slope = min(254, slopes.get(joint, 32))
                 data[joint] = bytes((slope, slope)) + dx.u16(goal)
             packet = dx.sync_write(ct.CW_SLOPE, 4, data)
+        elif goals == self._last_goals:
+            packet = self._last_goal_packet
         else:
-            params = bytearray((ct.GOAL_POSITION, 2))
-            for joint, goal in goals.items():
-                params += bytes((joint, goal & 0xFF, goal >> 8))
-            packet = dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, bytes(params))
+            packet = self._goal_packet(goals)
+            self._last_goals, self._last_goal_packet = dict(goals), packet
         self._bus_exchange(packet)
         self.counters.sync_writes += 1
+
+    def _goal_packet(self, goals: dict[int, int]) -> bytes:
+        """SYNC WRITE of Goal Position (2 bytes) to every joint in `goals`: byte for byte what
+        `dx.instruction(BROADCAST_ID, SYNC_WRITE, params)` builds, from one flat list and one checksum sum."""
+        if len(goals) * 3 + 2 > 253:
+            return dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, b"\x00" * 254)  # raises: too many parameters
+        data = [dx.BROADCAST_ID, len(goals) * 3 + 4, dx.SYNC_WRITE, ct.GOAL_POSITION, 2]
+        for joint, goal in goals.items():
+            data += (joint, goal & 0xFF, goal >> 8)
+        body = bytes(data)
+        return dx.HEADER + body + bytes(((~sum(body)) & 0xFF,))
 
     def _broadcast_write(self, addr: int, data: bytes) -> None:
         self._bus_exchange(dx.write(dx.BROADCAST_ID, addr, data))
@@ -240,7 +256,10 @@ class Controller:
         servo_id = self.guard.next_poll()
         if servo_id is None:
             return
-        reply = self._transact(dx.read(servo_id, GUARD_READ_ADDR, GUARD_READ_LEN))
+        packet = self._guard_reads.get(servo_id)
+        if packet is None:
+            packet = self._guard_reads[servo_id] = dx.read(servo_id, GUARD_READ_ADDR, GUARD_READ_LEN)
+        reply = self._transact(packet)
         if reply is None or reply.id != servo_id or len(reply.params) != GUARD_READ_LEN:
             self.guard.missing(servo_id)
             return
