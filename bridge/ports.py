@@ -64,7 +64,11 @@ class PtyEnd:
         if self.peer is None:
             return self.read()
         want = self.peer.bytes_written - self.bytes_read
-        out = bytearray()
+        if want <= 0:
+            return b""
+        out = bytearray(self.read(want))  # usually already there: no select, no clock read
+        if len(out) >= want:
+            return bytes(out)
         deadline = time.monotonic() + timeout
         while len(out) < want:
             left = deadline - time.monotonic()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import re
 from dataclasses import dataclass, field
 
 from bridge import crc
@@ -28,6 +29,8 @@ FCS_LEN = 2
 DEFAULT_MAX_FRAME = 2048 + 2  # largest IrLAP data size plus address and control bytes
 
 _SPECIAL = frozenset((BOF, EOF, CE))
+_SPECIAL_RE = re.compile(b"[\\xc0\\xc1\\x7d]")  # BOF, EOF, CE: the bytes that end a run of payload
+_NOT_XBOF_RE = re.compile(b"[^\\xff]")
 
 
 def fcs(data: bytes) -> int:
@@ -91,10 +94,32 @@ class SirReceiver:
     _buf: bytearray = field(default_factory=bytearray)
 
     def feed(self, data: bytes) -> list[bytes]:
+        # The state machine decides every byte; two runs it would walk one byte at a time with nothing to decide
+        # are taken whole: ordinary payload bytes inside a frame (stored in one go while they fit the frame's
+        # capacity) and XBOF fillers outside one (ignored). Bytes, counters and states come out the same.
+        if not isinstance(data, (bytes, bytearray)):
+            data = bytes(data)
         frames: list[bytes] = []
         handlers = self._handlers
-        for byte in data:
-            frame = handlers[self.state](self, byte)
+        inside, begin, outside = RxState.INSIDE_FRAME, RxState.BEGIN_FRAME, RxState.OUTSIDE_FRAME
+        cap = self.max_frame + FCS_LEN
+        i, n = 0, len(data)
+        while i < n:
+            state = self.state
+            if state is inside or state is begin:
+                m = _SPECIAL_RE.search(data, i)
+                j = m.start() if m is not None else n
+                if j > i and len(self._buf) + (j - i) <= cap:
+                    self._buf += data[i:j]
+                    self.state = inside
+                    i = j
+                    continue
+            elif state is outside and data[i] == XBOF:
+                m = _NOT_XBOF_RE.search(data, i)
+                i = m.start() if m is not None else n
+                continue
+            frame = handlers[state](self, data[i])
+            i += 1
             if frame is not None:
                 frames.append(frame)
         return frames
