@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from bridge import dynamixel as dx
 from bridge.stream import Tap
 from firmware_emu import control_table as ct
-from firmware_emu.servo import AX12, Battery
+from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +136,9 @@ class ServoBus:
         top = max((s.id for s in servos), default=0)
         out = [0] * (max(top, 18) + 1)
         for s in servos:
+            if s._asleep:  # at rest since its last physics step: the shaft has not moved
+                out[s.id] = s._rest_present
+                continue
             p = int(round(s.position))
             if s.wheel_mode:
                 p %= 1024
@@ -148,9 +151,16 @@ class ServoBus:
 
     # ------------------------------------------------------------------------------------------------ time
     def advance(self, dt_us: int) -> None:
+        """One physics step for every servo; an asleep one (at rest, nothing changed since) only counts its time
+        towards the slow thermal update, exactly as its at-rest step would."""
         total = 0.0
         for s in self.servos:
-            s.advance(dt_us)
+            if s._asleep:
+                s._slow_us += dt_us
+                if s._slow_us >= SLOW_UPDATE_US:
+                    s._slow(0, 0.0)
+            else:
+                s.advance(dt_us)
             total += s.current_a
         if self.battery is not None:
             self.battery.draw(total, dt_us)

@@ -105,11 +105,56 @@ class AX12:
         self.velocity = 0.0  # units/s, CCW positive
         self.motor_torque_nm = 0.0  # what the motor delivers, CCW positive
         self.current_a = IDLE_CURRENT_A
-        self.external_torque_nm = 0.0  # set by the world each tick: CCW positive torque on the output shaft
-        self.posture_torque_nm = 0.0  # a static posture load (e.g. a knee carrying the body), same sign rule
-        self.gravity_nm = 0.0  # pendulum load: -gravity_nm·sin(angle from gravity_rest) (an arm's own weight)
-        self.gravity_rest = 512
+        # The loads on the shaft (properties below: setting a different value wakes a servo at rest).
+        self._ext_nm = 0.0  # external_torque_nm: set by the world each tick, CCW positive torque on the shaft
+        self._posture_nm = 0.0  # posture_torque_nm: a static posture load (a knee carrying the body), same sign
+        self._gravity_nm = 0.0  # gravity_nm: pendulum load -gravity_nm·sin(angle from gravity_rest) (an arm)
+        self._gravity_rest = 512
+        self._asleep = False
+        self._rest_present = position
         self.power_on()
+
+    # ------------------------------------------------------------------------------------------------ loads
+    # A servo at rest with nothing pushing it is "asleep": `ServoBus.advance` then only counts its time towards
+    # the slow update instead of running the physics step (most of a robot's servos, most ticks). Anything its
+    # rest depends on wakes it: these loads when they change, and every goal, limit, torque or shutdown change
+    # (`_refresh_cache`, `_write_goal`, `_apply_shutdown`).
+    @property
+    def external_torque_nm(self) -> float:
+        return self._ext_nm
+
+    @external_torque_nm.setter
+    def external_torque_nm(self, value: float) -> None:
+        if value != self._ext_nm:
+            self._ext_nm = value
+            self._asleep = False
+
+    @property
+    def posture_torque_nm(self) -> float:
+        return self._posture_nm
+
+    @posture_torque_nm.setter
+    def posture_torque_nm(self, value: float) -> None:
+        self._posture_nm = value
+        self._asleep = False
+
+    @property
+    def gravity_nm(self) -> float:
+        return self._gravity_nm
+
+    @gravity_nm.setter
+    def gravity_nm(self, value: float) -> None:
+        self._gravity_nm = value
+        self._asleep = False
+
+    @property
+    def gravity_rest(self) -> int:
+        return self._gravity_rest
+
+    @gravity_rest.setter
+    def gravity_rest(self, value: int) -> None:
+        self._gravity_rest = value
+        self._asleep = False
 
     # ---------------------------------------------------------------------------------------------------- power
     def power_on(self) -> None:
@@ -153,6 +198,7 @@ class AX12:
             self.table[addr + 1] = (value >> 8) & 0xFF
 
     def _refresh_cache(self) -> None:
+        self._asleep = False
         g = self._get
         self.id = g(ct.ID, 1)
         self.cw_limit = g(ct.CW_LIMIT, 2)
@@ -281,6 +327,7 @@ class AX12:
         if goal > 1023:
             return self._errors | ERR_RANGE
         self._goal = goal
+        self._asleep = False
         self.table[ct.GOAL_POSITION] = goal & 0xFF
         self.table[ct.GOAL_POSITION + 1] = goal >> 8
         lo, hi = (self.cw_limit, self.ccw_limit) if self.cw_limit <= self.ccw_limit else (self.ccw_limit,
@@ -362,9 +409,9 @@ class AX12:
 
     def advance(self, dt_us: int) -> None:
         """Move the shaft and update effort, current, temperature and error conditions over `dt_us`."""
-        ext = self.external_torque_nm + self.posture_torque_nm
-        if self.gravity_nm:
-            ext -= self.gravity_nm * math.sin(math.radians((self.position - self.gravity_rest) * DEG_PER_UNIT))
+        ext = self._ext_nm + self._posture_nm
+        if self._gravity_nm:
+            ext -= self._gravity_nm * math.sin(math.radians((self.position - self._gravity_rest) * DEG_PER_UNIT))
         drive = self._torque_on and self._torque_frac > 0.0
         wheel = self.wheel_mode
         if not wheel:
@@ -376,6 +423,9 @@ class AX12:
                 self.motor_torque_nm = 0.0
                 self.current_a = IDLE_CURRENT_A
                 self._overload_us = 0
+                if not self._asleep:
+                    self._asleep = True
+                    self._rest_present = self.present_position
                 self._slow_us += dt_us
                 if self._slow_us >= SLOW_UPDATE_US:
                     self._slow(0, 0.0)
@@ -491,6 +541,7 @@ class AX12:
         if self._errors & self.table[ct.ALARM_SHUTDOWN] and self._get(ct.TORQUE_LIMIT, 2):
             self._put(ct.TORQUE_LIMIT, 2, 0)
             self._torque_frac = 0.0
+            self._asleep = False
 
 
 def ct_u16(value: int) -> bytes:
