@@ -1,0 +1,178 @@
+"""The fast paths of the per-tick loop give what the general code gives: same bytes, same servo state.
+
+Each test runs the shortcut and the general path (or a reference built from the public codec) side by side.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from bridge import dynamixel as dx
+from bridge.irda import sir
+from firmware_emu import control_table as ct
+from firmware_emu.bus import LocalBusPort, ServoBus
+from firmware_emu.controller import Controller
+from firmware_emu.servo import AX12, SLOW_UPDATE_US
+from phone_app.fixedpoint import isqrt_array
+from world.accelerometer import Accelerometer
+
+
+def _state(s: AX12) -> tuple:
+    return (s.position, s.velocity, s.motor_torque_nm, s.current_a, s.temperature_c, s.errors, s._target,
+            s._slow_us, s._heat_acc, s._overload_us, s.snapshot())
+
+
+def test_goal_sync_write_is_byte_for_byte_the_codecs():
+    rng = random.Random(7)
+    for _ in range(500):
+        goals = {j: rng.randrange(0, 1024) for j in rng.sample(range(0, 254), rng.randrange(1, 19))}
+        params = bytes([ct.GOAL_POSITION, 2] + [b for j, g in goals.items() for b in (j, g & 0xFF, g >> 8)])
+        assert Controller._goal_packet(None, goals) == dx.instruction(dx.BROADCAST_ID, dx.SYNC_WRITE, params)
+
+
+def test_one_packet_fast_path_parses_like_the_hunt():
+    rng = random.Random(3)
+    packets = [dx.read(5, 40, 4), dx.status(3, 0, b"\x10\x02\x78\x20"), dx.sync_write(30, 2, {1: b"\x00\x02"})]
+    packets += [p[:-1] + bytes(((p[-1] + 1) & 0xFF,)) for p in packets]  # bad checksums take the general path
+    for _ in range(200):
+        packets.append(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 12))))
+    for keep_bad in (False, True):
+        for data in packets:
+            fast = dx.PacketParser(keep_bad=keep_bad)
+            slow = dx.PacketParser(keep_bad=keep_bad)
+            got_slow = slow.feed(b"\x00" + data)  # a leading garbage byte forces the general hunt
+            slow.counters.garbage_bytes -= 1
+            assert fast.feed(data) == got_slow
+            assert fast.counters == slow.counters and fast.pending == slow.pending
+
+
+def test_unchanged_goal_write_leaves_the_servo_as_a_full_write_does():
+    for goal, limits in ((512, (0, 1023)), (900, (100, 800)), (50, (100, 800)), (300, (0, 0))):
+        a, b = AX12(1), AX12(1)
+        for s in (a, b):
+            s.write(ct.CW_LIMIT, dx.u16(limits[0]) + dx.u16(limits[1]))
+            s.write(ct.GOAL_POSITION, dx.u16(goal))
+        a.write(ct.GOAL_POSITION, dx.u16(goal))  # the skipped path
+        b.write(ct.GOAL_POSITION - 1, bytes((b.table[ct.GOAL_POSITION - 1],)) + dx.u16(goal))  # the general path
+        assert _state(a) == _state(b)
+
+
+def test_partial_read_returns_what_a_whole_table_read_returns():
+    s = AX12(4)
+    s.write(ct.TORQUE_ENABLE, b"\x01")
+    s.write(ct.GOAL_POSITION, dx.u16(700))
+    for _ in range(7):
+        s.advance(8000)
+    for addr in range(ct.TABLE_SIZE):
+        for length in range(1, ct.TABLE_SIZE - addr + 1):
+            err, data = s.read(addr, length)
+            assert data == s.snapshot()[addr : addr + length]
+
+
+def _bank(count: int = 18) -> ServoBus:
+    return ServoBus([AX12(i) for i in range(1, count + 1)])
+
+
+def test_servos_asleep_at_rest_follow_the_full_physics_step():
+    """The same script of goals, loads and torque changes on a bus (asleep servos skipped) and on servos stepped
+    one by one with `AX12.advance` (never skipped) gives the same state and readings every tick."""
+    fast, slow = _bank(6), _bank(6)
+    asleep = 0
+    for tick in range(3000):
+        for bus in (fast, slow):
+            r = random.Random(tick)
+            for s in bus.servos:
+                if r.random() < 0.02:
+                    s.write(ct.GOAL_POSITION, dx.u16(r.randrange(200, 800)))
+                if r.random() < 0.01:
+                    s.external_torque_nm = r.choice([0.0, 0.05, 0.3, -1.2, 2.0])
+                if r.random() < 0.003:
+                    s.write(ct.TORQUE_ENABLE, bytes((r.randrange(2),)))
+                if r.random() < 0.002:
+                    s.write(ct.TORQUE_LIMIT, dx.u16(r.choice([0, 300, 1023])))
+        asleep += sum(s._asleep for s in fast.servos)
+        fast.advance(8000)
+        for s in slow.servos:
+            s.advance(8000)
+        assert fast.positions() == [0] + [s.present_position for s in slow.servos] + [0] * 12
+        for a, b in zip(fast.servos, slow.servos, strict=True):
+            assert _state(a) == _state(b), tick
+    assert asleep > 3000  # the skip was taken, often
+
+
+def test_an_asleep_servo_keeps_its_slow_update_on_time():
+    bus = _bank(1)
+    s = bus.servos[0]
+    temps = []
+    for _ in range(5 * SLOW_UPDATE_US // 8000):
+        bus.advance(8000)
+        temps.append(s.temperature_c)
+    assert s._asleep
+    ref = AX12(1)
+    ref_temps = []
+    for _ in range(len(temps)):
+        ref.advance(8000)
+        ref_temps.append(ref.temperature_c)
+    assert temps == ref_temps
+
+
+def test_sync_write_of_unchanged_goals_reaches_the_bus_unchanged():
+    bus = _bank()
+    seen = []
+    port = LocalBusPort(bus, tap=lambda d, data: seen.append(data))
+    goals = {i: 512 for i in range(1, 19)}
+    packet = Controller._goal_packet(None, goals)
+    for _ in range(3):
+        port.write(packet)
+    assert seen == [packet] * 3
+    assert bus.counters.instructions == 3
+
+
+def test_accelerometer_matches_the_array_arithmetic():
+    a = Accelerometer(np.random.default_rng(2))
+    ref_rng = np.random.default_rng(2)
+    for k in range(-400, 400):
+        g = (k * 0.009, 0.0045 * k, 1.0 - k * 0.0009)
+        ref = np.clip(np.rint(np.asarray(g) * 1000.0 / 18 + ref_rng.normal(0.0, 0.5, 3)), -128, 127).astype(int)
+        assert a.quantise(g) == tuple(int(v) for v in ref)
+    with pytest.raises(ValueError):
+        a.quantise((math.nan, 0.0, 1.0))
+
+
+def test_isqrt_array_is_the_floor_square_root():
+    rng = np.random.default_rng(0)
+    values = np.concatenate([np.arange(0, 3000), rng.integers(0, 2**63 - 1, 2000), [2**63 - 1, 2**62, 2**62 - 1]])
+    got = isqrt_array(values)
+    assert got.dtype == np.int64 and got.shape == values.shape
+    assert all(int(r) == math.isqrt(int(v)) for r, v in zip(got.tolist(), values.tolist(), strict=True))
+    assert isqrt_array(np.int64(49)).shape == ()
+    with pytest.raises(ValueError):
+        isqrt_array([4, -1])
+
+
+def test_sir_receiver_runs_give_the_byte_machine_result():
+    rng = random.Random(5)
+    for _ in range(300):
+        parts = []
+        for _ in range(rng.randrange(1, 12)):
+            if rng.random() < 0.7:
+                parts.append(sir.wrap(bytes(rng.randrange(256) for _ in range(rng.randrange(0, 70))),
+                                      rng.randrange(0, 12)))
+            else:
+                parts.append(bytes(rng.choice([0xC0, 0xC1, 0x7D, 0xFF, 0x00, 0x41]) for _ in range(rng.randrange(8))))
+        data = b"".join(parts)
+        max_frame = rng.choice([16, 64, sir.DEFAULT_MAX_FRAME])
+        whole, single = sir.SirReceiver(max_frame=max_frame), sir.SirReceiver(max_frame=max_frame)
+        frames = whole.feed(data)
+        by_byte = []  # the state machine itself, one handler call per byte
+        for b in data:
+            frame = single._handlers[single.state](single, b)
+            if frame is not None:
+                by_byte.append(frame)
+        assert frames == by_byte
+        assert whole.counters == single.counters and whole.state == single.state
+        assert whole.media_busy == single.media_busy and bytes(whole._buf) == bytes(single._buf)
