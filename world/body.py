@@ -29,6 +29,7 @@ SWAY_LEVER_M = 0.30           # ankle to camera: turns torso tilt into head moti
 _RAD_PER_UNIT = math.radians(DEG_PER_UNIT)
 _TICK_S = 0.008
 _ACCEL_SPAN = 8  # ticks: second differences over 64 ms; the soles and servo compliance smooth faster jerks
+_TORSO_MEMO_SIZE = 64  # memoised upright torso poses per body (the accelerometer span is 17 ticks)
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,9 @@ class Body:
         self._blocked_run = 0
         self._history: deque[tuple[int, ...]] = deque(maxlen=_ACCEL_SPAN * 2 + 1)
         self._t_us = 0
+        # Upright torso geometry per joint tuple: the accelerometer asks for three history entries every 10 ms,
+        # and a standing robot's entries repeat, so most of them were already worked out.
+        self._torso_memo: dict[tuple[int, ...], tuple[float, float, float, float]] = {}
 
     # -- state ---------------------------------------------------------------------------------------------------
     @property
@@ -365,6 +369,17 @@ class Body:
         """Camera height, yaw offset, pitch and roll of the torso for one set of joint positions."""
         if self.fallen:
             return (FALLEN_CAMERA_HEIGHT_M, 0.0, FALLEN_PITCH_RAD if self.face_down else -FALLEN_PITCH_RAD, 0.0)
+        memo = self._torso_memo
+        key = j if isinstance(j, tuple) else tuple(j)
+        got = memo.get(key)
+        if got is None:
+            if len(memo) >= _TORSO_MEMO_SIZE:
+                memo.clear()
+            got = memo[key] = self._upright_torso(key)
+        return got
+
+    @staticmethod
+    def _upright_torso(j: tuple[int, ...]) -> tuple[float, float, float, float]:
         k = _RAD_PER_UNIT
         hip_r, hip_l = (j[11] - 512) * k, (512 - j[12]) * k
         knee_r, knee_l = (j[13] - 512) * k, (512 - j[14]) * k
