@@ -223,6 +223,13 @@ class ServoBus:
                 self.counters.checksum_errors += 1
                 return []
             return self._broadcast(inst, params)
+        if inst == dx.READ and p.checksum_ok and len(params) == 2:
+            # The load guard's poll every tick: one servo, a READ changes nothing, so no reindex.
+            found = self._by_id.get(p.id, ())
+            if len(found) == 1 and self._listening(found[0]):
+                s = found[0]
+                error, data = s.read(params[0], params[1])
+                return [self._status(s, error, data)] if s.status_return_level >= 1 else []
         targets = [s for s in self._by_id.get(p.id, ()) if self._listening(s)]
         if not targets:
             self.counters.unanswered_unknown_id += 1
@@ -313,10 +320,10 @@ class ServoBus:
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
             # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
-            for i in range(2, len(params), 3):
-                servo = single.get(params[i])
+            for sid, lo, hi in zip(params[2::3], params[3::3], params[4::3], strict=True):
+                servo = single.get(sid)
                 if servo is not None:
-                    goal = params[i + 1] | (params[i + 2] << 8)
+                    goal = lo | (hi << 8)
                     if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
                         servo._write_goal(goal)
             return
