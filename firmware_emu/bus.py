@@ -118,6 +118,7 @@ class ServoBus:
         self._listeners = [s for s in self.servos if self._listening(s)]
         self._single = {i: found[0] for i, found in self._by_id.items()
                         if len(found) == 1 and self._listening(found[0])}
+        self._top_id = max((s.id for s in self.servos), default=0)
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -133,9 +134,19 @@ class ServoBus:
         # Called every tick for every robot: `AX12.present_position` inlined (same rounding and clamping), and the
         # list is new each call because the body keeps it in its joint history.
         servos = self.servos
-        top = max((s.id for s in servos), default=0)
-        out = [0] * (max(top, 18) + 1)
-        for s in servos:
+        if self._top_id <= 18:
+            out = [0] * 19  # the usual chain; an id above 18 set behind the bus's back raises and takes the long way
+        else:
+            out = [0] * (max(max((s.id for s in servos), default=0), 18) + 1)
+        try:
+            self._fill_positions(out)
+        except IndexError:
+            out = [0] * (max(max((s.id for s in servos), default=0), 18) + 1)
+            self._fill_positions(out)
+        return out
+
+    def _fill_positions(self, out: list[int]) -> None:
+        for s in self.servos:
             if s._asleep:  # at rest since its last physics step: the shaft has not moved
                 out[s.id] = s._rest_present
                 continue
@@ -147,7 +158,6 @@ class ServoBus:
             elif p < 0:
                 p = 0
             out[s.id] = p
-        return out
 
     # ------------------------------------------------------------------------------------------------ time
     def advance(self, dt_us: int) -> None:
@@ -155,7 +165,7 @@ class ServoBus:
         towards the slow thermal update, exactly as its at-rest step would."""
         total = 0.0
         for s in self.servos:
-            if s._asleep:
+            if s._asleep and s.external_torque_nm == s._rest_ext:
                 s._slow_us += dt_us
                 if s._slow_us >= SLOW_UPDATE_US:
                     s._slow(0, 0.0)

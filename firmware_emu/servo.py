@@ -105,30 +105,22 @@ class AX12:
         self.velocity = 0.0  # units/s, CCW positive
         self.motor_torque_nm = 0.0  # what the motor delivers, CCW positive
         self.current_a = IDLE_CURRENT_A
-        # The loads on the shaft (properties below: setting a different value wakes a servo at rest).
-        self._ext_nm = 0.0  # external_torque_nm: set by the world each tick, CCW positive torque on the shaft
+        self.external_torque_nm = 0.0  # set by the world each tick: CCW positive torque on the output shaft
+        # The static loads (properties below: setting one wakes a servo at rest).
         self._posture_nm = 0.0  # posture_torque_nm: a static posture load (a knee carrying the body), same sign
         self._gravity_nm = 0.0  # gravity_nm: pendulum load -gravity_nm·sin(angle from gravity_rest) (an arm)
         self._gravity_rest = 512
         self._asleep = False
         self._rest_present = position
+        self._rest_ext = 0.0
         self.power_on()
 
     # ------------------------------------------------------------------------------------------------ loads
     # A servo at rest with nothing pushing it is "asleep": `ServoBus.advance` then only counts its time towards
     # the slow update instead of running the physics step (most of a robot's servos, most ticks). Anything its
-    # rest depends on wakes it: these loads when they change, and every goal, limit, torque or shutdown change
+    # rest depends on wakes it: a different external torque (the bus compares it, since the world sets it on every
+    # servo every tick), these static loads when set, and every goal, limit, torque or shutdown change
     # (`_refresh_cache`, `_write_goal`, `_apply_shutdown`).
-    @property
-    def external_torque_nm(self) -> float:
-        return self._ext_nm
-
-    @external_torque_nm.setter
-    def external_torque_nm(self, value: float) -> None:
-        if value != self._ext_nm:
-            self._ext_nm = value
-            self._asleep = False
-
     @property
     def posture_torque_nm(self) -> float:
         return self._posture_nm
@@ -409,7 +401,7 @@ class AX12:
 
     def advance(self, dt_us: int) -> None:
         """Move the shaft and update effort, current, temperature and error conditions over `dt_us`."""
-        ext = self._ext_nm + self._posture_nm
+        ext = self.external_torque_nm + self._posture_nm
         if self._gravity_nm:
             ext -= self._gravity_nm * math.sin(math.radians((self.position - self._gravity_rest) * DEG_PER_UNIT))
         drive = self._torque_on and self._torque_frac > 0.0
@@ -423,13 +415,14 @@ class AX12:
                 self.motor_torque_nm = 0.0
                 self.current_a = IDLE_CURRENT_A
                 self._overload_us = 0
-                if not self._asleep:
-                    self._asleep = True
-                    self._rest_present = self.present_position
+                self._asleep = True
+                self._rest_ext = self.external_torque_nm
+                self._rest_present = self.present_position
                 self._slow_us += dt_us
                 if self._slow_us >= SLOW_UPDATE_US:
                     self._slow(0, 0.0)
                 return
+        self._asleep = False
         dt = dt_us * 1e-6
         scale = self.supply.voltage / NOMINAL_SUPPLY_V
         stall = STALL_TORQUE_12V_NM * scale
