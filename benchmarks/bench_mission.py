@@ -16,8 +16,9 @@ another is charged to its own subsystem, not its caller's. The wrappers cost abo
 is why the real-time factors come from separate, uninstrumented runs.
 
 Robots deploy one every 5 s (sequential deployment), so a short run has fewer robot-seconds than robots × seconds;
-each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 30) sets the
-simulated duration; `python -m benchmarks.bench_mission --seconds 120 --agents 1,2` runs it on its own.
+each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 60, long enough for
+all eight robots to be out) sets the simulated duration; `python -m benchmarks.bench_mission --seconds 120
+--agents 1,2` runs it on its own.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from tools.mission import Mission, MissionConfig  # the one place this file name
 from world.arena import load_arena
 
 TICK_US = 8_000
-DEFAULT_SECONDS = 30.0
+DEFAULT_SECONDS = 60.0
 AGENTS = (1, 2, 4, 8)
 SPLIT_AGENTS = 2
 US_PER_S = 1_000_000
