@@ -5,15 +5,18 @@ Each row is one measurement of this run beside a physical reference:
 - real-time factor for 1, 2, 4 and 8 robots (arena1, seed 0, no video): virtual seconds ÷ host wall seconds and
   ÷ host CPU seconds (the process's, Zenoh's threads included); the reference is 1 (real time: a virtual second
   per host second), so the ratio is the factor itself;
-- the share of time per subsystem, from a second, instrumented two-robot run: host microseconds per deployed
-  robot per 8 ms tick, beside the 8 ms tick itself (the budget a robot would have if it ran in real time); the
-  ratio is that subsystem's share of the instrumented run's wall time.
+- the share of time per subsystem, from a second, instrumented two-robot run: host CPU microseconds (of the
+  mission's thread) per deployed robot per 8 ms tick, beside the 8 ms tick itself (the budget a robot would have
+  if it ran in real time); the ratio is that subsystem's share of the thread's CPU time. CPU rather than wall
+  time, so that other processes on a shared host do not move the split; what the mission waits for (a pty's
+  bytes crossing the kernel) is a row of its own, wall minus CPU.
 
 The split is taken from the benchmark side only — the mission's per-robot objects get timing wrappers on their
 instance attributes (IrDA pumps, controller, servo bank, body, accelerometer, phone, radio) and the renderer is
 swapped in the mission module — so no timing code sits in a hot path. Times are exclusive: a wrapped call inside
-another is charged to its own subsystem, not its caller's. The wrappers cost about a microsecond a call, which
-is why the real-time factors come from separate, uninstrumented runs.
+another is charged to its own subsystem, not its caller's; the wrappers' own cost (two clock reads each, about
+a microsecond) lands in the caller, mostly the "mission loop" row, which is why the real-time factors come from
+separate, uninstrumented runs. On a busy host "off CPU" is mostly time the process was runnable but not running.
 
 Robots deploy one every 5 s (sequential deployment), so a short run has fewer robot-seconds than robots × seconds;
 each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 60, long enough for
@@ -68,27 +71,32 @@ def measure_rtf(agents: int, seconds: float) -> dict:
 
 
 class SplitTimer:
-    """Exclusive wall time per subsystem for wrapped callables (a nested wrapped call is not charged twice)."""
+    """Exclusive CPU and wall time per subsystem for wrapped callables (a nested wrapped call is not charged
+    twice). CPU is the calling thread's, so Zenoh's own threads are not in it."""
 
     def __init__(self) -> None:
-        self.totals: dict[str, float] = defaultdict(float)
-        self._child: list[float] = []  # per open call: time spent in wrapped calls inside it
+        self.cpu: dict[str, float] = defaultdict(float)
+        self.wall: dict[str, float] = defaultdict(float)
+        self._child: list[list[float]] = []  # per open call: [cpu, wall] spent in wrapped calls inside it
 
     def wrap(self, category: str, fn: Callable) -> Callable:
-        clock, totals, child = time.perf_counter, self.totals, self._child
+        cpu_clock, wall_clock = time.thread_time, time.perf_counter
+        cpu_totals, wall_totals, child = self.cpu, self.wall, self._child
 
         @functools.wraps(fn)
         def timed(*args, **kwargs):
-            child.append(0.0)
-            start = clock()
+            child.append([0.0, 0.0])
+            wall0, cpu0 = wall_clock(), cpu_clock()
             try:
                 return fn(*args, **kwargs)
             finally:
-                elapsed = clock() - start
+                cpu, wall = cpu_clock() - cpu0, wall_clock() - wall0
                 inner = child.pop()
-                totals[category] += elapsed - inner
+                cpu_totals[category] += cpu - inner[0]
+                wall_totals[category] += wall - inner[1]
                 if child:
-                    child[-1] += elapsed
+                    child[-1][0] += cpu
+                    child[-1][1] += wall
 
         return timed
 
@@ -146,22 +154,24 @@ def instrument(mission: Mission, timer: SplitTimer) -> Callable[[], None]:
 
 
 def measure_split(agents: int, seconds: float) -> dict:
-    """One instrumented mission: exclusive seconds per subsystem, the run's wall seconds and robot-ticks."""
+    """One instrumented mission: exclusive CPU and wall seconds per subsystem, the run's totals and robot-ticks."""
     timer = SplitTimer()
     mission = Mission(_config(agents, seconds))
     undo = instrument(mission, timer)
     try:
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
         mission.run()
-        wall = time.perf_counter() - wall0
+        wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
         robot_ticks = sum(r.controller.counters.ticks for r in mission.robots)
         robot_s = _deployed_robot_seconds(mission, seconds)
     finally:
         undo()
         mission.close()
-    split = dict(timer.totals)
-    split["other (clock, Zenoh threads, untimed)"] = max(0.0, wall - sum(split.values()))
-    return {"agents": agents, "wall_s": wall, "robot_ticks": robot_ticks, "robot_s": robot_s, "split": split}
+    split = dict(timer.cpu)
+    split["other (clock, callbacks, untimed)"] = max(0.0, cpu - sum(split.values()))
+    waits = {k: timer.wall[k] - timer.cpu[k] for k in timer.cpu}
+    return {"agents": agents, "wall_s": wall, "cpu_s": cpu, "robot_ticks": robot_ticks, "robot_s": robot_s,
+            "split": split, "waits": waits}
 
 
 def rtf_rows(result: dict) -> list[dict]:
@@ -177,11 +187,20 @@ def rtf_rows(result: dict) -> list[dict]:
 
 
 def split_rows(result: dict) -> list[dict]:
-    n, wall, ticks = result["agents"], result["wall_s"], max(1, result["robot_ticks"])
+    n, cpu, ticks = result["agents"], result["cpu_s"], max(1, result["robot_ticks"])
     rows = []
     for category, seconds in sorted(result["split"].items(), key=lambda kv: -kv[1]):
-        rows.append({"name": f"mission {n} robots, share: {category}", "value": round(seconds / ticks * 1e6, 1),
-                     "unit": "us/robot-tick", "reference": TICK_US, "ratio": round(seconds / wall, 3)})
+        rows.append({"name": f"mission {n} robots, CPU share: {category}", "value": round(seconds / ticks * 1e6, 1),
+                     "unit": "us/robot-tick", "reference": TICK_US, "ratio": round(seconds / cpu, 3)})
+    waits = result["waits"]
+    category = max(waits, key=waits.get)
+    total_wait = max(0.0, result["wall_s"] - cpu)
+    rows.append({"name": f"mission {n} robots, off CPU (waiting or preempted), all",
+                 "value": round(total_wait / ticks * 1e6, 1),
+                 "unit": "us/robot-tick", "reference": TICK_US, "ratio": round(total_wait / result["wall_s"], 3)})
+    rows.append({"name": f"mission {n} robots, off CPU (waiting or preempted) in: {category}",
+                 "value": round(waits[category] / ticks * 1e6, 1), "unit": "us/robot-tick", "reference": TICK_US,
+                 "ratio": round(waits[category] / result["wall_s"], 3)})
     return rows
 
 
