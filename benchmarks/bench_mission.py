@@ -11,9 +11,11 @@ Each row is one measurement of this run beside a physical reference:
   time, so that other processes on a shared host do not move the split; what the mission waits for (a pty's
   bytes crossing the kernel) is a row of its own, wall minus CPU.
 
-The split is taken from the benchmark side only — the mission's per-robot objects get timing wrappers on their
-instance attributes (IrDA pumps, controller, servo bank, body, accelerometer, phone, radio) and the renderer is
-swapped in the mission module — so no timing code sits in a hot path. Times are exclusive: a wrapped call inside
+The split is taken from the benchmark side only — the subsystems' classes get timing wrappers on their methods
+for the instrumented run (IrDA pumps, controller, servo bank, body, accelerometer, vision, phone parts), the
+mission's clocked callbacks are wrapped on the instance and the renderer wherever a module imported it, all put
+back afterwards — so no timing code sits in a hot path and the split does not depend on how the mission
+assembles a robot. Times are exclusive: a wrapped call inside
 another is charged to its own subsystem, not its caller's; the wrappers' own cost (two clock reads each, about
 a microsecond) lands in the caller, mostly the "mission loop" row, which is why the real-time factors come from
 separate, uninstrumented runs. On a busy host "off CPU" is mostly time the process was runnable but not running.
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import importlib
 import os
 import sys
 import time
@@ -49,9 +52,9 @@ def _config(agents: int, seconds: float, seed: int = 0) -> MissionConfig:
                          video_path=None)
 
 
-def _deployed_robot_seconds(mission: Mission, seconds: float) -> float:
-    end_us = seconds * US_PER_S
-    return sum((end_us - r.deployed_at_us) / US_PER_S for r in mission.robots if r.deployed_at_us is not None)
+def _robot_ticks(mission: Mission) -> int:
+    """Controller ticks of the mission's robots: one per deployed robot per 8 ms tick."""
+    return sum(r.controller.counters.ticks for r in mission.robots)
 
 
 def measure_rtf(agents: int, seconds: float) -> dict:
@@ -63,7 +66,7 @@ def measure_rtf(agents: int, seconds: float) -> dict:
         wall0, cpu0 = time.perf_counter(), time.process_time()
         mission.run()
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-        robot_s = _deployed_robot_seconds(mission, seconds)
+        robot_s = _robot_ticks(mission) * TICK_US / US_PER_S
     finally:
         mission.close()
     return {"agents": agents, "seconds": seconds, "wall_s": wall, "cpu_s": cpu, "setup_s": setup_s,
@@ -105,52 +108,61 @@ class SplitTimer:
             setattr(obj, name, self.wrap(category, getattr(obj, name)))
 
 
-# Subsystem -> (robot attribute path, method names). Applied per robot; the body is wrapped when it is deployed.
-_ROBOT_PARTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("IrDA pumps (pty, SIR, IrLAP, MCP2150)", "ir_phone", ("pump",)),
-    ("IrDA pumps (pty, SIR, IrLAP, MCP2150)", "ir_chip", ("pump",)),
-    ("controller tick (bus round trips, playback, guard)", "controller", ("tick",)),
-    ("servo physics (advance, positions)", "bus", ("advance", "positions")),
-    ("accelerometer", "accel", ("sample",)),
-    ("phone rest (loop, explore, plan, budget)", "phone", ("tick", "on_frame", "on_accel", "ready_for_frame",
-                                                          "frame_not_taken")),
-    ("phone radio (L2CAP over Zenoh, team codec)", "phone", ("_poll_radio", "_send_team")),
-    ("phone particle filter", "phone.pf", ("update",)),
-    ("phone recency map", "phone.map", ("observe",)),
+# Subsystem -> the classes and methods charged to it. Patched on the classes for the instrumented run (and put
+# back after), so the split does not depend on how the mission assembles a robot; a method a class lacks is skipped.
+_PARTS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
+    ("IrDA pumps (pty or pipe, SIR, IrLAP, MCP2150)", "bridge.irda.link", "PhoneLink", ("pump",)),
+    ("IrDA pumps (pty or pipe, SIR, IrLAP, MCP2150)", "bridge.irda.link", "Mcp2150Link", ("pump",)),
+    ("controller tick (bus round trips, playback, guard)", "firmware_emu.controller", "Controller", ("tick",)),
+    ("servo physics (advance, positions)", "firmware_emu.bus", "ServoBus", ("advance", "positions")),
+    ("body (gait, pose, collisions)", "world.body", "Body", ("update", "joint_torques", "camera_pose",
+                                                             "camera_rate", "accel_g")),
+    ("accelerometer", "world.accelerometer", "Accelerometer", ("quantise", "sample", "read")),
+    ("vision", "phone_app.vision", "Vision", ("process",)),
+    ("phone particle filter", "phone_app.localization", "ParticleFilter", ("update",)),
+    ("phone recency map", "phone_app.recency_map", "RecencyMap", ("observe",)),
+    ("phone radio (L2CAP over Zenoh, team codec)", "phone_app.app", "PhoneApp", ("_poll_radio", "_send_team")),
+    ("phone rest (loop, explore, plan, budget)", "phone_app.app", "PhoneApp", ("tick", "on_frame", "on_accel",
+                                                                              "ready_for_frame", "frame_not_taken")),
 )
-_BODY_METHODS = ("update", "joint_torques", "camera_pose", "camera_rate", "accel_g")
-
-
-def _resolve(obj: object, path: str) -> object:
-    for part in path.split("."):
-        obj = getattr(obj, part)
-    return obj
+_MISSION_LOOP = ("_tick", "_accel_tick", "_frame_tick")
+_MISSION_SAMPLE = ("_sample",)
 
 
 def instrument(mission: Mission, timer: SplitTimer) -> Callable[[], None]:
-    """Wrap the mission's per-robot calls; returns an undo for the one module-level swap (the renderer)."""
-    for robot in mission.robots:
-        for category, path, names in _ROBOT_PARTS:
-            timer.wrap_attrs(category, _resolve(robot, path), names)
-        deploy = robot.deploy
+    """Wrap the subsystems' methods on their classes, the mission's clocked callbacks on the instance, and the
+    renderer wherever a module imported it; returns the undo."""
+    undo: list[tuple[object, str, object]] = []
 
-        def deploy_and_wrap(now_us: int, _robot=robot, _deploy=deploy) -> None:
-            _deploy(now_us)
-            timer.wrap_attrs("body (gait, pose, collisions)", _robot.body, _BODY_METHODS)
+    def patch(owner: object, name: str, category: str) -> None:
+        # A class: the function it defines itself (inherited ones are left alone); an instance: the bound method.
+        original = vars(owner).get(name) if isinstance(owner, type) else getattr(owner, name, None)
+        if callable(original):
+            undo.append((owner, name, original))
+            setattr(owner, name, timer.wrap(category, original))
 
-        robot.deploy = deploy_and_wrap
-    timer.wrap_attrs("vision", mission.vision, ("process",))
-    timer.wrap_attrs("mission loop (scheduling, torques hand-over)", mission, ("_tick", "_accel_tick",
-                                                                            "_frame_tick"))
-    timer.wrap_attrs("scoring and samples (1 Hz)", mission, ("_sample",))
-    module = sys.modules[Mission.__module__]
-    original_render = module.render
-    module.render = timer.wrap("render", original_render)
+    for category, module_name, class_name, names in _PARTS:
+        cls = getattr(importlib.import_module(module_name), class_name, None)
+        for name in names if cls is not None else ():
+            patch(cls, name, category)
+    for name in _MISSION_LOOP:
+        patch(mission, name, "mission loop (scheduling, torques hand-over)")
+    for name in _MISSION_SAMPLE:
+        patch(mission, name, "scoring and samples (1 Hz)")
+    from world import render as render_module
 
-    def undo() -> None:
-        module.render = original_render
+    original_render = render_module.render
+    wrapped_render = timer.wrap("render", original_render)
+    for module in list(sys.modules.values()):
+        if module is not None and module is not render_module and getattr(module, "render", None) is original_render:
+            undo.append((module, "render", original_render))
+            module.render = wrapped_render
 
-    return undo
+    def restore() -> None:
+        for owner, name, original in reversed(undo):
+            setattr(owner, name, original)
+
+    return restore
 
 
 def measure_split(agents: int, seconds: float) -> dict:
@@ -162,8 +174,8 @@ def measure_split(agents: int, seconds: float) -> dict:
         wall0, cpu0 = time.perf_counter(), time.thread_time()
         mission.run()
         wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
-        robot_ticks = sum(r.controller.counters.ticks for r in mission.robots)
-        robot_s = _deployed_robot_seconds(mission, seconds)
+        robot_ticks = _robot_ticks(mission)
+        robot_s = robot_ticks * TICK_US / US_PER_S
     finally:
         undo()
         mission.close()
