@@ -24,7 +24,7 @@ from bridge import dynamixel as dx
 from bridge.stream import Tap
 from bridge.uart import BITS_PER_BYTE
 from firmware_emu import control_table as ct
-from firmware_emu.servo import AX12, Battery
+from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +118,7 @@ class ServoBus:
         self._listeners = [s for s in self.servos if self._listening(s)]
         self._single = {i: found[0] for i, found in self._by_id.items()
                         if len(found) == 1 and self._listening(found[0])}
+        self._top_id = max((s.id for s in self.servos), default=0)
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -130,17 +131,46 @@ class ServoBus:
 
     def positions(self) -> list[int]:
         """Present positions, index = servo id (index 0 and absent ids are 0)."""
-        top = max((s.id for s in self.servos), default=0)
-        out = [0] * (max(top, 18) + 1)
-        for s in self.servos:
-            out[s.id] = s.present_position
+        # Called every tick for every robot: `AX12.present_position` inlined (same rounding and clamping), and the
+        # list is new each call because the body keeps it in its joint history.
+        servos = self.servos
+        if self._top_id <= 18:
+            out = [0] * 19  # the usual chain; an id above 18 set behind the bus's back raises and takes the long way
+        else:
+            out = [0] * (max(max((s.id for s in servos), default=0), 18) + 1)
+        try:
+            self._fill_positions(out)
+        except IndexError:
+            out = [0] * (max(max((s.id for s in servos), default=0), 18) + 1)
+            self._fill_positions(out)
         return out
+
+    def _fill_positions(self, out: list[int]) -> None:
+        for s in self.servos:
+            if s._asleep:  # at rest since its last physics step: the shaft has not moved
+                out[s.id] = s._rest_present
+                continue
+            p = int(round(s.position))
+            if s.wheel_mode:
+                p %= 1024
+            elif p > 1023:
+                p = 1023
+            elif p < 0:
+                p = 0
+            out[s.id] = p
 
     # ------------------------------------------------------------------------------------------------ time
     def advance(self, dt_us: int) -> None:
+        """One physics step for every servo; an asleep one (at rest, nothing changed since) only counts its time
+        towards the slow thermal update, exactly as its at-rest step would."""
         total = 0.0
         for s in self.servos:
-            s.advance(dt_us)
+            if s._asleep and s.external_torque_nm == s._rest_ext:
+                s._slow_us += dt_us
+                if s._slow_us >= SLOW_UPDATE_US:
+                    s._slow(0, 0.0)
+            else:
+                s.advance(dt_us)
             total += s.current_a
         if self.battery is not None:
             self.battery.draw(total, dt_us)
@@ -165,6 +195,12 @@ class ServoBus:
         self.counters.instructions += 1
         replies = self._handle(packet)
         faults = self.faults
+        if not (faults.echo or faults.wrong_checksum or faults.stray_byte):  # a faithful bus: replies as built
+            final = [r for r in replies if r.data]
+            if final:
+                self.counters.replies += len(final)
+                self.counters.reply_bytes += sum(len(r.data) for r in final)
+            return final
         if faults.echo and replies is not None:
             replies.insert(0, TimedReply(0, packet.encode() if packet.checksum_ok else b""))
         final: list[TimedReply] = []
@@ -197,6 +233,13 @@ class ServoBus:
                 self.counters.checksum_errors += 1
                 return []
             return self._broadcast(inst, params)
+        if inst == dx.READ and p.checksum_ok and len(params) == 2:
+            # The load guard's poll every tick: one servo, a READ changes nothing, so no reindex.
+            found = self._by_id.get(p.id, ())
+            if len(found) == 1 and self._listening(found[0]):
+                s = found[0]
+                error, data = s.read(params[0], params[1])
+                return [self._status(s, error, data)] if s.status_return_level >= 1 else []
         targets = [s for s in self._by_id.get(p.id, ()) if self._listening(s)]
         if not targets:
             self.counters.unanswered_unknown_id += 1
@@ -287,10 +330,12 @@ class ServoBus:
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
             # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
-            for i in range(2, len(params), 3):
-                servo = single.get(params[i])
+            for sid, lo, hi in zip(params[2::3], params[3::3], params[4::3], strict=True):
+                servo = single.get(sid)
                 if servo is not None:
-                    servo._write_goal(params[i + 1] | (params[i + 2] << 8))
+                    goal = lo | (hi << 8)
+                    if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
+                        servo._write_goal(goal)
             return
         for i in range(2, len(params), size + 1):
             servo = single.get(params[i])

@@ -106,10 +106,47 @@ class AX12:
         self.motor_torque_nm = 0.0  # what the motor delivers, CCW positive
         self.current_a = IDLE_CURRENT_A
         self.external_torque_nm = 0.0  # set by the world each tick: CCW positive torque on the output shaft
-        self.posture_torque_nm = 0.0  # a static posture load (e.g. a knee carrying the body), same sign rule
-        self.gravity_nm = 0.0  # pendulum load: -gravity_nm·sin(angle from gravity_rest) (an arm's own weight)
-        self.gravity_rest = 512
+        # The static loads (properties below: setting one wakes a servo at rest).
+        self._posture_nm = 0.0  # posture_torque_nm: a static posture load (a knee carrying the body), same sign
+        self._gravity_nm = 0.0  # gravity_nm: pendulum load -gravity_nm·sin(angle from gravity_rest) (an arm)
+        self._gravity_rest = 512
+        self._asleep = False
+        self._rest_present = position
+        self._rest_ext = 0.0
         self.power_on()
+
+    # ------------------------------------------------------------------------------------------------ loads
+    # A servo at rest with nothing pushing it is "asleep": `ServoBus.advance` then only counts its time towards
+    # the slow update instead of running the physics step (most of a robot's servos, most ticks). Anything its
+    # rest depends on wakes it: a different external torque (the bus compares it, since the world sets it on every
+    # servo every tick), these static loads when set, and every goal, limit, torque or shutdown change
+    # (`_refresh_cache`, `_write_goal`, `_apply_shutdown`).
+    @property
+    def posture_torque_nm(self) -> float:
+        return self._posture_nm
+
+    @posture_torque_nm.setter
+    def posture_torque_nm(self, value: float) -> None:
+        self._posture_nm = value
+        self._asleep = False
+
+    @property
+    def gravity_nm(self) -> float:
+        return self._gravity_nm
+
+    @gravity_nm.setter
+    def gravity_nm(self, value: float) -> None:
+        self._gravity_nm = value
+        self._asleep = False
+
+    @property
+    def gravity_rest(self) -> int:
+        return self._gravity_rest
+
+    @gravity_rest.setter
+    def gravity_rest(self, value: int) -> None:
+        self._gravity_rest = value
+        self._asleep = False
 
     # ---------------------------------------------------------------------------------------------------- power
     def power_on(self) -> None:
@@ -153,6 +190,7 @@ class AX12:
             self.table[addr + 1] = (value >> 8) & 0xFF
 
     def _refresh_cache(self) -> None:
+        self._asleep = False
         g = self._get
         self.id = g(ct.ID, 1)
         self.cw_limit = g(ct.CW_LIMIT, 2)
@@ -169,6 +207,7 @@ class AX12:
         self._punch_frac = g(ct.PUNCH, 2) / 1023.0
         self._torque_frac = g(ct.TORQUE_LIMIT, 2) / 1023.0
         goal = g(ct.GOAL_POSITION, 2)
+        self._goal = goal  # Goal Position as the table holds it, so an unchanged goal write can be skipped
         lo, hi = min(self.cw_limit, self.ccw_limit), max(self.cw_limit, self.ccw_limit)
         self._target = float(min(max(goal, lo), hi))
         speed = g(ct.MOVING_SPEED, 2)
@@ -185,19 +224,29 @@ class AX12:
         self._sync_present()
         return bytes(self.table)
 
-    def _sync_present(self) -> None:
+    def _sync_present(self, lo: int = 0, hi: int = ct.TABLE_SIZE) -> None:
+        """Write the live registers that overlap addresses lo..hi-1 into the table (each READ computes only the
+        fields it returns: the load guard's 4-byte poll every tick need not compute position, speed or moving).
+        The other live bytes stay stale in the table, which nothing reads without coming through here first."""
         put = self._put
-        put(ct.PRESENT_POSITION, 2, int(round(self.position)) % 1024 if self.wheel_mode
-            else min(1023, max(0, int(round(self.position)))))
-        speed_units = min(1023, int(round(abs(self.velocity) / (RPM_PER_SPEED_UNIT * UNITS_PER_S_PER_RPM))))
-        put(ct.PRESENT_SPEED, 2, speed_units | (1024 if self.velocity < 0 and speed_units else 0))
-        stall = self._stall_nm()
-        load = min(1023, int(round(abs(self.motor_torque_nm) / stall * 1023))) if stall > 0 else 0
-        put(ct.PRESENT_LOAD, 2, load | (1024 if self.motor_torque_nm < 0 and load else 0))
-        put(ct.PRESENT_VOLTAGE, 1, min(255, int(round(self.supply.voltage * 10))))
-        put(ct.PRESENT_TEMPERATURE, 1, min(255, max(0, int(round(self.temperature_c)))))
-        put(ct.REGISTERED, 1, 1 if self._registered else 0)
-        put(ct.MOVING, 1, 1 if self.is_moving else 0)
+        if lo < ct.PRESENT_POSITION + 2 and hi > ct.PRESENT_POSITION:
+            put(ct.PRESENT_POSITION, 2, int(round(self.position)) % 1024 if self.wheel_mode
+                else min(1023, max(0, int(round(self.position)))))
+        if lo < ct.PRESENT_SPEED + 2 and hi > ct.PRESENT_SPEED:
+            speed_units = min(1023, int(round(abs(self.velocity) / (RPM_PER_SPEED_UNIT * UNITS_PER_S_PER_RPM))))
+            put(ct.PRESENT_SPEED, 2, speed_units | (1024 if self.velocity < 0 and speed_units else 0))
+        if lo < ct.PRESENT_LOAD + 2 and hi > ct.PRESENT_LOAD:
+            stall = self._stall_nm()
+            load = min(1023, int(round(abs(self.motor_torque_nm) / stall * 1023))) if stall > 0 else 0
+            put(ct.PRESENT_LOAD, 2, load | (1024 if self.motor_torque_nm < 0 and load else 0))
+        if lo <= ct.PRESENT_VOLTAGE < hi:
+            put(ct.PRESENT_VOLTAGE, 1, min(255, int(round(self.supply.voltage * 10))))
+        if lo <= ct.PRESENT_TEMPERATURE < hi:
+            put(ct.PRESENT_TEMPERATURE, 1, min(255, max(0, int(round(self.temperature_c)))))
+        if lo <= ct.REGISTERED < hi:
+            put(ct.REGISTERED, 1, 1 if self._registered else 0)
+        if lo <= ct.MOVING < hi:
+            put(ct.MOVING, 1, 1 if self.is_moving else 0)
 
     @property
     def errors(self) -> int:
@@ -208,7 +257,7 @@ class AX12:
         """(error, data). Reading past address 49 is a range error with no data."""
         if length < 1 or addr + length > ct.TABLE_SIZE:
             return self._errors | ERR_RANGE, b""
-        self._sync_present()
+        self._sync_present(addr, addr + length)
         return self._errors, bytes(self.table[addr : addr + length])
 
     def _check_write(self, addr: int, data: bytes) -> int:
@@ -262,8 +311,15 @@ class AX12:
 
     def _write_goal(self, goal: int) -> int:
         """Goal Position alone: the write every motion tick makes, so it skips the general table machinery."""
+        if goal == self._goal:
+            # The same goal again (a held pose, a joint the motion does not move): the table, the target and the
+            # angle-limit bit already say what this write would make them say, since every path that changes the
+            # goal or the limits recomputes them.
+            return self._errors
         if goal > 1023:
             return self._errors | ERR_RANGE
+        self._goal = goal
+        self._asleep = False
         self.table[ct.GOAL_POSITION] = goal & 0xFF
         self.table[ct.GOAL_POSITION + 1] = goal >> 8
         lo, hi = (self.cw_limit, self.ccw_limit) if self.cw_limit <= self.ccw_limit else (self.ccw_limit,
@@ -345,9 +401,9 @@ class AX12:
 
     def advance(self, dt_us: int) -> None:
         """Move the shaft and update effort, current, temperature and error conditions over `dt_us`."""
-        ext = self.external_torque_nm + self.posture_torque_nm
-        if self.gravity_nm:
-            ext -= self.gravity_nm * math.sin(math.radians((self.position - self.gravity_rest) * DEG_PER_UNIT))
+        ext = self.external_torque_nm + self._posture_nm
+        if self._gravity_nm:
+            ext -= self._gravity_nm * math.sin(math.radians((self.position - self._gravity_rest) * DEG_PER_UNIT))
         drive = self._torque_on and self._torque_frac > 0.0
         wheel = self.wheel_mode
         if not wheel:
@@ -359,10 +415,14 @@ class AX12:
                 self.motor_torque_nm = 0.0
                 self.current_a = IDLE_CURRENT_A
                 self._overload_us = 0
+                self._asleep = True
+                self._rest_ext = self.external_torque_nm
+                self._rest_present = self.present_position
                 self._slow_us += dt_us
                 if self._slow_us >= SLOW_UPDATE_US:
                     self._slow(0, 0.0)
                 return
+        self._asleep = False
         dt = dt_us * 1e-6
         scale = self.supply.voltage / NOMINAL_SUPPLY_V
         stall = STALL_TORQUE_12V_NM * scale
@@ -474,6 +534,7 @@ class AX12:
         if self._errors & self.table[ct.ALARM_SHUTDOWN] and self._get(ct.TORQUE_LIMIT, 2):
             self._put(ct.TORQUE_LIMIT, 2, 0)
             self._torque_frac = 0.0
+            self._asleep = False
 
 
 def ct_u16(value: int) -> bytes:

@@ -1,0 +1,246 @@
+"""Mission speed: how many times faster than real time a whole single-process mission runs, and where the time goes.
+
+Each row is one measurement of this run beside a physical reference:
+
+- real-time factor for 1, 2, 4 and 8 robots (arena1, seed 0, no video): virtual seconds ÷ host wall seconds and
+  ÷ host CPU seconds (the process's, Zenoh's threads included); the reference is 1 (real time: a virtual second
+  per host second), so the ratio is the factor itself;
+- the share of time per subsystem, from a second, instrumented two-robot run: host CPU microseconds (of the
+  mission's thread) per deployed robot per 8 ms tick, beside the 8 ms tick itself (the budget a robot would have
+  if it ran in real time); the ratio is that subsystem's share of the thread's CPU time. CPU rather than wall
+  time, so that other processes on a shared host do not move the split; what the mission waits for (a pty's
+  bytes crossing the kernel) is a row of its own, wall minus CPU.
+
+The split is taken from the benchmark side only — the subsystems' classes get timing wrappers on their methods
+for the instrumented run (IrDA pumps, controller, servo bank, body, accelerometer, vision, phone parts), the
+mission's clocked callbacks are wrapped on the instance and the renderer wherever a module imported it, all put
+back afterwards — so no timing code sits in a hot path and the split does not depend on how the mission
+assembles a robot. Times are exclusive: a wrapped call inside
+another is charged to its own subsystem, not its caller's; the wrappers' own cost (two clock reads each, about
+a microsecond) lands in the caller, mostly the "mission loop" row, which is why the real-time factors come from
+separate, uninstrumented runs. On a busy host "off CPU" is mostly time the process was runnable but not running.
+
+Robots deploy one every 5 s (sequential deployment), so a short run has fewer robot-seconds than robots × seconds;
+each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 60, long enough for
+all eight robots to be out) sets the simulated duration; `python -m benchmarks.bench_mission --seconds 120
+--agents 1,2` runs it on its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import os
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+
+from tools.mission import Mission, MissionConfig  # the one place this file names the mission's module
+from world.arena import load_arena
+
+TICK_US = 8_000
+DEFAULT_SECONDS = 60.0
+AGENTS = (1, 2, 4, 8)
+SPLIT_AGENTS = 2
+US_PER_S = 1_000_000
+
+
+def _config(agents: int, seconds: float, seed: int = 0) -> MissionConfig:
+    return MissionConfig(arena=load_arena("arena1"), agents=agents, minutes=seconds / 60.0, seed=seed,
+                         video_path=None)
+
+
+def _robot_ticks(mission: Mission) -> int:
+    """Controller ticks of the mission's robots: one per deployed robot per 8 ms tick."""
+    return sum(r.controller.counters.ticks for r in mission.robots)
+
+
+def measure_rtf(agents: int, seconds: float) -> dict:
+    """One uninstrumented mission: setup time, then wall and CPU seconds of `run()` alone."""
+    t0 = time.perf_counter()
+    mission = Mission(_config(agents, seconds))
+    setup_s = time.perf_counter() - t0
+    try:
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        mission.run()
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        robot_s = _robot_ticks(mission) * TICK_US / US_PER_S
+    finally:
+        mission.close()
+    return {"agents": agents, "seconds": seconds, "wall_s": wall, "cpu_s": cpu, "setup_s": setup_s,
+            "robot_s": robot_s}
+
+
+class SplitTimer:
+    """Exclusive CPU and wall time per subsystem for wrapped callables (a nested wrapped call is not charged
+    twice). CPU is the calling thread's, so Zenoh's own threads are not in it."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = defaultdict(float)
+        self.wall: dict[str, float] = defaultdict(float)
+        self._child: list[list[float]] = []  # per open call: [cpu, wall] spent in wrapped calls inside it
+
+    def wrap(self, category: str, fn: Callable) -> Callable:
+        cpu_clock, wall_clock = time.thread_time, time.perf_counter
+        cpu_totals, wall_totals, child = self.cpu, self.wall, self._child
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            child.append([0.0, 0.0])
+            wall0, cpu0 = wall_clock(), cpu_clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                cpu, wall = cpu_clock() - cpu0, wall_clock() - wall0
+                inner = child.pop()
+                cpu_totals[category] += cpu - inner[0]
+                wall_totals[category] += wall - inner[1]
+                if child:
+                    child[-1][0] += cpu
+                    child[-1][1] += wall
+
+        return timed
+
+    def wrap_attrs(self, category: str, obj: object, names: Sequence[str]) -> None:
+        for name in names:
+            setattr(obj, name, self.wrap(category, getattr(obj, name)))
+
+
+# Subsystem -> the classes and methods charged to it. Patched on the classes for the instrumented run (and put
+# back after), so the split does not depend on how the mission assembles a robot; a method a class lacks is skipped.
+_PARTS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
+    ("IrDA pumps (pty or pipe, SIR, IrLAP, MCP2150)", "bridge.irda.link", "PhoneLink", ("pump",)),
+    ("IrDA pumps (pty or pipe, SIR, IrLAP, MCP2150)", "bridge.irda.link", "Mcp2150Link", ("pump",)),
+    ("controller tick (bus round trips, playback, guard)", "firmware_emu.controller", "Controller", ("tick",)),
+    ("servo physics (advance, positions)", "firmware_emu.bus", "ServoBus", ("advance", "positions")),
+    ("body (gait, pose, collisions)", "world.body", "Body", ("update", "joint_torques", "camera_pose",
+                                                             "camera_rate", "accel_g")),
+    ("accelerometer", "world.accelerometer", "Accelerometer", ("quantise", "sample", "read")),
+    ("vision", "phone_app.vision", "Vision", ("process",)),
+    ("phone particle filter", "phone_app.localization", "ParticleFilter", ("update",)),
+    ("phone recency map", "phone_app.recency_map", "RecencyMap", ("observe",)),
+    ("phone radio (L2CAP over Zenoh, team codec)", "phone_app.app", "PhoneApp", ("_poll_radio", "_send_team")),
+    ("phone rest (loop, explore, plan, budget)", "phone_app.app", "PhoneApp", ("tick", "on_frame", "on_accel",
+                                                                              "ready_for_frame", "frame_not_taken")),
+)
+_MISSION_LOOP = ("_tick", "_accel_tick", "_frame_tick")
+_MISSION_SAMPLE = ("_sample",)
+
+
+def instrument(mission: Mission, timer: SplitTimer) -> Callable[[], None]:
+    """Wrap the subsystems' methods on their classes, the mission's clocked callbacks on the instance, and the
+    renderer wherever a module imported it; returns the undo."""
+    undo: list[tuple[object, str, object]] = []
+
+    def patch(owner: object, name: str, category: str) -> None:
+        # A class: the function it defines itself (inherited ones are left alone); an instance: the bound method.
+        original = vars(owner).get(name) if isinstance(owner, type) else getattr(owner, name, None)
+        if callable(original):
+            undo.append((owner, name, original))
+            setattr(owner, name, timer.wrap(category, original))
+
+    for category, module_name, class_name, names in _PARTS:
+        cls = getattr(importlib.import_module(module_name), class_name, None)
+        for name in names if cls is not None else ():
+            patch(cls, name, category)
+    for name in _MISSION_LOOP:
+        patch(mission, name, "mission loop (scheduling, torques hand-over)")
+    for name in _MISSION_SAMPLE:
+        patch(mission, name, "scoring and samples (1 Hz)")
+    from world import render as render_module
+
+    original_render = render_module.render
+    wrapped_render = timer.wrap("render", original_render)
+    for module in list(sys.modules.values()):
+        if module is not None and module is not render_module and getattr(module, "render", None) is original_render:
+            undo.append((module, "render", original_render))
+            module.render = wrapped_render
+
+    def restore() -> None:
+        for owner, name, original in reversed(undo):
+            setattr(owner, name, original)
+
+    return restore
+
+
+def measure_split(agents: int, seconds: float) -> dict:
+    """One instrumented mission: exclusive CPU and wall seconds per subsystem, the run's totals and robot-ticks."""
+    timer = SplitTimer()
+    mission = Mission(_config(agents, seconds))
+    undo = instrument(mission, timer)
+    try:
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
+        mission.run()
+        wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
+        robot_ticks = _robot_ticks(mission)
+        robot_s = robot_ticks * TICK_US / US_PER_S
+    finally:
+        undo()
+        mission.close()
+    split = dict(timer.cpu)
+    split["other (clock, callbacks, untimed)"] = max(0.0, cpu - sum(split.values()))
+    waits = {k: timer.wall[k] - timer.cpu[k] for k in timer.cpu}
+    return {"agents": agents, "wall_s": wall, "cpu_s": cpu, "robot_ticks": robot_ticks, "robot_s": robot_s,
+            "split": split, "waits": waits}
+
+
+def rtf_rows(result: dict) -> list[dict]:
+    n, secs = result["agents"], result["seconds"]
+    label = f"mission {n} robot{'s' if n > 1 else ''}, {secs:g} s ({result['robot_s']:.0f} robot-s)"
+    wall_x, cpu_x = secs / result["wall_s"], secs / result["cpu_s"]
+    return [
+        {"name": f"{label}: virtual s / wall s", "value": round(wall_x, 2), "unit": "x real time",
+         "reference": 1.0, "ratio": round(wall_x, 2)},
+        {"name": f"{label}: virtual s / CPU s", "value": round(cpu_x, 2), "unit": "x real time",
+         "reference": 1.0, "ratio": round(cpu_x, 2)},
+    ]
+
+
+def split_rows(result: dict) -> list[dict]:
+    n, cpu, ticks = result["agents"], result["cpu_s"], max(1, result["robot_ticks"])
+    rows = []
+    for category, seconds in sorted(result["split"].items(), key=lambda kv: -kv[1]):
+        rows.append({"name": f"mission {n} robots, CPU share: {category}", "value": round(seconds / ticks * 1e6, 1),
+                     "unit": "us/robot-tick", "reference": TICK_US, "ratio": round(seconds / cpu, 3)})
+    waits = result["waits"]
+    category = max(waits, key=waits.get)
+    total_wait = max(0.0, result["wall_s"] - cpu)
+    rows.append({"name": f"mission {n} robots, off CPU (waiting or preempted), all",
+                 "value": round(total_wait / ticks * 1e6, 1),
+                 "unit": "us/robot-tick", "reference": TICK_US, "ratio": round(total_wait / result["wall_s"], 3)})
+    rows.append({"name": f"mission {n} robots, off CPU (waiting or preempted) in: {category}",
+                 "value": round(waits[category] / ticks * 1e6, 1), "unit": "us/robot-tick", "reference": TICK_US,
+                 "ratio": round(waits[category] / result["wall_s"], 3)})
+    return rows
+
+
+def run(seconds: float | None = None, agents: Sequence[int] = AGENTS,
+        split_agents: int | None = SPLIT_AGENTS) -> list[dict]:
+    """The benchmark's rows: real-time factors for each robot count, then the per-subsystem split."""
+    if seconds is None:
+        seconds = float(os.environ.get("MASLAM_BENCH_MISSION_SECONDS", DEFAULT_SECONDS))
+    rows: list[dict] = []
+    for n in agents:
+        rows.extend(rtf_rows(measure_rtf(n, seconds)))
+    if split_agents:
+        rows.extend(split_rows(measure_split(split_agents, seconds)))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_mission", description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=None, help=f"simulated seconds (default {DEFAULT_SECONDS:g})")
+    parser.add_argument("--agents", default=",".join(map(str, AGENTS)), help="robot counts, comma-separated")
+    parser.add_argument("--split", type=int, default=SPLIT_AGENTS, help="robots in the instrumented run (0 = none)")
+    args = parser.parse_args(argv)
+    from benchmarks.__main__ import format_table
+
+    agents = [int(a) for a in args.agents.split(",") if a]
+    print(format_table(run(args.seconds, agents, args.split)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
