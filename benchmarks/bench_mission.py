@@ -37,7 +37,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 
-from tools.mission import Mission, MissionConfig  # the one place this file names the mission's module
+from sim.mission import Mission, MissionConfig  # the one place this file names the mission's module
 from world.arena import load_arena
 
 TICK_US = 8_000
