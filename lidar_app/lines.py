@@ -30,12 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 
 # Parameters. The dissertation names them but prints no values; these are chosen for a 25 cm grid arena, a 0.5 %
-# range-noise LiDAR at 1 degree resolution and ranges up to 3 m (docs/lidar.md).
+# range-noise LiDAR at 1 degree resolution and ranges up to 3 m (docs/lidar.md). P_min and L_min are set so a
+# single 25 cm cell face is not a line: such short fits pick up the corner points of the next face and are biased
+# by a degree or more, the same way scan after scan, which the EKF cannot average out (measured: docs/lidar.md).
 EPSILON_M = 0.02      # ε, m: largest distance from a point to the fitted line
 DELTA_M = 0.05        # δ, m: largest distance from a point to its predicted point (its ray meets the line there)
 S_NUM = 6             # S_num, points in a seed segment
-P_MIN = 10            # P_min, fewest points in a line segment
-L_MIN_M = 0.20        # L_min, m: shortest line segment (endpoint to endpoint)
+P_MIN = 15            # P_min, fewest points in a line segment
+L_MIN_M = 0.30        # L_min, m: shortest line segment (endpoint to endpoint)
 MAX_GAP_M = None      # m or None: beyond the dissertation, largest gap between consecutive points in a segment
 
 
@@ -86,57 +88,102 @@ def point_line_distance(points: np.ndarray, r: float, alpha: float) -> np.ndarra
     return np.abs(points[:, 0] * math.cos(alpha) + points[:, 1] * math.sin(alpha) - r)
 
 
-def predicted_points(points: np.ndarray, r: float, alpha: float) -> np.ndarray:
-    """Where each point's own ray (from the origin through the point) meets the line; NaN when parallel."""
-    bearing = np.arctan2(points[:, 1], points[:, 0])
-    denom = np.cos(bearing - alpha)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = np.where(np.abs(denom) > 1e-9, r / denom, np.nan)
-    rho = np.where(rho > 0, rho, np.nan)  # the line lies behind the sensor along this ray
-    return np.column_stack((rho * np.cos(bearing), rho * np.sin(bearing)))
+class _Sums:
+    """Running sums of a point set, so growing a segment refits in O(1) per point (same fit as `fit_line`)."""
+
+    __slots__ = ("n", "sx", "sy", "sxx", "syy", "sxy")
+
+    def __init__(self) -> None:
+        self.n, self.sx, self.sy, self.sxx, self.syy, self.sxy = 0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+    def add(self, x: float, y: float) -> None:
+        self.n += 1
+        self.sx += x
+        self.sy += y
+        self.sxx += x * x
+        self.syy += y * y
+        self.sxy += x * y
+
+    def fit(self) -> tuple[float, float, float, float]:
+        """(r, alpha, cos alpha, sin alpha) of the orthogonal fit."""
+        n = self.n
+        mx, my = self.sx / n, self.sy / n
+        cxx, cyy, cxy = self.sxx - n * mx * mx, self.syy - n * my * my, self.sxy - n * mx * my
+        alpha = 0.5 * math.atan2(-2.0 * cxy, cyy - cxx)
+        c, s = math.cos(alpha), math.sin(alpha)
+        r = mx * c + my * s
+        if r < 0:
+            r, alpha, c, s = -r, alpha + math.pi, -c, -s
+        return r, (alpha + math.pi) % (2.0 * math.pi) - math.pi, c, s
 
 
-def seed_segment_detection(points: np.ndarray, start: int, params: SrgParams) -> tuple[int, int] | None:
+def _seed_ok(xs: list[float], ys: list[float], i: int, j: int, params: SrgParams) -> bool:
+    """Algorithm 2's two tests for every point of the window [i, j]."""
+    sums = _Sums()
+    for k in range(i, j + 1):
+        sums.add(xs[k], ys[k])
+    r, _, c, s = sums.fit()
+    for k in range(i, j + 1):
+        x, y = xs[k], ys[k]
+        # predicted point: where the ray through (x, y) meets the line
+        cos_incidence = (x * c + y * s) / math.hypot(x, y) if (x or y) else 0.0
+        if cos_incidence <= 1e-9 or r <= 0:
+            return False
+        rho = r / cos_incidence
+        norm = math.hypot(x, y)
+        if abs(norm - rho) > params.delta_m:  # |point - predicted point|, both on the same ray
+            return False
+        if abs(x * c + y * s - r) > params.epsilon_m:
+            return False
+    return True
+
+
+def seed_segment_detection(points: np.ndarray, start: int, params: SrgParams,
+                           _xy: tuple[list[float], list[float]] | None = None) -> tuple[int, int] | None:
     """Algorithm 2 from index `start`: the first window [i, j], j = i + S_num - 1, whose fitted line passes both
     tests for every point in it."""
-    n = len(points)
+    xs, ys = _xy if _xy is not None else (points[:, 0].tolist(), points[:, 1].tolist())
+    n = len(xs)
     for i in range(start, n - params.p_min + 1):
         j = i + params.s_num - 1
         if j >= n:
             break
-        window = points[i:j + 1]
-        if params.max_gap_m is not None and np.any(np.hypot(*np.diff(window, axis=0).T) > params.max_gap_m):
+        if params.max_gap_m is not None and any(math.hypot(xs[k + 1] - xs[k], ys[k + 1] - ys[k]) > params.max_gap_m
+                                                for k in range(i, j)):
             continue
-        r, alpha = fit_line(window)
-        predicted = predicted_points(window, r, alpha)
-        d1 = np.hypot(*(window - predicted).T)
-        if not np.all(d1 <= params.delta_m):  # NaN (ray parallel to the line) fails too
-            continue
-        if np.all(point_line_distance(window, r, alpha) <= params.epsilon_m):
+        if _seed_ok(xs, ys, i, j, params):
             return i, j
     return None
 
 
-def seed_segment_growing(points: np.ndarray, seed: tuple[int, int], params: SrgParams, floor: int = 0) -> Line | None:
+def seed_segment_growing(points: np.ndarray, seed: tuple[int, int], params: SrgParams, floor: int = 0,
+                         _xy: tuple[list[float], list[float]] | None = None) -> Line | None:
     """Algorithm 3: grow the seed forwards then backwards while the next point is within ε of the line refitted
     to the points taken so far; keep it if it is at least L_min long with at least P_min points. Growing
     backwards stops at `floor`, the first point not already in an earlier segment."""
-    n = len(points)
+    xs, ys = _xy if _xy is not None else (points[:, 0].tolist(), points[:, 1].tolist())
+    n = len(xs)
     i, j = seed
     pb, pf = i, j
-    r, alpha = fit_line(points[pb:pf + 1])
+    sums = _Sums()
+    for k in range(pb, pf + 1):
+        sums.add(xs[k], ys[k])
+    r, alpha, c, s = sums.fit()
+    gap = params.max_gap_m
 
     def close(k: int, prev: int) -> bool:
-        if params.max_gap_m is not None and math.dist(points[k], points[prev]) > params.max_gap_m:
+        if gap is not None and math.hypot(xs[k] - xs[prev], ys[k] - ys[prev]) > gap:
             return False
-        return float(point_line_distance(points[k:k + 1], r, alpha)[0]) < params.epsilon_m
+        return abs(xs[k] * c + ys[k] * s - r) < params.epsilon_m
 
     while pf + 1 < n and close(pf + 1, pf):
         pf += 1
-        r, alpha = fit_line(points[pb:pf + 1])
+        sums.add(xs[pf], ys[pf])
+        r, alpha, c, s = sums.fit()
     while pb - 1 >= floor and close(pb - 1, pb):
         pb -= 1
-        r, alpha = fit_line(points[pb:pf + 1])
+        sums.add(xs[pb], ys[pb])
+        r, alpha, c, s = sums.fit()
     p0, p1 = project(points[pb], r, alpha), project(points[pf], r, alpha)
     length = math.dist(p0, p1)
     if length >= params.l_min_m and (pf - pb + 1) >= params.p_min:
@@ -154,13 +201,14 @@ def project(point: np.ndarray, r: float, alpha: float) -> tuple[float, float]:
 def extract_lines(points: np.ndarray, params: SrgParams = SrgParams()) -> list[Line]:
     """Every segment in one sweep's points (in ray order, out-of-range rays already dropped)."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    xy = (pts[:, 0].tolist(), pts[:, 1].tolist())
     lines: list[Line] = []
     start = 0
     while start <= len(pts) - params.p_min:
-        seed = seed_segment_detection(pts, start, params)
+        seed = seed_segment_detection(pts, start, params, xy)
         if seed is None:
             break
-        line = seed_segment_growing(pts, seed, params, floor=start)
+        line = seed_segment_growing(pts, seed, params, floor=start, _xy=xy)
         if line is None:
             start = seed[0] + 1
         else:

@@ -53,15 +53,24 @@ def test_room_walls_found_precisely():
     rng = np.random.default_rng(0)
     precision, recall, total = _precision_recall(arena, _free_poses(arena, rng, 20), rng)
     assert total[3] >= 60  # 3-4 visible walls per pose
-    assert precision >= 0.9, total  # the misses: short far fragments (10 points over 30 cm at 2.5 m)
-    assert recall >= 0.95, total
+    assert precision >= 0.95, total
+    assert recall >= 0.9, total  # misses: far walls seen at grazing incidence, where the δ test fails
+
+
+# Defaults (P_min 15, L_min 0.30 m) skip single 25 cm cell faces, so their recall counts those as misses;
+# P_min 10, L_min 0.20 m finds them, at the cost of short, less precise fits (docs/lidar.md).
+ALL_FACES = SrgParams(p_min=10, l_min_m=0.20)
 
 
 @pytest.mark.parametrize("name", ["arena1", "arena2", "arena3"])
 def test_builtin_arenas_precision_and_recall(name):
     arena = load_arena(name)
     rng = np.random.default_rng(1)
-    precision, recall, total = _precision_recall(arena, _free_poses(arena, rng, 15), rng)
+    poses = _free_poses(arena, rng, 15)
+    precision, recall, total = _precision_recall(arena, poses, rng)
+    assert precision >= 0.95, total
+    assert recall >= 0.65, total
+    precision, recall, total = _precision_recall(arena, poses, rng, ALL_FACES)
     assert precision >= 0.85, total
     assert recall >= 0.8, total
 

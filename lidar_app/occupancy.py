@@ -1,0 +1,78 @@
+"""An occupancy grid from LiDAR scans and the EKF pose, at the arena's cell resolution (section 2.3.1's grid map).
+
+Each cell holds the log-odds that it is occupied. A return adds `L_OCC` to the cell just beyond the measured range
+(a wall face lies on a cell edge, so the hit point is pushed `HIT_PUSH_FRAC` of a cell along the ray, into the
+obstacle), and every cell the ray crossed before it adds `L_FREE`, each cell at most once per scan; a ray with no
+return clears its whole length. Returns that land outside the arena are the border, which is not a map cell.
+
+`scoreable()` turns the grid into what world.score.score_map reads for the humanoids' recency grids: a uint8
+array where > 0 means an obstacle was seen (here 1..255 growing with the evidence), 0 free or unknown.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+L_OCC = 0.9            # log-odds added by a return in a cell
+L_FREE = -0.4          # log-odds added by a ray passing through a cell
+L_MIN, L_MAX = -4.0, 6.0  # clamps, so a cell can change its mind after a few scans
+OCC_LOGODDS = 0.5      # occupied above this (probability 0.62)
+FREE_LOGODDS = -0.5    # free below this
+HIT_PUSH_FRAC = 0.25   # of a cell: how far past the measured range the hit is counted
+SAMPLE_FRAC = 0.3      # of a cell: step of the free-space samples along a ray
+
+
+class OccupancyGrid:
+    """Log-odds occupancy on the arena grid (row 0 north, like world.arena)."""
+
+    def __init__(self, rows: int, cols: int, cell_m: float) -> None:
+        self.rows, self.cols, self.cell_m = int(rows), int(cols), float(cell_m)
+        self.logodds = np.zeros((self.rows, self.cols))
+        self.seen = np.zeros((self.rows, self.cols), dtype=bool)
+        self.scans = 0
+
+    def _cells(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        inside = (x >= 0) & (y >= 0) & (x < self.cols * self.cell_m) & (y < self.rows * self.cell_m)
+        col = np.floor(x / self.cell_m).astype(np.intp)
+        row = self.rows - 1 - np.floor(y / self.cell_m).astype(np.intp)
+        return row[inside], col[inside], inside
+
+    def integrate(self, pose: tuple[float, float, float], angles: np.ndarray, ranges: np.ndarray,
+                  max_range_m: float) -> None:
+        """Add one scan taken at `pose` (world frame; ranges inf = no return within max_range_m)."""
+        x0, y0, th = (float(v) for v in pose)
+        a = np.asarray(angles, float) + th
+        r = np.asarray(ranges, float)
+        hit = np.isfinite(r)
+        free_len = np.where(hit, np.maximum(r - HIT_PUSH_FRAC * self.cell_m, 0.0), max_range_m)
+        step = SAMPLE_FRAC * self.cell_m
+        n = int(math.ceil(max_range_m / step)) + 1
+        t = np.arange(n) * step
+        t_all = np.minimum(t[None, :], free_len[:, None])  # samples past the end repeat the end point
+        c, s = np.cos(a), np.sin(a)
+        fr, fc, _ = self._cells(x0 + t_all * c[:, None], y0 + t_all * s[:, None])
+        free = np.zeros_like(self.seen)
+        free[fr, fc] = True
+        occ = np.zeros_like(self.seen)
+        push = r[hit] + HIT_PUSH_FRAC * self.cell_m
+        hr, hc, _ = self._cells(x0 + push * c[hit], y0 + push * s[hit])
+        occ[hr, hc] = True
+        free &= ~occ
+        self.logodds[free] += L_FREE
+        self.logodds[occ] += L_OCC
+        np.clip(self.logodds, L_MIN, L_MAX, out=self.logodds)
+        self.seen |= free | occ
+        self.scans += 1
+
+    def occupied(self) -> np.ndarray:
+        return self.logodds > OCC_LOGODDS
+
+    def free(self) -> np.ndarray:
+        return self.seen & (self.logodds < FREE_LOGODDS)
+
+    def scoreable(self) -> np.ndarray:
+        """uint8, > 0 where an obstacle was seen (the value grows with the evidence), for world.score."""
+        level = np.clip(np.round(self.logodds / L_MAX * 255.0), 1, 255)
+        return np.where(self.occupied(), level, 0).astype(np.uint8)
