@@ -41,7 +41,7 @@ TURN_SIGN = 1              # +1 turn left (counter-clockwise), -1 right
 RUN_MEAN_S = 6.0           # s: random walk, mean straight run
 HEADING_GAIN = 2.0         # 1/s: frontier path following, ω = gain · heading error
 TURN_IN_PLACE = math.radians(35.0)  # rad: heading errors above this turn on the spot
-LOOKAHEAD_CELLS = 2        # path cells ahead aimed at
+LOOKAHEAD_CELLS = 1        # path cells ahead aimed at (more cuts past wall corners)
 PROGRESS_TIMEOUT_S = 25.0  # s: a frontier target not reached in this long is blacklisted
 REPLAN_S = 0.5             # s: the frontier choice and path are refreshed this often (or when off the path)
 
@@ -61,7 +61,7 @@ def front_distance(angles: np.ndarray, ranges: np.ndarray, half_angle: float = F
     return float(r.min()) if r.size else math.inf
 
 
-def _open_side(angles: np.ndarray, ranges: np.ndarray) -> int:
+def open_side(angles: np.ndarray, ranges: np.ndarray) -> int:
     """+1 when there is more room on the left than on the right."""
     rel = (np.asarray(angles) + math.pi) % (2.0 * math.pi) - math.pi
     r = np.where(np.isfinite(ranges), ranges, 10.0)
@@ -199,6 +199,10 @@ class FrontierExplorer:
             self.counters.targets += 1
         return parent
 
+    def bumped(self) -> None:
+        """The wheels stalled against something: choose again (and, with the path, maybe another target)."""
+        self._planned_s = -math.inf
+
     def command(self, now_s: float, pose: tuple[float, float, float], occupied: np.ndarray, seen: np.ndarray,
                 free: np.ndarray, angles: np.ndarray, ranges: np.ndarray,
                 others: Sequence[tuple[float, float]] = ()) -> tuple[float, float]:
@@ -239,5 +243,5 @@ class FrontierExplorer:
             return 0.0, omega
         v = self.v_max * math.cos(error)
         if front_distance(angles, ranges, FRONT_HALF_ANGLE, 0.0) < STOP_M:
-            return 0.0, _open_side(angles, ranges) * self.omega_max
+            return 0.0, open_side(angles, ranges) * self.omega_max
         return v, omega

@@ -1,8 +1,9 @@
 """An occupancy grid from LiDAR scans and the EKF pose, at the arena's cell resolution (section 2.3.1's grid map).
 
-Each cell holds the log-odds that it is occupied. A return adds `L_OCC` to the cell just beyond the measured range
-(a wall face lies on a cell edge, so the hit point is pushed `HIT_PUSH_FRAC` of a cell along the ray, into the
-obstacle), and every cell the ray crossed before it adds `L_FREE`, each cell at most once per scan; a ray with no
+Each cell holds the log-odds that it is occupied. Per scan, every cell gets one vote: `L_OCC` when at least as
+many rays ended in it as passed through it, `L_FREE` when rays only (or mostly) passed through. A wall face lies
+on a cell edge, so a return is counted `HIT_PUSH_M` beyond the measured range, into the obstacle; a noisy return
+that falls short lands in the free cell in front, where the many rays passing through outvote it. A ray with no
 return clears its whole length. Returns that land outside the arena are the border, which is not a map cell.
 
 `scoreable()` turns the grid into what world.score.score_map reads for the humanoids' recency grids: a uint8
@@ -20,7 +21,7 @@ L_FREE = -0.4          # log-odds added by a ray passing through a cell
 L_MIN, L_MAX = -4.0, 6.0  # clamps, so a cell can change its mind after a few scans
 OCC_LOGODDS = 0.5      # occupied above this (probability 0.62)
 FREE_LOGODDS = -0.5    # free below this
-HIT_PUSH_FRAC = 0.25   # of a cell: how far past the measured range the hit is counted
+HIT_PUSH_M = 0.01      # m: how far past the measured range the hit is counted
 SAMPLE_FRAC = 0.3      # of a cell: step of the free-space samples along a ray
 
 
@@ -46,20 +47,21 @@ class OccupancyGrid:
         a = np.asarray(angles, float) + th
         r = np.asarray(ranges, float)
         hit = np.isfinite(r)
-        free_len = np.where(hit, np.maximum(r - HIT_PUSH_FRAC * self.cell_m, 0.0), max_range_m)
+        free_len = np.where(hit, np.maximum(r - HIT_PUSH_M, 0.0), max_range_m)
         step = SAMPLE_FRAC * self.cell_m
         n = int(math.ceil(max_range_m / step)) + 1
         t = np.arange(n) * step
         t_all = np.minimum(t[None, :], free_len[:, None])  # samples past the end repeat the end point
         c, s = np.cos(a), np.sin(a)
+        size = self.rows * self.cols
         fr, fc, _ = self._cells(x0 + t_all * c[:, None], y0 + t_all * s[:, None])
-        free = np.zeros_like(self.seen)
-        free[fr, fc] = True
-        occ = np.zeros_like(self.seen)
-        push = r[hit] + HIT_PUSH_FRAC * self.cell_m
+        # samples per cell, in rays: a ray crossing a cell leaves about 1 / SAMPLE_FRAC samples in it
+        passes = np.bincount(fr * self.cols + fc, minlength=size).reshape(self.rows, self.cols) * SAMPLE_FRAC
+        push = r[hit] + HIT_PUSH_M
         hr, hc, _ = self._cells(x0 + push * c[hit], y0 + push * s[hit])
-        occ[hr, hc] = True
-        free &= ~occ
+        hits = np.bincount(hr * self.cols + hc, minlength=size).reshape(self.rows, self.cols)
+        occ = (hits > 0) & (hits >= passes)
+        free = (passes > 0) & ~occ
         self.logodds[free] += L_FREE
         self.logodds[occ] += L_OCC
         np.clip(self.logodds, L_MIN, L_MAX, out=self.logodds)

@@ -21,13 +21,15 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from lidar_app.ekf_slam import EkfParams, EkfSlam, UpdateMode, motion, wrap
-from lidar_app.explore import FrontierExplorer, RandomWalk, Strategy, WallTracker
+from lidar_app.explore import FrontierExplorer, RandomWalk, Strategy, WallTracker, open_side
 from lidar_app.lines import SrgParams, extract_lines
 from lidar_app.occupancy import OccupancyGrid
 
 log = logging.getLogger(__name__)
 
 CONTROL_PERIOD_US = 100_000  # us: one scan and one command every 100 ms (10 Hz, a typical 2D LiDAR)
+STALL_FRAC = 0.3             # the wheels did less than this of the commanded speed: stalled against something
+UNSTICK_S = 0.6              # s: then turn on the spot towards the open side this long
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,10 @@ class LidarRobot:
         self.random = RandomWalk(config.v_max, config.omega_max, rng)
         self.frontier = FrontierExplorer(rows, cols, cell_m, config.v_max, config.omega_max, config.sensor_range_m)
         self.lines_seen = 0
+        self.stalls = 0
+        self._last_v = 0.0
+        self._unstick_s = 0.0
+        self._unstick_sign = 1
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -68,12 +74,25 @@ class LidarRobot:
         self.lines_seen += len(lines)
         self.ekf.observe(lines)
         self.grid.integrate(self.ekf.pose, angles, ranges, self.config.sensor_range_m)
-        if self.strategy is Strategy.WALL:
-            return self.wall.command(angles, ranges)
-        if self.strategy is Strategy.RANDOM:
-            return self.random.command(angles, ranges, CONTROL_PERIOD_US / 1e6)
-        return self.frontier.command(now_us / 1e6, self.ekf.pose, self.grid.occupied(), self.grid.seen,
-                                     self.grid.free(), angles, ranges, others)
+        dt = dt_us / 1e6 if dt_us > 0 else CONTROL_PERIOD_US / 1e6
+        if self._last_v > 0 and v_odo < STALL_FRAC * self._last_v and self._unstick_s <= 0:
+            # scraping a corner the front sector did not see: turn away from it before going on
+            self.stalls += 1
+            self._unstick_s = UNSTICK_S
+            self._unstick_sign = open_side(angles, ranges)
+            self.frontier.bumped()
+        if self._unstick_s > 0:
+            self._unstick_s -= dt
+            command = (0.0, self._unstick_sign * self.config.omega_max)
+        elif self.strategy is Strategy.WALL:
+            command = self.wall.command(angles, ranges)
+        elif self.strategy is Strategy.RANDOM:
+            command = self.random.command(angles, ranges, dt)
+        else:
+            command = self.frontier.command(now_us / 1e6, self.ekf.pose, self.grid.occupied(), self.grid.seen,
+                                            self.grid.free(), angles, ranges, others)
+        self._last_v = command[0]
+        return command
 
     def map(self) -> np.ndarray:
         """The robot's map as world.score.score_map reads it."""
@@ -104,6 +123,7 @@ class RunResult:
     coverage: float
     time_to_cover_s: float | None
     bumps: int
+    stalls: int
     distance_m: float
 
     def as_dict(self) -> dict:
@@ -157,7 +177,7 @@ def run_lidar_robot(arena, seconds: float, seed: int, config: LidarRobotConfig |
                      float(np.mean(err)), err[-1], float(np.mean(dead_err)), dead_err[-1],
                      float(np.mean(head_err)), float(np.mean(nees)) if nees else math.nan, robot.ekf.n_walls,
                      score.accuracy_score, score.blank_map_score, score.coverage, time_to_cover, body.bumps,
-                     body.distance_m)
+                     robot.stalls, body.distance_m)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -175,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     config = LidarRobotConfig(explore=Strategy(args.explore),
                               ekf=EkfParams(update=UpdateMode(args.update), gate_chi2=args.gate))
     print("arena   seed  pose err mean/final (m)  dead reck. mean/final (m)  ratio  NEES  walls  acc/blank  "
-          "cover  t_cover(s)  wall(s)")
+          "cover  t_cover(s)  bumps  wall(s)")
     rows = []
     for name in args.arenas.split(","):
         arena = load_arena(name)
@@ -186,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r.mean_dead_reckoning_error_m:8.3f} / {r.final_dead_reckoning_error_m:6.3f}         "
                   f"{r.mean_pose_error_m / max(r.mean_dead_reckoning_error_m, 1e-9):5.2f}  {r.mean_nees:5.1f}  "
                   f"{r.walls:5d}  {r.accuracy_score:4d}/{r.blank_map_score:<4d}  {r.coverage:5.2f}  "
-                  f"{'-' if r.time_to_cover_s is None else f'{r.time_to_cover_s:.0f}':>10s}  {r.wall_seconds:6.1f}",
+                  f"{'-' if r.time_to_cover_s is None else f'{r.time_to_cover_s:.0f}':>10s}  {r.bumps:5d}  "
+                  f"{r.wall_seconds:6.1f}",
                   flush=True)
     for name in args.arenas.split(","):
         sel = [r for r in rows if r.arena == name]

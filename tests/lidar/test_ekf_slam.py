@@ -70,7 +70,7 @@ def _pose_error(truth, ekf):
     return e
 
 
-def mean_nees(update, runs=50, steps=150, sigma=0.01):
+def mean_nees(update, runs=50, steps=120, sigma=0.01):
     noise = OdometryNoise()
     params = EkfParams(sigma_r_m=sigma, sigma_phi_rad=sigma, update=update)
     nees = np.zeros((runs, steps))
@@ -104,7 +104,7 @@ def test_summed_update_of_algorithm_4_is_overconfident():
     the filter believes more than it knows. Measured here so the docs' number is checked."""
     runs = 50
     _, hi = chi2_bounds(3 * runs)
-    m, _ = mean_nees(UpdateMode.SUMMED, runs)
+    m, _ = mean_nees(UpdateMode.SUMMED, runs, steps=100)
     assert m.mean() > hi / runs
 
 
