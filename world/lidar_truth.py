@@ -123,3 +123,45 @@ def score_segments(walls: list[TrueWall], visible: list[int], segments: list[tup
     found = sum(1 for i in visible if any(matches(walls[i], p0, p1, angle_tol_rad, offset_tol_m)
                                           for p0, p1 in segments))
     return correct, len(segments), found, len(visible)
+
+
+def chi2_bounds(dof: int, z: float = 1.959964) -> tuple[float, float]:
+    """Two-sided 95 % bounds of a χ²(dof) variable, Wilson-Hilferty approximation."""
+    a = 2.0 / (9.0 * dof)
+    return dof * (1 - a - z * math.sqrt(a)) ** 3, dof * (1 - a + z * math.sqrt(a)) ** 3
+
+
+def observe_segments(segments, pose: tuple[float, float, float], rng: np.random.Generator, sigma_r: float,
+                     sigma_phi: float, max_range: float = 2.0, two_sided: bool = True) -> list[tuple]:
+    """Synthetic line observations for filter tests, without a scan: each segment ((x0, y0), (x1, y1)) whose line
+    is 0.3 m to `max_range` from the robot, as (r, phi, p0, p1) in the robot frame (r >= 0; the fields of
+    lidar_app.ekf_slam.Observation) with Gaussian noise on (r, phi), and the endpoints of the part within
+    `max_range` projected onto the noisy line. `two_sided` False: a segment is seen only from its right-hand
+    side (walking from its first point to its second), so a closed polygon listed clockwise faces inwards."""
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    out = []
+    for a, b in segments:
+        pr = [np.array([(p[0] - x) * c + (p[1] - y) * s, -(p[0] - x) * s + (p[1] - y) * c]) for p in (a, b)]
+        d = pr[1] - pr[0]
+        alpha = math.atan2(d[1], d[0]) + math.pi / 2
+        r = float(pr[0] @ [math.cos(alpha), math.sin(alpha)])
+        if r < 0:
+            if not two_sided:
+                continue
+            r, alpha = -r, alpha + math.pi
+        if not 0.3 <= r <= max_range:
+            continue
+        # the part of the segment within max_range of the robot
+        u = d / np.linalg.norm(d)
+        t0, t1 = -float(pr[0] @ u), float(np.linalg.norm(d))
+        half = math.sqrt(max_range ** 2 - r * r)
+        lo, hi = max(0.0, t0 - half), min(t1, t0 + half)
+        if hi - lo < 0.3:
+            continue
+        ends = [pr[0] + lo * u, pr[0] + hi * u]
+        rn, an = r + rng.normal(0, sigma_r), _wrap(alpha + rng.normal(0, sigma_phi))
+        n = np.array([math.cos(an), math.sin(an)])
+        ends = [tuple(p - (p @ n - rn) * n) for p in ends]
+        out.append((rn, an, ends[0], ends[1]))
+    return out

@@ -1,9 +1,9 @@
 """EKF-SLAM with line landmarks (Algorithm 4): consistency (NEES), a loop that closes, association.
 
-The synthetic observer sees every wall segment whose face is towards the robot, at 0.3-2 m perpendicular
-distance, and reports the part of it within 2 m (endpoints projected onto the noisy line), so walls come into
-and go out of view as the robot moves. The χ² bounds are computed with the Wilson-Hilferty approximation
-(scipy is not a dependency).
+The synthetic observer (world.lidar_truth.observe_segments) sees every wall segment at 0.3-2 m perpendicular
+distance and reports the part of it within range, so walls come into and go out of view as the robot moves.
+The χ² bounds use the Wilson-Hilferty approximation (scipy is not a dependency). benchmarks/lidar_nees.py
+runs the same NEES experiment and prints the numbers docs/lidar.md quotes.
 """
 
 import math
@@ -13,48 +13,16 @@ import pytest
 
 from lidar_app.ekf_slam import Association, EkfParams, EkfSlam, Observation, UpdateMode, motion, wrap
 from world.diff_drive import OdometryNoise, arc
+from world.lidar_truth import chi2_bounds, observe_segments
 
-ROOM = [((0, 0), (0, 3)), ((4, 3), (4, 0)), ((4, 0), (0, 0)), ((0, 3), (4, 3)), ((1.7, 1.5), (2.3, 1.5))]
 # a square ring corridor: outer walls 0..6 (facing in), inner block 2..4 (facing out)
+ROOM = [((0, 0), (0, 3)), ((4, 3), (4, 0)), ((4, 0), (0, 0)), ((0, 3), (4, 3)), ((1.7, 1.5), (2.3, 1.5))]
 RING = [((0, 0), (0, 6)), ((0, 6), (6, 6)), ((6, 6), (6, 0)), ((6, 0), (0, 0)),
         ((2, 2), (4, 2)), ((4, 2), (4, 4)), ((4, 4), (2, 4)), ((2, 4), (2, 2))]
-Z95 = 1.959964
-
-
-def chi2_bounds(dof: int, z: float = Z95) -> tuple[float, float]:
-    """Two-sided 95 % bounds of a χ²(dof) variable, Wilson-Hilferty approximation."""
-    a = 2.0 / (9.0 * dof)
-    return dof * (1 - a - z * math.sqrt(a)) ** 3, dof * (1 - a + z * math.sqrt(a)) ** 3
 
 
 def observe(segments, pose, rng, sigma_r, sigma_phi, max_range=2.0, two_sided=True):
-    x, y, th = pose
-    c, s = math.cos(th), math.sin(th)
-    out = []
-    for a, b in segments:
-        pr = [np.array([(p[0] - x) * c + (p[1] - y) * s, -(p[0] - x) * s + (p[1] - y) * c]) for p in (a, b)]
-        d = pr[1] - pr[0]
-        alpha = math.atan2(d[1], d[0]) + math.pi / 2
-        r = float(pr[0] @ [math.cos(alpha), math.sin(alpha)])
-        if r < 0:
-            if not two_sided:
-                continue
-            r, alpha = -r, alpha + math.pi
-        if not 0.3 <= r <= max_range:
-            continue
-        # the part of the segment within max_range of the robot
-        u = d / np.linalg.norm(d)
-        t0, t1 = -float(pr[0] @ u), float(np.linalg.norm(d))
-        half = math.sqrt(max_range ** 2 - r * r)
-        lo, hi = max(0.0, t0 - half), min(t1, t0 + half)
-        if hi - lo < 0.3:
-            continue
-        ends = [pr[0] + lo * u, pr[0] + hi * u]
-        rn, an = r + rng.normal(0, sigma_r), wrap(alpha + rng.normal(0, sigma_phi))
-        n = np.array([math.cos(an), math.sin(an)])
-        ends = [tuple(p - (p @ n - rn) * n) for p in ends]
-        out.append(Observation(rn, an, ends[0], ends[1]))
-    return out
+    return [Observation(*o) for o in observe_segments(segments, pose, rng, sigma_r, sigma_phi, max_range, two_sided)]
 
 
 def _drive(ekf, truth, v, w, dt, rng, noise):
@@ -71,6 +39,7 @@ def _pose_error(truth, ekf):
 
 
 def mean_nees(update, runs=50, steps=120, sigma=0.01):
+    """Mean pose NEES per step over `runs` runs on a known 1 m circle; walls each run ended with."""
     noise = OdometryNoise()
     params = EkfParams(sigma_r_m=sigma, sigma_phi_rad=sigma, update=update)
     nees = np.zeros((runs, steps))
@@ -80,7 +49,7 @@ def mean_nees(update, runs=50, steps=120, sigma=0.01):
         truth = (2.0, 0.5, 0.0)
         ekf = EkfSlam(truth, params, noise.sigmas)
         for t in range(steps):
-            truth = _drive(ekf, truth, 0.2, 0.2, 0.1, rng, noise)  # a 1 m circle, known
+            truth = _drive(ekf, truth, 0.2, 0.2, 0.1, rng, noise)
             if t % 2 == 0:
                 ekf.observe(observe(ROOM, truth, rng, sigma, sigma, max_range=2.5))
             e = _pose_error(truth, ekf)
