@@ -3,8 +3,9 @@
 Each cell holds the log-odds that it is occupied. Per scan, every cell gets one vote: `L_OCC` when at least as
 many rays ended in it as passed through it, `L_FREE` when rays only (or mostly) passed through. A wall face lies
 on a cell edge, so a return is counted `HIT_PUSH_M` beyond the measured range, into the obstacle; a noisy return
-that falls short lands in the free cell in front, where the many rays passing through outvote it. A ray with no
-return clears its whole length. Returns that land outside the arena are the border, which is not a map cell.
+that falls short lands in the free cell in front, where the many rays passing through outvote it; free votes
+stop `FREE_MARGIN_M` short of the return, so a long one cannot vote its own wall free. A ray with no return
+clears its whole length. Returns that land outside the arena are the border, which is not a map cell.
 
 `scoreable()` turns the grid into what world.score.score_map reads for the humanoids' recency grids: a uint8
 array where > 0 means an obstacle was seen (here 1..255 growing with the evidence), 0 free or unknown.
@@ -22,6 +23,8 @@ L_MIN, L_MAX = -4.0, 6.0  # clamps, so a cell can change its mind after a few sc
 OCC_LOGODDS = 0.5      # occupied above this (probability 0.62)
 FREE_LOGODDS = -0.5    # free below this
 HIT_PUSH_M = 0.01      # m: how far past the measured range the hit is counted
+FREE_MARGIN_M = 0.10   # m: free votes stop this short of a return (a long noisy return on a grazing ray would
+                       # otherwise put the last free sample inside the wall it hit)
 SAMPLE_FRAC = 0.3      # of a cell: step of the free-space samples along a ray
 
 
@@ -47,7 +50,7 @@ class OccupancyGrid:
         a = np.asarray(angles, float) + th
         r = np.asarray(ranges, float)
         hit = np.isfinite(r)
-        free_len = np.where(hit, np.maximum(r - HIT_PUSH_M, 0.0), max_range_m)
+        free_len = np.maximum(np.where(hit, r, max_range_m) - FREE_MARGIN_M, 0.0)
         step = SAMPLE_FRAC * self.cell_m
         n = int(math.ceil(max_range_m / step)) + 1
         t = np.arange(n) * step
