@@ -15,8 +15,9 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,10 @@ from lidar_app.ekf_slam import EkfParams, EkfSlam, UpdateMode, motion, wrap
 from lidar_app.explore import FrontierExplorer, RandomWalk, Strategy, WallTracker, open_side
 from lidar_app.lines import SrgParams, extract_lines
 from lidar_app.occupancy import OccupancyGrid
+
+if TYPE_CHECKING:  # the closed loop below drives the world's body and sensor; the brain never imports them
+    from world.arena import Arena
+    from world.lidar import LidarConfig
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +49,10 @@ class LidarRobotConfig:
 
 class LidarRobot:
     def __init__(self, name: str, rows: int, cols: int, cell_m: float, start_pose: Sequence[float],
-                 config: LidarRobotConfig, rng: np.random.Generator, odometry_sigmas=None) -> None:
+                 config: LidarRobotConfig, rng: np.random.Generator,
+                 odometry_sigmas: Callable[[float, float], tuple[float, float]] | None = None) -> None:
+        """`rng` is this robot's own stream (the random walk draws from it); `odometry_sigmas(v, ω)` is the
+        encoders' noise model the EKF trusts (world.diff_drive.OdometryNoise.sigmas for the simulated body)."""
         self.name = name
         self.config = config
         self.ekf = EkfSlam(start_pose, config.ekf, odometry_sigmas)
@@ -130,8 +138,8 @@ class RunResult:
         return asdict(self)
 
 
-def run_lidar_robot(arena, seconds: float, seed: int, config: LidarRobotConfig | None = None,
-                    lidar_config=None) -> RunResult:
+def run_lidar_robot(arena: Arena, seconds: float, seed: int, config: LidarRobotConfig | None = None,
+                    lidar_config: LidarConfig | None = None) -> RunResult:
     """One LiDAR robot deployed at the arena's start pose, closed loop for `seconds` of simulated time."""
     from world.diff_drive import DiffDrive
     from world.lidar import Lidar, LidarConfig

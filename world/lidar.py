@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from world.arena import FREE, GATE, WALL, Arena
+from world.arena import GATE, WALL, Arena
 
 # Defaults. The dissertation names num_rays and max_distance but gives no values; these suit a 16 x 16 arena of
 # 25 cm cells (a ray reaches about half way across it, about twice the humanoid camera's 1.5 m).
@@ -167,7 +167,7 @@ def is_object(arena: Arena, x: float, y: float, gates_block: bool = True) -> boo
     if cell is None:
         return True
     kind = int(arena.grid[cell])
-    return kind == WALL or (gates_block and kind == GATE) or (kind != FREE and kind not in (WALL, GATE))
+    return kind == WALL or (gates_block and kind == GATE)
 
 
 def scan_stepping(arena: Arena, pose: tuple[float, float, float], num_rays: int = NUM_RAYS,

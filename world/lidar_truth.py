@@ -131,8 +131,11 @@ def chi2_bounds(dof: int, z: float = 1.959964) -> tuple[float, float]:
     return dof * (1 - a - z * math.sqrt(a)) ** 3, dof * (1 - a + z * math.sqrt(a)) ** 3
 
 
-def observe_segments(segments, pose: tuple[float, float, float], rng: np.random.Generator, sigma_r: float,
-                     sigma_phi: float, max_range: float = 2.0, two_sided: bool = True) -> list[tuple]:
+Segment = tuple[tuple[float, float], tuple[float, float]]
+
+
+def observe_segments(segments: list[Segment], pose: tuple[float, float, float], rng: np.random.Generator,
+                     sigma_r: float, sigma_phi: float, max_range: float = 2.0, two_sided: bool = True) -> list[tuple]:
     """Synthetic line observations for filter tests, without a scan: each segment ((x0, y0), (x1, y1)) whose line
     is 0.3 m to `max_range` from the robot, as (r, phi, p0, p1) in the robot frame (r >= 0; the fields of
     lidar_app.ekf_slam.Observation) with Gaussian noise on (r, phi), and the endpoints of the part within
