@@ -50,7 +50,10 @@ from .timeline import Timeline, VirtualTimeline, WallTimeline
 log = logging.getLogger(__name__)
 
 DistanceFn = Callable[[str, str], float]
-RELEASE_TIMEOUT_S = 2.0
+# How long a virtual-time receiver waits for a frame its sender has already published to arrive through Zenoh.
+# The frame is on its way between two sessions of one run; only a misconfigured run (sessions not linked) never
+# delivers it. On a host loaded twenty-fold, 2 s was exceeded and a whole experiment sweep died on one run.
+RELEASE_TIMEOUT_S = 30.0
 VIRTUAL_PRESENCE_LOSS_US = 50_000  # virtual-time delay between a device closing and peers noticing (liveliness)
 WALL_PRESENCE_GRACE_US = 20_000  # wall time: how long a liveliness loss waits for the leaver's last frames
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
