@@ -125,7 +125,8 @@ def summary_table(metrics: dict) -> str:
     t = metrics["time_to_cover_s"]
     rows = [("", "accuracy", "blank map", "coverage", "time to cover")]
     ours_time = f"{t:.1f} s" if t is not None else f"not in {metrics['sim_seconds']:.0f} s"
-    rows.append((f"maslam, {agents} robot(s), {arena}", f"{metrics['accuracy_score']}/{metrics['accuracy_max']}",
+    kind = "LiDAR robot(s)" if metrics.get("robot") == "lidar" else "robot(s)"
+    rows.append((f"maslam, {agents} {kind}, {arena}", f"{metrics['accuracy_score']}/{metrics['accuracy_max']}",
                  str(metrics["blank_map_score"]), f"{metrics['coverage'] * 100:.2f} % ({metrics['clusters_found']}/"
                  f"{metrics['clusters_total']})", ours_time))
     for rb in metrics["per_robot"]:

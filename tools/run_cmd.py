@@ -64,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-video", action="store_true", help="do not write map.mp4 of the maps being built")
     parser.add_argument("--links", choices=LINKS, default="memory",
                         help="the phone-controller IrDA wire: in-process bytes (default) or a real pty per robot")
+    parser.add_argument("--robot", choices=("humanoid", "lidar"), default="humanoid",
+                        help="robot kind: the paper's humanoids (default) or the dissertation's LiDAR robots")
+    parser.add_argument("--explore", choices=("frontier", "wall", "random"), default="frontier",
+                        help="LiDAR robots: the paper's frontier rule (default), wall tracking or a random walk")
     add_mission_arguments(parser)
     add_record_arguments(parser)
 
@@ -138,10 +142,31 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     return cfg, out
 
 
+def run_lidar(args: argparse.Namespace) -> int:
+    """The dissertation's robots in the same arena and score (no camera, phone or radio: no video or recording)."""
+    from lidar_app.explore import Strategy
+    from lidar_app.robot import LidarRobotConfig
+    from sim.lidar_mission import LidarMission
+    from sim.report import summary_table
+
+    cfg, out = mission_from_args(args, "-lidar")
+    started = time.monotonic()
+    mission = LidarMission(cfg.arena, cfg.agents, cfg.minutes, cfg.seed, cfg.deploy_interval_s,
+                           LidarRobotConfig(explore=Strategy(args.explore)))
+    metrics = mission.run(progress=not args.no_progress)
+    metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+    mission.write_outputs(out, metrics)
+    print(summary_table(metrics))
+    print(f"\nwrote {', '.join(str(out / f) for f in ('metrics.json', 'map.png', 'coverage.png'))}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.mission import Mission
     from sim.report import summary_table
 
+    if args.robot == "lidar":
+        return run_lidar(args)
     cfg, out = mission_from_args(args)
     cfg.recorder = recorder_from_args(args, out)
     started = time.monotonic()

@@ -7,7 +7,8 @@ import pytest
 
 from lidar_app.explore import FrontierExplorer, RandomWalk, WallTracker, front_distance, plan
 from lidar_app.occupancy import OccupancyGrid
-from lidar_app.robot import LidarRobotConfig, run_lidar_robot
+from lidar_app.robot import LidarRobotConfig
+from sim.lidar_mission import run_lidar_robot
 from world.arena import load_arena, parse_arena_text
 from world.lidar import NOISELESS, Lidar
 from world.score import score_map
@@ -105,10 +106,13 @@ def test_occupancy_grid_marks_hits_and_free_space_and_scores():
 
 def test_closed_loop_robot_beats_dead_reckoning_and_maps():
     arena = load_arena("arena1")
-    r = run_lidar_robot(arena, 30.0, seed=3)
-    assert r.distance_m > 2.5
-    assert r.mean_pose_error_m < r.mean_dead_reckoning_error_m / 3
-    assert r.coverage >= 0.8
+    runs = [run_lidar_robot(arena, 45.0, seed=seed) for seed in range(4)]
+    # one seed's encoders may happen to drift little in 45 s: the filter is judged on the mean over seeds
+    pose = sum(r.mean_pose_error_m for r in runs) / len(runs)
+    dead = sum(r.mean_dead_reckoning_error_m for r in runs) / len(runs)
+    assert pose < dead / 3, (pose, dead)
+    for r in runs:
+        assert r.distance_m > 2.5 and r.coverage >= 0.8 and r.mean_pose_error_m < 0.05
     assert r.accuracy_score > r.blank_map_score
     a, b = run_lidar_robot(arena, 6.0, seed=3), run_lidar_robot(arena, 6.0, seed=3)
     assert a.mean_pose_error_m == b.mean_pose_error_m and a.distance_m == b.distance_m  # the seed decides

@@ -1,0 +1,285 @@
+"""A mission of the dissertation's LiDAR robots in the humanoids' world: same arenas, deployment, clock and score.
+
+Each robot is a differential-drive body (`world.diff_drive`) carrying a 360-degree LiDAR (`world.lidar`) and its
+computer (`lidar_app.robot.LidarRobot`: lines, EKF-SLAM, map, exploration), ticked every 100 ms on one
+`VirtualClock`. They enter from the start cell one after another, like the humanoids, so their maps share one
+origin; each draws from its own streams (`sim.streams`). They do not yet share landmarks over the radio: the team
+map is the merge of their own maps, scored like the humanoids' (`world.score`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lidar_app.ekf_slam import EkfParams, UpdateMode, motion, wrap
+from lidar_app.explore import Strategy
+from lidar_app.robot import CONTROL_PERIOD_US, LidarRobot, LidarRobotConfig
+from sim import report
+from sim.assembly import robot_name
+from sim.streams import robot_streams
+from world.arena import Arena
+from world.clock import US_PER_S, VirtualClock
+from world.diff_drive import DiffDrive
+from world.lidar import Lidar, LidarConfig
+from world.score import score_map, team_map
+
+SAMPLE_PERIOD_US = 1_000_000
+START_CLEAR_M = 0.3  # the next robot enters once every robot is this far from the start cell's centre
+
+
+@dataclass
+class LidarRobotState:
+    name: str
+    index: int
+    body: DiffDrive | None = None
+    brain: LidarRobot | None = None
+    deployed_at_us: int | None = None
+    odometry: tuple[float, float, int] = (0.0, 0.0, 0)
+    dead_reckoning: np.ndarray | None = None
+    pose_errors: list[float] = field(default_factory=list)
+    dr_errors: list[float] = field(default_factory=list)
+
+
+class LidarMission:
+    """`agents` LiDAR robots for `minutes` of simulated time; `run()` returns metrics.json's dict."""
+
+    def __init__(self, arena: Arena, agents: int = 2, minutes: float = 5.0, seed: int = 0,
+                 deploy_interval_s: float = 5.0, config: LidarRobotConfig | None = None) -> None:
+        if agents < 1:
+            raise ValueError(f"agents must be >= 1, got {agents}")
+        self.arena, self.agents, self.minutes, self.seed = arena, agents, minutes, seed
+        self.deploy_interval_s = deploy_interval_s
+        self.config = config or LidarRobotConfig()
+        self.lidar = Lidar(arena, LidarConfig(max_range_m=self.config.sensor_range_m))
+        self.clock = VirtualClock()
+        self.robots = [LidarRobotState(robot_name(i), i) for i in range(agents)]
+        self._sensor_rngs = [robot_streams(seed, i).generator("lidar") for i in range(agents)]
+        self.coverage_curve: list[tuple[float, float]] = []
+        self.time_to_cover_s: float | None = None
+
+    def _deploy(self, r: LidarRobotState, now_us: int) -> None:
+        streams = robot_streams(self.seed, r.index)
+        cfg = self.config
+        r.body = DiffDrive(self.arena, streams.generator("body"), v_max=cfg.v_max, omega_max=cfg.omega_max)
+        r.brain = LidarRobot(r.name, self.arena.rows, self.arena.cols, self.arena.cell_m, r.body.pose, cfg,
+                             streams.generator("lidar_computer"), r.body.noise.sigmas)
+        r.deployed_at_us = now_us
+        r.dead_reckoning = np.array(r.body.pose)
+
+    def _start_free(self) -> bool:
+        sx, sy, _ = self.arena.start_pose()
+        return all(math.hypot(r.body.pose[0] - sx, r.body.pose[1] - sy) > START_CLEAR_M
+                   for r in self.robots if r.body is not None)
+
+    def _tick(self) -> None:
+        now = self.clock.now_us
+        for r in self.robots:
+            if r.body is None and now >= r.index * self.deploy_interval_s * US_PER_S and self._start_free():
+                self._deploy(r, now)
+        active = [r for r in self.robots if r.body is not None]
+        for r in active:
+            scan = self.lidar.scan(r.body.pose, self._sensor_rngs[r.index])
+            others = [(o.body.pose[0], o.body.pose[1]) for o in active if o is not r]
+            v_odo, w_odo, dt_us = r.odometry
+            v, w = r.brain.tick(now, v_odo, w_odo, dt_us, scan.angles, scan.ranges, others)
+            odo = r.body.step(CONTROL_PERIOD_US, v, w)
+            r.odometry = (odo.v, odo.omega, odo.dt_us)
+            r.dead_reckoning = _dead_reckon(r.dead_reckoning, odo.v, odo.omega, odo.dt_us)
+
+    def _sample(self) -> None:
+        t = self.clock.now_s
+        grids = [r.brain.map() for r in self.robots if r.brain is not None]
+        if grids:
+            coverage = score_map(team_map(grids), self.arena).coverage
+            self.coverage_curve.append((t, coverage))
+            if coverage >= 1.0 and self.time_to_cover_s is None:
+                self.time_to_cover_s = t
+        for r in self.robots:
+            if r.body is not None:
+                x, y, _ = r.body.pose
+                ex, ey, _ = r.brain.pose
+                r.pose_errors.append(math.hypot(ex - x, ey - y))
+                r.dr_errors.append(math.hypot(r.dead_reckoning[0] - x, r.dead_reckoning[1] - y))
+
+    def run(self, progress: bool = False) -> dict:
+        end_us = int(self.minutes * 60 * US_PER_S)
+        self.clock.every(CONTROL_PERIOD_US, self._tick)
+        self.clock.every(SAMPLE_PERIOD_US, self._sample, start_us=SAMPLE_PERIOD_US)
+        seconds = int(math.ceil(end_us / US_PER_S))
+        with tqdm(total=seconds, unit="sim s", disable=not progress, leave=False, desc="lidar mission") as bar:
+            for s in range(1, seconds + 1):
+                self.clock.run_until(min(s * US_PER_S, end_us))
+                bar.update(1)
+        return self.metrics()
+
+    def grid(self, r: LidarRobotState) -> np.ndarray:
+        return r.brain.map() if r.brain is not None else np.zeros((self.arena.rows, self.arena.cols), np.uint8)
+
+    def metrics(self) -> dict:
+        team = score_map(team_map([self.grid(r) for r in self.robots]), self.arena)
+        per_robot = []
+        for r in self.robots:
+            own = score_map(self.grid(r), self.arena)
+            per_robot.append({
+                "name": r.name,
+                "accuracy_score": own.accuracy_score,
+                "coverage": own.coverage,
+                "pose_error_m": round(r.pose_errors[-1], 4) if r.pose_errors else None,
+                "mean_pose_error_m": round(float(np.mean(r.pose_errors)), 4) if r.pose_errors else None,
+                "dead_reckoning_error_m": round(float(np.mean(r.dr_errors)), 4) if r.dr_errors else None,
+                "path_length_m": round(r.body.distance_m, 3) if r.body is not None else 0.0,
+                "deployed_at_s": None if r.deployed_at_us is None else r.deployed_at_us / US_PER_S,
+                "walls": r.brain.ekf.n_walls if r.brain is not None else 0,
+                "bumps": r.body.bumps if r.body is not None else 0,
+                "stalls": r.brain.stalls if r.brain is not None else 0,
+            })
+        return {
+            "arena": self.arena.name, "agents": self.agents, "seed": self.seed, "robot": "lidar",
+            "explore": str(self.config.explore.value), "sim_seconds": self.minutes * 60, "wall_seconds": None,
+            **team.as_dict(), "time_to_cover_s": self.time_to_cover_s, "cover_horizon_s": self.minutes * 60,
+            "coverage_curve": [[t, round(c, 4)] for t, c in self.coverage_curve], "per_robot": per_robot,
+        }
+
+    def map_views(self) -> list[dict]:
+        return [{"name": r.name, "grid": self.grid(r),
+                 "estimate": r.brain.pose if r.brain is not None else None,
+                 "truth": r.body.pose if r.body is not None else None, "target": None} for r in self.robots]
+
+    def write_outputs(self, out: Path, metrics: dict) -> None:
+        out = Path(out)
+        report.write_json(out / "metrics.json", metrics)
+        report.write_png(out / "map.png", report.render_maps(self.arena, self.map_views()))
+        report.write_png(out / "coverage.png", report.coverage_plot(
+            {"team": self.coverage_curve}, f"coverage, {self.agents} LiDAR robot(s), {self.arena.name}"))
+
+
+def _dead_reckon(pose: np.ndarray, v: float, omega: float, dt_us: int) -> np.ndarray:
+    """The encoders alone, integrated with the same kinematic model the EKF predicts with."""
+    delta, _, _ = motion(pose, v, omega, dt_us / 1e6)
+    return pose + delta
+
+
+@dataclass
+class RunResult:
+    arena: str
+    seed: int
+    explore: str
+    sim_seconds: float
+    wall_seconds: float
+    mean_pose_error_m: float
+    final_pose_error_m: float
+    mean_dead_reckoning_error_m: float
+    final_dead_reckoning_error_m: float
+    mean_heading_error_deg: float
+    mean_nees: float
+    walls: int
+    accuracy_score: int
+    blank_map_score: int
+    coverage: float
+    time_to_cover_s: float | None
+    bumps: int
+    stalls: int
+    distance_m: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def run_lidar_robot(arena: Arena, seconds: float, seed: int, config: LidarRobotConfig | None = None,
+                    lidar_config: LidarConfig | None = None) -> RunResult:
+    """One LiDAR robot deployed at the arena's start pose, closed loop for `seconds` of simulated time."""
+    config = config or LidarRobotConfig()
+    lidar = Lidar(arena, lidar_config or LidarConfig(max_range_m=config.sensor_range_m))
+    streams = robot_streams(seed, 0)
+    body = DiffDrive(arena, streams.generator("body"), v_max=config.v_max, omega_max=config.omega_max)
+    sensor_rng = streams.generator("lidar")
+    robot = LidarRobot("L1", arena.rows, arena.cols, arena.cell_m, body.pose, config,
+                       streams.generator("lidar_computer"), body.noise.sigmas)
+    dead = np.array(body.pose)
+    start = time.perf_counter()
+    ticks = int(round(seconds * 1e6 / CONTROL_PERIOD_US))
+    err, dead_err, head_err, nees = [], [], [], []
+    time_to_cover = None
+    v_odo = w_odo = 0.0
+    dt_us = 0
+    for k in range(ticks + 1):
+        now_us = k * CONTROL_PERIOD_US
+        scan = lidar.scan(body.pose, sensor_rng)
+        v, w = robot.tick(now_us, v_odo, w_odo, dt_us, scan.angles, scan.ranges)
+        truth = np.array(body.pose)
+        e = truth - robot.ekf.mu[:3]
+        e[2] = wrap(e[2])
+        err.append(math.hypot(e[0], e[1]))
+        head_err.append(abs(math.degrees(e[2])))
+        dead_err.append(math.hypot(*(truth[:2] - dead[:2])))
+        cov = robot.ekf.sigma[:3, :3]
+        if np.linalg.det(cov) > 0:
+            nees.append(float(e @ np.linalg.solve(cov, e)))
+        if time_to_cover is None and k % 10 == 0:
+            if score_map(robot.map(), arena).coverage >= 1.0:
+                time_to_cover = now_us / 1e6
+        if k == ticks:
+            break
+        odo = body.step(CONTROL_PERIOD_US, v, w)
+        v_odo, w_odo, dt_us = odo.v, odo.omega, odo.dt_us
+        delta, _, _ = motion(dead, v_odo, w_odo, dt_us / 1e6)
+        dead = dead + delta
+    score = score_map(robot.map(), arena)
+    return RunResult(arena.name, seed, str(config.explore), seconds, time.perf_counter() - start,
+                     float(np.mean(err)), err[-1], float(np.mean(dead_err)), dead_err[-1],
+                     float(np.mean(head_err)), float(np.mean(nees)) if nees else math.nan, robot.ekf.n_walls,
+                     score.accuracy_score, score.blank_map_score, score.coverage, time_to_cover, body.bumps,
+                     robot.stalls, body.distance_m)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from world.arena import load_arena
+
+    parser = argparse.ArgumentParser(prog="python -m sim.lidar_mission", description="One LiDAR robot per arena and "
+                                     "seed, closed loop: pose error against dead reckoning, map score.")
+    parser.add_argument("--arenas", default="arena1,arena2,arena3")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--minutes", type=float, default=5.0)
+    parser.add_argument("--explore", default="frontier", choices=[s.value for s in Strategy])
+    parser.add_argument("--update", default=UpdateMode.SUMMED.value, choices=[m.value for m in UpdateMode])
+    parser.add_argument("--gate", type=float, default=None, help="Mahalanobis gate (chi2, 2 dof); default off")
+    args = parser.parse_args(argv)
+    config = LidarRobotConfig(explore=Strategy(args.explore),
+                              ekf=EkfParams(update=UpdateMode(args.update), gate_chi2=args.gate))
+    print("arena   seed  pose err mean/final (m)  dead reck. mean/final (m)  ratio  NEES  walls  acc/blank  "
+          "cover  t_cover(s)  bumps  wall(s)")
+    rows = []
+    for name in args.arenas.split(","):
+        arena = load_arena(name)
+        for seed in range(args.seeds):
+            r = run_lidar_robot(arena, args.minutes * 60.0, seed, config)
+            rows.append(r)
+            print(f"{r.arena:7s} {seed:4d}  {r.mean_pose_error_m:8.3f} / {r.final_pose_error_m:6.3f}        "
+                  f"{r.mean_dead_reckoning_error_m:8.3f} / {r.final_dead_reckoning_error_m:6.3f}         "
+                  f"{r.mean_pose_error_m / max(r.mean_dead_reckoning_error_m, 1e-9):5.2f}  {r.mean_nees:5.1f}  "
+                  f"{r.walls:5d}  {r.accuracy_score:4d}/{r.blank_map_score:<4d}  {r.coverage:5.2f}  "
+                  f"{'-' if r.time_to_cover_s is None else f'{r.time_to_cover_s:.0f}':>10s}  {r.bumps:5d}  "
+                  f"{r.wall_seconds:6.1f}",
+                  flush=True)
+    for name in args.arenas.split(","):
+        sel = [r for r in rows if r.arena == name]
+        pe = np.mean([r.mean_pose_error_m for r in sel])
+        de = np.mean([r.mean_dead_reckoning_error_m for r in sel])
+        covered = sum(r.time_to_cover_s is not None for r in sel)
+        print(f"{name}: mean pose error {pe:.3f} m, dead reckoning {de:.3f} m, ratio {pe / de:.2f}, "
+              f"coverage {np.mean([r.coverage for r in sel]):.2f}, covered {covered}/{len(sel)}")
+    return 0
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.WARNING)
+    sys.exit(main())
