@@ -176,7 +176,7 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
     from distributed.security import Security
 
     # Dask configures its own loggers at INFO; a sweep stays as quiet as the rest of maslam unless asked (-v).
-    logging.getLogger("distributed").setLevel(max(logging.WARNING, logging.getLogger().getEffectiveLevel()))
+    logging.getLogger("distributed").setLevel(logging.getLogger().getEffectiveLevel())
     runs: list[dict] = []
     with contextlib.ExitStack() as stack:
         if scheduler is None:
