@@ -27,6 +27,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from bridge.auth import Authenticator
 from bridge.errors import ProtocolError
 
 MAGIC = b"MW"
@@ -450,6 +451,12 @@ def encode(msg: Message, seq: int = 0) -> bytes:
     return HEADER.pack(MAGIC, VERSION, int(msg.KIND), seq & 0xFFFFFFFF) + msg.payload()
 
 
+def seal(auth: Authenticator | None, key: str, data: bytes) -> bytes:
+    """`data` sealed for Zenoh key `key` (the key is the MAC's context: a message sealed for one robot's down key
+    does not open on another's); as it is with `auth` None (`--insecure`)."""
+    return data if auth is None else auth.seal(data, key.encode())
+
+
 def decode(data: bytes) -> tuple[int, Message]:
     """(seq, message) from one sample's bytes; `WireError` naming the problem otherwise."""
     data = bytes(data)
@@ -522,6 +529,7 @@ class LinkCounters:
     undecodable: int = 0  # WireError from `decode`
     bad_key: int = 0  # sample on a key whose last chunk is not a robot name
     received: int = 0
+    unauthenticated: int = 0  # unsigned, wrongly keyed, forged or replayed (the reason in `Inbox.auth.counters`)
 
 
 class Inbox:
@@ -531,22 +539,31 @@ class Inbox:
     `deque.append`/`popleft` are atomic, which is all the locking needed.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, auth: Authenticator | None = None) -> None:
         from collections import deque
 
+        self.auth = auth  # None: `--insecure`, every well-formed sample is taken
         self._queue: deque[tuple[str, int, Message]] = deque()
         self.counters = LinkCounters()
         self.last_error: str | None = None
 
     def __call__(self, sample) -> None:
+        key = str(sample.key_expr)
         try:
-            name = name_from_key(str(sample.key_expr))
+            name = name_from_key(key)
         except WireError as exc:
             self.counters.bad_key += 1
             self.last_error = str(exc)
             return
+        data = sample.payload.to_bytes()
+        if self.auth is not None:
+            data = self.auth.open(data, key, key.encode())  # counters per key: one sender per key
+            if data is None:
+                self.counters.unauthenticated += 1
+                self.last_error = f"from {name}: {self.auth.last_drop}"
+                return
         try:
-            seq, msg = decode(sample.payload.to_bytes())
+            seq, msg = decode(data)
         except WireError as exc:
             self.counters.undecodable += 1
             self.last_error = f"from {name}: {exc}"

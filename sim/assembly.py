@@ -15,6 +15,7 @@ import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from bridge.auth import Authenticator, MissionKey
 from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
 from bridge.ports import pty_pair
@@ -98,10 +99,13 @@ class AssembledRobot:
         self.radio: BluetoothDevice | None = None
         self._radio_seed = streams.int_seed("radio")
 
-    def switch_radio_on(self, session, realm: str, distance_m: Callable[[str, str], float], clock=None) -> None:
-        """At deployment the phone joins the team: radio on, presence announced (`clock` None = wall time)."""
+    def switch_radio_on(self, session, realm: str, distance_m: Callable[[str, str], float], clock=None,
+                        key: MissionKey | None = None) -> None:
+        """At deployment the phone joins the team: radio on, presence announced (`clock` None = wall time).
+        With the mission `key` every radio frame is sealed and checked (bridge.auth); None is `--insecure`."""
         self.radio = BluetoothDevice(self.name, self.addr, session, clock=clock, distance_m=distance_m,
-                                     seed=self._radio_seed, realm=realm)
+                                     seed=self._radio_seed, realm=realm,
+                                     auth=None if key is None else Authenticator(key))
         self.phone.attach_radio(self.radio)
 
     def tick_hardware(self, now_us: int) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bridge import phonelink, zenoh_conf
+from bridge.auth import MissionKey
 from bridge.stream import memory_pair
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
@@ -119,7 +120,7 @@ class Robot(Embodied):
     def deploy(self, now_us: int) -> None:
         self.embodiment.deploy(now_us)
         self.hw.switch_radio_on(self.session, self.mission.realm, self.mission.distance_between,
-                                clock=self.mission.clock)
+                                clock=self.mission.clock, key=self.mission.key)
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
         self.hw.tick_hardware(now_us)
@@ -147,6 +148,9 @@ class Mission:
         self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order
         self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
         self.realm = f"run{cfg.seed}"
+        # A fresh random key per run (never from the seeded streams): it changes only the radio's trailer bytes,
+        # so the same seed still gives the same metrics (tests/sim/test_security.py).
+        self.key = MissionKey.generate()
         self.robots: list[Robot] = []
         for i in range(cfg.agents):
             self.robots.append(Robot(self, i))

@@ -24,6 +24,7 @@ from collections import deque
 import zenoh
 
 from bridge import world_link as wl
+from bridge.auth import Authenticator, MissionKey
 from bridge.errors import LinkError
 from firmware_emu.motion.project_format import load_project
 from motions import default_motion_path
@@ -49,14 +50,18 @@ class RobotProcess:
     """The robot's side of the world link; `run()` returns when the mission ends or `stop` is set."""
 
     def __init__(self, session: zenoh.Session, name: str, realm: str = "maslam", seed: int | None = None,
-                 stop: threading.Event | None = None, join_timeout_s: float = 60.0) -> None:
+                 stop: threading.Event | None = None, join_timeout_s: float = 60.0,
+                 key: MissionKey | None = None) -> None:
         self.session = session
         self.name = wl.check_name(name)
         self.realm = wl.check_realm(realm)
         self.seed_override = seed
         self.stop = stop or threading.Event()
         self.join_timeout_s = join_timeout_s
-        self.inbox = wl.Inbox()
+        # The mission key seals the world link and the team radio alike (bridge.auth); None = `--insecure`.
+        self.key = key
+        self.auth = None if key is None else Authenticator(key)
+        self.inbox = wl.Inbox(self.auth)
         self.world_present = False
         self.world_lost = False
         self.ended = False
@@ -72,7 +77,8 @@ class RobotProcess:
         self._world_events: deque[bool] = deque()
         self._backlog: list[wl.Message] = []  # arrived in the same batch as the message that ended a phase
         # Reliable and blocking: the body's steps are read from every tick's joint positions, none may be dropped.
-        self._publisher = session.declare_publisher(wl.up_key(realm, name), reliability=zenoh.Reliability.RELIABLE,
+        self._up_key = wl.up_key(realm, name)
+        self._publisher = session.declare_publisher(self._up_key, reliability=zenoh.Reliability.RELIABLE,
                                                     congestion_control=zenoh.CongestionControl.BLOCK)
         self._stack.callback(self._publisher.undeclare)
         sub = session.declare_subscriber(wl.down_key(realm, name), self.inbox)
@@ -104,7 +110,7 @@ class RobotProcess:
 
     def send(self, msg: wl.Message) -> None:
         self._seq += 1
-        self._publisher.put(wl.encode(msg, self._seq))
+        self._publisher.put(wl.seal(self.auth, self._up_key, wl.encode(msg, self._seq)))
 
     # -- joining
 
@@ -146,7 +152,7 @@ class RobotProcess:
 
     def _switch_radio_on(self) -> None:
         """As in `maslam run`, the phone joins the team (radio on, presence announced) when the robot is deployed."""
-        self.hw.switch_radio_on(self.session, self.realm, self._distance)
+        self.hw.switch_radio_on(self.session, self.realm, self._distance, key=self.key)
 
     def _distance(self, addr_a: str, addr_b: str) -> float:
         other = addr_b if addr_a == self.addr else addr_a
@@ -254,6 +260,13 @@ class RobotProcess:
             self.send(self.make_report(final=True))
         if not self.world_lost:
             self.send(wl.Bye())
+
+    def auth_summary(self) -> str:
+        """`dropped=N` per link (world link, radio): forged ENDs and radio frames are counted here."""
+        if self.auth is None:
+            return "insecure"
+        radio = self.hw.radio.auth.counters.dropped if self.hw and self.hw.radio and self.hw.radio.auth else 0
+        return f"world_link_dropped={self.auth.counters.dropped} radio_dropped={radio}"
 
     def close(self) -> None:
         self._stack.close()

@@ -29,6 +29,7 @@ import numpy as np
 import zenoh
 
 from bridge import world_link as wl
+from bridge.auth import Authenticator, MissionKey
 from bridge.errors import LinkError
 from firmware_emu.motion.project_format import load_project
 from motions import default_motion_path
@@ -86,7 +87,8 @@ class RemoteRobot(Embodied):
         self._seq = 0
         # Default congestion control (drop when the queue is full): the world never waits for a robot, so a frozen
         # robot process cannot stall the mission for the others.
-        self._publisher = world.session.declare_publisher(wl.down_key(world.realm, name))
+        self._key = wl.down_key(world.realm, name)
+        self._publisher = world.session.declare_publisher(self._key)
 
     def apply_report(self, rep: wl.Report) -> None:
         rec = self.record
@@ -100,7 +102,7 @@ class RemoteRobot(Embodied):
     def send(self, msg: wl.Message) -> None:
         self._seq += 1
         try:
-            self._publisher.put(wl.encode(msg, self._seq))
+            self._publisher.put(wl.seal(self.world.auth, self._key, wl.encode(msg, self._seq)))
         except zenoh.ZError as exc:  # pragma: no cover - session closing under us
             log.debug("send to %s: %s", self.name, exc)
 
@@ -155,6 +157,7 @@ class WorldOptions:
     frame_encoding: wl.FrameEncoding = wl.FrameEncoding.RAW
     join_timeout_s: float = 60.0  # how long to wait for the first robot
     final_wait_s: float = 3.0  # how long to wait for final reports after END
+    key: MissionKey | None = None  # the mission key (bridge.auth); None = `--insecure`
 
 
 class World:
@@ -179,7 +182,8 @@ class World:
         self.frames_rendered = 0
         self.worst_lag_us = 0
         self.ended = False
-        self.inbox = wl.Inbox()
+        self.auth = None if options.key is None else Authenticator(options.key)
+        self.inbox = wl.Inbox(self.auth)
         self._presence: deque[tuple[str, bool]] = deque()
         prefix = f"maslam/mission/{self.realm}"
         self._subscriber = session.declare_subscriber(f"{prefix}/up/*", self.inbox)
@@ -270,7 +274,8 @@ class World:
 
     def _refuse(self, name: str, reason: str) -> None:
         log.warning("refused %s: %s", name, reason)
-        self.session.put(wl.down_key(self.realm, name), wl.encode(wl.Refused(reason)))
+        key = wl.down_key(self.realm, name)
+        self.session.put(key, wl.seal(self.auth, key, wl.encode(wl.Refused(reason))))
 
     # -- the schedule (the same periods as `Mission.run`)
 
@@ -305,6 +310,14 @@ class World:
 
     def metrics(self) -> dict:
         return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+
+    def link_counters(self) -> dict:
+        """What the world link received and dropped (metrics.json `world_link`): forged REPORTs end up here."""
+        out: dict = {name: int(v) for name, v in vars(self.inbox.counters).items()}
+        out["authenticated"] = self.auth is not None
+        if self.auth is not None:
+            out["auth"] = self.auth.counters.as_dict()
+        return out
 
     def write_outputs(self, out: Path, metrics: dict) -> None:
         self.score.write_outputs(out, metrics, self.judged(), coverage_title(self.cfg))

@@ -30,6 +30,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "deploy": ("tools.deploy_cmd", "flash-like deploy of a motion set or servo configuration"),
     "conformance": ("tools.conformance_cmd", "Dynamixel Protocol 1.0 conformance checks against any port"),
     "arena": ("tools.arena_cmd", "check, convert and show arena files"),
+    "key": ("tools.key_cmd", "write a new mission key file for `maslam world` and `maslam robot` (--key-file)"),
 }
 
 
@@ -55,6 +56,11 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, client_help: str) -> No
     parser.add_argument("--lease-ms", type=int, default=None,
                         help="Zenoh lease: how soon others notice this process frozen or cut off (default 10000)")
     parser.add_argument("--realm", default="maslam", help="mission name on the Zenoh network (default maslam)")
+    parser.add_argument("--key-file", default=None, metavar="PATH",
+                        help="the mission key (`maslam key PATH` writes one; mode 600): every world-link and radio "
+                             "message is authenticated with it (docs/security.md)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="run without a key: anyone who can reach the endpoints can forge messages")
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:

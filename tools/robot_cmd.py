@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
     from sim.robot_proc import JoinError, RobotProcess
     from tools.cli import UsageError
+    from tools.key_cmd import key_from_args
 
     listen = args.listen
     if args.mode == "client":
@@ -53,13 +54,14 @@ def run(args: argparse.Namespace) -> int:
             raise EndpointError(f"--lease-ms {args.lease_ms}: at least 100 ms")
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
+    key = key_from_args(args)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open_session(listen=listen, connect=args.connect, mode=args.mode,
                           allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
             robot = RobotProcess(session, args.name, realm=args.realm, seed=args.seed, stop=stop,
-                                 join_timeout_s=args.join_timeout)
+                                 join_timeout_s=args.join_timeout, key=key)
             try:
                 print(f"HELLO {args.name} waiting for the world in realm {args.realm}", flush=True)
                 welcome = robot.join()
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                     return 1
                 stats = robot.phone.stats
                 print(f"DONE {args.name} commands={stats.commands_sent} frames={stats.frames_processed} "
-                      f"team_bytes={stats.team_bytes_sent}", flush=True)
+                      f"team_bytes={stats.team_bytes_sent} {robot.auth_summary()}", flush=True)
             except JoinError as exc:
                 if stop.is_set():
                     return 0

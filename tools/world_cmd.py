@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from sim.report import summary_table
     from sim.world_proc import NoRobotError, World, WorldOptions
     from tools.cli import UsageError
+    from tools.key_cmd import key_from_args
     from tools.run_cmd import mission_from_args
 
     try:
@@ -66,9 +67,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--agents {args.agents}: at most 254 robots")
     if args.particles > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
+    key = key_from_args(args)
     cfg, out = mission_from_args(args, "-world")
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
-                           else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)
+                           else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout, key=key)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
@@ -84,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
                     print("stopped before any robot joined: nothing to score", flush=True)
                     return 0
                 metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+                metrics["world_link"] = world.link_counters()
                 world.write_outputs(out, metrics)
             finally:
                 world.close()

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from ..auth import Authenticator
 from . import constants as c
 from . import frames as f
 from .channel import (
@@ -95,6 +96,7 @@ class BluetoothDevice(ChannelSignalling):
         seed: int = 0,
         realm: str = "default",
         release_timeout_s: float = RELEASE_TIMEOUT_S,
+        auth: Authenticator | None = None,
     ) -> None:
         if not isinstance(name, str) or not _NAME_RE.match(name):
             raise L2capError(c.KErrArgument, f"device name {name!r}: use 1-64 of A-Z a-z 0-9 _ . -")
@@ -112,6 +114,11 @@ class BluetoothDevice(ChannelSignalling):
         self.rng = np.random.default_rng(seed)
         self.counters = L2capCounters()
         self.release_timeout_s = release_timeout_s
+        # The mission key (bridge.auth): every envelope is sealed, and one that does not open is dropped before it
+        # can take a frame's place in the inbox. It models the Bluetooth link layer's own authentication: the
+        # trailer is on the envelope, not in the L2CAP frame, so MTUs, air time and traffic counts do not change.
+        self.auth = auth
+        self._auth_context = f"maslam/bt/{realm}".encode()
         self.timeline: Timeline = VirtualTimeline(clock) if clock is not None else WallTimeline()
         self.closed = False
         self._prefix = f"maslam/bt/{realm}"
@@ -251,9 +258,17 @@ class BluetoothDevice(ChannelSignalling):
 
     # --- Zenoh callbacks (Zenoh threads: file and return, never call Zenoh)
 
+    def _open(self, data: bytes) -> bytes | None:
+        """The envelope inside a sealed sample, or None (counted by `auth`) if unsigned, forged or replayed."""
+        if self.auth is None:
+            return data
+        return self.auth.open(data, lambda m: bytes(m[4:10]), self._auth_context)  # per sender: the src address
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         arrived_ns = time.monotonic_ns()
-        data = sample.payload.to_bytes()
+        data = self._open(sample.payload.to_bytes())
+        if data is None:
+            return
         try:
             env = f.Envelope.decode(data)
         except f.FrameError as exc:
@@ -387,8 +402,9 @@ class BluetoothDevice(ChannelSignalling):
             seq = self._tx_seq.get(peer, 0)
             self._tx_seq[peer] = (seq + 1) & 0xFFFFFFFF
         env = f.Envelope(kind, self.addr, peer, seq, delay_us, body)
+        data = env.encode() if self.auth is None else self.auth.seal(env.encode(), self._auth_context)
         self.session.put(
-            f"{self._prefix}/rx/{peer.replace(':', '')}", env.encode(), congestion_control=zenoh.CongestionControl.BLOCK
+            f"{self._prefix}/rx/{peer.replace(':', '')}", data, congestion_control=zenoh.CongestionControl.BLOCK
         )
         if self._network is not None:
             target = self._network.get((self.realm, peer))
@@ -511,9 +527,12 @@ class BluetoothDevice(ChannelSignalling):
 
     def feed(self, data: bytes) -> None:
         """Process one raw envelope now, as if it had just been released: for replay and fuzzing. Malformed
-        input is counted in `counters`, never raised."""
+        input is counted in `counters` (or in `auth.counters`), never raised."""
+        data = self._open(bytes(data))
+        if data is None:
+            return
         try:
-            env = f.Envelope.decode(bytes(data))
+            env = f.Envelope.decode(data)
         except f.FrameError as exc:
             self.counters.malformed_envelopes += 1
             log.warning("%s: dropped a malformed envelope: %s", self.addr, exc)
