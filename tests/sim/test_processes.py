@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from helpers import REPO
+from helpers import REPO, with_key
 from sim.mission import Mission, MissionConfig
 from world.arena import load_arena
 
@@ -35,7 +35,7 @@ class Proc:
         self.args = args
         self.popen = subprocess.Popen(
             # Not `-m tools.cli`: as __main__ its UsageError would be a different class from tools.cli.UsageError.
-            [sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())", *args],
+            [sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())", *with_key(args)],
             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         self.lines: list[str] = []

@@ -87,3 +87,30 @@ def sdk_client(path: str, baudrate: int = 1_000_000, latency_ms: float | None = 
         yield port, PacketHandler(1.0)
     finally:
         port.closePort()
+
+
+_KEY_FILE: list[Path] = []
+
+
+def mission_key_file() -> Path:
+    """One mission key file (mode 600) for this test session's `maslam world` and `maslam robot` processes: they
+    refuse to start without `--key-file` or `--insecure`."""
+    if not _KEY_FILE:
+        import atexit
+        import shutil
+        import tempfile
+
+        from bridge.auth import MissionKey
+
+        folder = Path(tempfile.mkdtemp(prefix="maslam-key-"))
+        atexit.register(shutil.rmtree, folder, True)
+        _KEY_FILE.append(MissionKey.generate().write(folder / "mission.key"))
+    return _KEY_FILE[0]
+
+
+def with_key(args: tuple[str, ...] | list[str]) -> list[str]:
+    """`args` plus `--key-file` for the commands that need a key (world, robot) unless a key flag is given."""
+    args = list(args)
+    if args and args[0] in ("world", "robot") and "--key-file" not in args and "--insecure" not in args:
+        args += ["--key-file", str(mission_key_file())]
+    return args
