@@ -64,13 +64,11 @@ def check_config(doc: object, source: str) -> dict:
 
 
 def load_json(path: str | Path) -> object:
-    """A JSON file, or a ValueError naming the file (and line:column) and what is wrong."""
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}:{exc.lineno}:{exc.colno}: not JSON: {exc.msg}") from None
+    """A JSON file, or a FileFormatError (a ValueError) naming the file (and line:column) and what is wrong:
+    missing, a directory, too big, binary, or beyond `bridge.limits` (huge integers, NaN, deep nesting)."""
+    from bridge.limits import MAX_JSON_BYTES, loads_json, read_input
+
+    return loads_json(read_input(path, "a JSON configuration", MAX_JSON_BYTES), str(path))
 
 
 def load_config(path: str | Path) -> dict:

@@ -312,7 +312,8 @@ class World:
         return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
 
     def link_counters(self) -> dict:
-        """What the world link received and dropped (metrics.json `world_link`): forged REPORTs end up here."""
+        """What the world link received and dropped (world_link.json beside metrics.json): forged REPORTs end up
+        here."""
         out: dict = {name: int(v) for name, v in vars(self.inbox.counters).items()}
         out["authenticated"] = self.auth is not None
         if self.auth is not None:

@@ -8,6 +8,7 @@ mission early (it is scored as far as it got) and close every Zenoh entity and t
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -86,8 +87,9 @@ def run(args: argparse.Namespace) -> int:
                     print("stopped before any robot joined: nothing to score", flush=True)
                     return 0
                 metrics["wall_seconds"] = round(time.monotonic() - started, 3)
-                metrics["world_link"] = world.link_counters()
                 world.write_outputs(out, metrics)
+                # Beside metrics.json, whose keys are `maslam run`'s: what the link dropped (forgeries included).
+                (out / "world_link.json").write_text(json.dumps(world.link_counters(), indent=1) + "\n")
             finally:
                 world.close()
     except zenoh.ZError as exc:

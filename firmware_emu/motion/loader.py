@@ -9,12 +9,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from bridge.limits import read_input
+
 from .model import MotionFormatError, MotionSet
 from .motion512 import looks_like_motion512, parse_motion512
 from .mtn import BOM, parse_mtn
 from .project_format import parse_project
 
 FORMATS = ("project", "mtn", "motion512")
+# A full RoboPlus file is ~300 KB, Motion512 128 KB, the project's own set 200 KB: 16 MB is generous.
+MAX_MOTION_BYTES = 16 * 1024 * 1024
 
 
 def detect_format(data: bytes) -> str | None:
@@ -34,10 +38,7 @@ def detect_format(data: bytes) -> str | None:
 def load_motion_file(path: str | os.PathLike[str]) -> tuple[MotionSet, list[str]]:
     """(MotionSet, warnings) from a project JSON, RoboPlus .mtn or Motion512 file; MotionFormatError if bad."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise MotionFormatError(f"cannot read: {exc.strerror or exc}", file=str(path)) from None
+    data = read_input(path, "a motion file", MAX_MOTION_BYTES)  # a directory, a FIFO or 1 GB: refused unread
     kind = detect_format(data)
     if kind == "mtn":
         return parse_mtn(data, str(path), name=path.stem)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import struct
 
+from bridge.limits import capped
+
 from .model import MAX_STEPS_PER_PAGE, MotionFormatError, MotionPage, MotionSet, MotionStep
 
 PAGE_SIZE = 512
@@ -61,7 +63,7 @@ def parse_motion512(data: bytes, source: str = "<bytes>", name: str = "",
     warnings: list[str] = []
     corrupt = bad_pages(data)
     if corrupt:
-        listing = ", ".join(f"{n} (sum 0x{s:02X})" for n, s in corrupt)
+        listing = capped([f"{n} (sum 0x{s:02X})" for n, s in corrupt])
         what = f"page checksum wrong on {len(corrupt)} page(s): {listing}; each page must sum to 0x{PAGE_SUM:02X}"
         if not skip_bad_pages:
             raise MotionFormatError(what, file=source)

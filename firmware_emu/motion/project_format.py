@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.atomic_file import atomic_write
+from bridge.limits import MAX_JSON_BYTES, JsonError, loads_json, read_input
 
 from .model import COMMAND_KINDS, DEFAULT_ACCEL_TICKS, MotionFormatError, MotionPage, MotionSet, MotionStep
 
@@ -24,8 +25,9 @@ _STEP_KEYS = {"positions", "pause", "time"}
 
 def load_project(path: str | os.PathLike[str]) -> tuple[MotionSet, list[str]]:
     path = Path(path)
+    data = read_input(path, "a motion file", MAX_JSON_BYTES)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise MotionFormatError(f"not UTF-8 text (byte {exc.start})", file=str(path)) from None
     return parse_project(text, str(path))
@@ -33,11 +35,10 @@ def load_project(path: str | os.PathLike[str]) -> tuple[MotionSet, list[str]]:
 
 def parse_project(text: str, source: str = "<string>") -> tuple[MotionSet, list[str]]:
     try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MotionFormatError(f"invalid JSON: {exc.msg}", file=source, line=exc.lineno) from None
-    except RecursionError:
-        raise MotionFormatError("invalid JSON: nested too deeply", file=source) from None
+        doc = loads_json(text, source)  # bounded integers, finite numbers, bounded nesting (bridge.limits)
+    except JsonError as exc:
+        what = exc.what.removeprefix("not JSON: ")
+        raise MotionFormatError(f"invalid JSON: {what}", file=source, line=exc.line) from None
     return from_document(doc, source)
 
 

@@ -109,9 +109,10 @@ def test_forged_report_and_end_are_dropped_and_counted_and_change_nothing(tmp_pa
         assert time.monotonic() - deployed_at > 10.0, "the robot ran to the mission's end, not to the forged END"
         assert "world_link_dropped=3" in done, done
         metrics = json.loads((out / "metrics.json").read_text())
-        auth = metrics["world_link"]["auth"]
+        link = json.loads((out / "world_link.json").read_text())
+        auth = link["auth"]
         assert (auth["wrong_key"], auth["forged"], auth["replayed"], auth["unsigned"]) == (1, 1, 1, 0), auth
-        assert metrics["world_link"]["unauthenticated"] == 3
+        assert link["unauthenticated"] == 3 and link["authenticated"] is True
         assert metrics["sim_seconds"] >= 14.0
         assert metrics["time_to_cover_s"] is None, "no forged full map was scored"
         assert metrics["per_robot"][0]["coverage"] < 0.9
