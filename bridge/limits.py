@@ -43,10 +43,11 @@ class _JsonLimit(ValueError):
         self.token = token
 
 
-def capped(items: Sequence[str], limit: int = 5) -> str:
-    """`a, b, c and 1,590 more`: a list of problems that stays one readable line."""
+def capped(items: Sequence[str], limit: int = 5, total: int | None = None) -> str:
+    """`a, b, c and 1,590 more`: a list of problems that stays one readable line (`total`: how many there are, when
+    only the first few were formatted)."""
     shown = ", ".join(items[:limit])
-    rest = len(items) - limit
+    rest = (len(items) if total is None else total) - min(limit, len(items))
     return f"{shown} and {rest:,} more" if rest > 0 else shown
 
 

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from bridge.errors import FileFormatError
+from bridge.limits import capped, read_input
 
 FREE, WALL, GATE = 0, 1, 2
 _CHAR_TO_CELL = {".": FREE, "W": WALL, "G": GATE, "S": FREE}
@@ -30,6 +31,18 @@ _CELL_TO_CHAR = {FREE: ".", WALL: "W", GATE: "G"}
 # RGB colours of the PNG format
 _PNG_COLOURS = {(0, 0, 0): WALL, (255, 255, 0): GATE, (0, 255, 0): "S", (255, 255, 255): FREE}
 BUILTIN = ("arena1", "arena2", "arena3")
+# Limits, checked before the expensive part (docs/security.md): the team codec and the world link carry a side in
+# one byte (1..255 cells), the phones' poses are int16 millimetres (the arena must fit in 32.767 m), and no file
+# bigger than such an arena can need is read at all.
+MAX_SIDE = 255
+MAX_EXTENT_MM = 32_767
+CELL_CM_RANGE = (1.0, 1000.0)
+HEADING_RANGE = (-360.0, 360.0)
+MAX_TEXT_BYTES = 1024 * 1024
+MAX_PNG_BYTES = 64 * 1024 * 1024
+MAX_PNG_PIXELS = 8192  # per side, read from the PNG header before decoding
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-. ()+")
 
 
 class ArenaFormatError(FileFormatError):
@@ -146,6 +159,12 @@ def parse_arena_text(text: str, source: str = "<text>") -> Arena:
             if ch not in _CHAR_TO_CELL:
                 raise ArenaFormatError(f"{source}:{lineno}:{col}: unexpected character {ch!r}; expected one of "
                                        f"'.' free, 'W' wall, 'G' gate, 'S' start")
+        if len(line) > MAX_SIDE:
+            raise ArenaFormatError(f"{source}:{lineno}:{MAX_SIDE + 1}: row of {len(line)} cells; an arena has at "
+                                   f"most {MAX_SIDE} cells a side")
+        if len(rows) == MAX_SIDE:
+            raise ArenaFormatError(f"{source}:{lineno}:1: more than {MAX_SIDE} grid rows; an arena has at most "
+                                   f"{MAX_SIDE} cells a side")
         if rows and len(line) != len(rows[0]):
             raise ArenaFormatError(f"{source}:{lineno}:{min(len(line), len(rows[0])) + 1}: row has {len(line)} "
                                    f"cells; expected {len(rows[0])} like the first grid row (line {row_lines[0]})")
@@ -159,20 +178,44 @@ def parse_arena_text(text: str, source: str = "<text>") -> Arena:
         raise ArenaFormatError(f"{source}: found {len(starts)} start cells{' (' + where + ')' if where else ''}; "
                                f"expected exactly one 'S'")
     grid = np.array([[_CHAR_TO_CELL[ch] for ch in row] for row in rows], np.uint8)
-    cell_cm = _number(header.get("cell_cm", "25"), source, "cell_cm", positive=True)
-    heading = _number(header.get("heading", "90"), source, "heading")
-    name = header.get("name") or Path(source).stem
-    return Arena(name, cell_cm / 100.0, heading, grid, starts[0])
+    cell_cm = _number(header.get("cell_cm", "25"), source, "cell_cm", positive=True, bounds=CELL_CM_RANGE)
+    heading = _number(header.get("heading", "90"), source, "heading", bounds=HEADING_RANGE)
+    name = _check_name(header.get("name") or Path(source).stem, source)
+    return _checked(Arena(name, cell_cm / 100.0, heading, grid, starts[0]), source)
 
 
-def _number(value: str, source: str, key: str, positive: bool = False) -> float:
+def _check_name(name: str, source: str) -> str:
+    """The name becomes part of the run folder (`runs/<name>-2r-s0`): no path separators, no leading dot."""
+    if not 1 <= len(name) <= 64 or not set(name) <= _NAME_CHARS or name.startswith("."):
+        shown = name if len(name) <= 40 else name[:40] + "..."
+        raise ArenaFormatError(f"{source}: header name: {shown!r}: use 1-64 of letters, digits, space and _-.()+, "
+                               "not starting with a dot")
+    return name
+
+
+def _checked(arena: Arena, source: str) -> Arena:
+    extent_mm = max(arena.rows, arena.cols) * arena.cell_m * 1000
+    if extent_mm > MAX_EXTENT_MM:
+        raise ArenaFormatError(f"{source}: {arena.rows}x{arena.cols} cells of {arena.cell_m * 100:g} cm is "
+                               f"{extent_mm / 1000:.1f} m across; the phones' int16 millimetres reach "
+                               f"{MAX_EXTENT_MM / 1000:.3f} m")
+    return arena
+
+
+def _number(value: str, source: str, key: str, positive: bool = False,
+            bounds: tuple[float, float] | None = None) -> float:
+    shown = value if len(value) <= 24 else f"{value[:24]}... ({len(value):,} characters)"
+    if len(value) > 64:
+        raise ArenaFormatError(f"{source}: header {key}: {shown!r} is not a number")
     try:
         number = float(value)
     except ValueError:
-        raise ArenaFormatError(f"{source}: header {key}: {value!r} is not a number") from None
+        raise ArenaFormatError(f"{source}: header {key}: {shown!r} is not a number") from None
     if not math.isfinite(number) or (positive and number <= 0):
-        raise ArenaFormatError(f"{source}: header {key}: {value!r} must be a {'positive ' if positive else ''}"
+        raise ArenaFormatError(f"{source}: header {key}: {shown!r} must be a {'positive ' if positive else ''}"
                                f"finite number")
+    if bounds is not None and not bounds[0] <= number <= bounds[1]:
+        raise ArenaFormatError(f"{source}: header {key}: {shown} is outside {bounds[0]:g}..{bounds[1]:g}")
     return number
 
 
@@ -186,22 +229,45 @@ def parse_arena_png(path: str | Path) -> Arena:
         rgb = cv2.cvtColor(image[:, :, :3], cv2.COLOR_BGR2RGB)
     if rgb.dtype != np.uint8:
         raise ArenaFormatError(f"{path}: expected an 8-bit PNG, got {rgb.dtype}")
+    if max(rgb.shape[:2]) > MAX_SIDE:
+        raise ArenaFormatError(f"{path}: {rgb.shape[1]}x{rgb.shape[0]} pixels; at one pixel per cell an arena has "
+                               f"at most {MAX_SIDE} cells a side")
+    # One pass over the whole image (no Python loop per pixel); problems are listed first-few-and-a-count.
     grid = np.zeros(rgb.shape[:2], np.uint8)
-    starts = []
-    for y in range(rgb.shape[0]):
-        for x in range(rgb.shape[1]):
-            colour = tuple(int(v) for v in rgb[y, x])
-            kind = _PNG_COLOURS.get(colour)
-            if kind is None:
-                raise ArenaFormatError(f"{path}: pixel (x={x}, y={y}) has colour RGB{colour}; expected black wall, "
-                                       f"yellow (255,255,0) gate, green (0,255,0) start or white free")
-            if kind == "S":
-                starts.append((y, x))
-            else:
-                grid[y, x] = kind
+    known = np.zeros(rgb.shape[:2], bool)
+    start_mask = np.zeros(rgb.shape[:2], bool)
+    for colour, kind in _PNG_COLOURS.items():
+        hit = np.all(rgb == np.array(colour, np.uint8), axis=-1)
+        known |= hit
+        if kind == "S":
+            start_mask |= hit
+        else:
+            grid[hit] = kind
+    bad_y, bad_x = np.nonzero(~known)
+    if len(bad_y):
+        first = [(x, y, tuple(int(v) for v in rgb[y, x])) for y, x in zip(bad_y[:5].tolist(), bad_x[:5].tolist(),
+                                                                            strict=True)]
+        x, y, colour = first[0]
+        more = "" if len(bad_y) == 1 else (f" (so do {len(bad_y) - 1:,} more: "
+                                           f"{capped([f'x={a} y={b}' for a, b, _ in first[1:]], 4, len(bad_y) - 1)})")
+        raise ArenaFormatError(f"{path}: pixel (x={x}, y={y}) has colour RGB{colour}{more}; expected black wall, "
+                               f"yellow (255,255,0) gate, green (0,255,0) start or white free")
+    starts = [(int(y), int(x)) for y, x in zip(*np.nonzero(start_mask), strict=True)]
     if len(starts) != 1:
-        raise ArenaFormatError(f"{path}: found {len(starts)} green start pixels {starts}; expected exactly one")
-    return Arena(Path(path).stem, 0.25, 90.0, grid, starts[0])
+        raise ArenaFormatError(f"{path}: found {len(starts)} green start pixels {capped([str(s) for s in starts])}; "
+                               "expected exactly one")
+    return _checked(Arena(_check_name(Path(path).stem, str(path)), 0.25, 90.0, grid, starts[0]), str(path))
+
+
+def _check_png_header(path: Path, data: bytes) -> None:
+    """Signature and IHDR size, from the first 24 bytes: a decompression bomb is refused before decoding."""
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ArenaFormatError(f"{path}: not a PNG image (no PNG signature in its first 8 bytes)")
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        raise ArenaFormatError(f"{path}: truncated PNG: no IHDR header")
+    width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if not (1 <= width <= MAX_PNG_PIXELS and 1 <= height <= MAX_PNG_PIXELS):
+        raise ArenaFormatError(f"{path}: PNG of {width}x{height} pixels; at most {MAX_PNG_PIXELS} a side are read")
 
 
 def load_arena(name_or_path: str | Path) -> Arena:
@@ -214,10 +280,20 @@ def load_arena(name_or_path: str | Path) -> Arena:
     if not path.exists():
         raise ArenaFormatError(f"{key}: no such arena file, and not a built-in arena (built-ins: "
                                f"{', '.join(BUILTIN)})")
-    if path.suffix.lower() == ".png":
-        return parse_arena_png(path)
+    is_png = path.suffix.lower() == ".png"
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        data = read_input(path, "a PNG arena" if is_png else "a text arena", MAX_PNG_BYTES if is_png
+                          else MAX_TEXT_BYTES)
+    except FileFormatError as exc:
+        raise ArenaFormatError(str(exc)) from None
+    if is_png:
+        _check_png_header(path, data)
+        return parse_arena_png(path)
+    nul = data.find(b"\0")
+    if nul >= 0:
+        raise ArenaFormatError(f"{path}: byte {nul}: a NUL byte; a text arena is text (is it a binary file?)")
+    try:
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise ArenaFormatError(f"{path}: not a UTF-8 text arena ({exc})") from None
+        raise ArenaFormatError(f"{path}: byte {exc.start}: not UTF-8 text; a text arena is UTF-8") from None
     return parse_arena_text(text, str(path))

@@ -232,6 +232,9 @@ class _MtnParser:
             self.fail(f"{what} {text!r} is not a number of seconds")
         if not math.isfinite(seconds) or seconds < 0:
             self.fail(f"{what} {text!r} must be a non-negative number of seconds")
+        if seconds > 2 * MAX_TICKS_PER_FIELD * TICK_S:  # before dividing: 1e308 / TICK_S is infinite
+            self.fail(f"{what} {text} s is longer than {MAX_TICKS_PER_FIELD} ticks "
+                      f"({MAX_TICKS_PER_FIELD * TICK_S:.3f} s)")
         ticks = round(seconds / TICK_S)
         if ticks > MAX_TICKS_PER_FIELD:
             longest = MAX_TICKS_PER_FIELD * TICK_S
