@@ -136,7 +136,13 @@ class Robot(Embodied):
         self.hw.close()
 
 
+class _Halt(Exception):
+    """Raised by the stop check (a clock event) to leave the clock's loop at a tick boundary."""
+
+
 class Mission:
+    interrupted = False
+
     def __init__(self, cfg: MissionConfig) -> None:
         if cfg.agents < 1:
             raise ValueError(f"agents must be >= 1, got {cfg.agents}")
@@ -228,8 +234,28 @@ class Mission:
     def _sample(self) -> None:
         self.score.sample(self.clock.now_s, self.judged())
 
-    def run(self, progress: bool = False) -> dict:
+    def run(self, progress: bool = False, stop=None) -> dict:  # noqa: ANN001 - a threading.Event or StopOnSignals
+        """The mission to `cfg.minutes` (and on to `cover_minutes` for the time to cover only). With `stop` (an
+        Event, e.g. `sim.signals.StopOnSignals`), a set Event ends it at the next 8 ms tick: the metrics are taken
+        at the time reached, with `"interrupted": true`."""
+        try:
+            return self._run(progress, stop)
+        except _Halt:
+            log.info("mission interrupted at %.2f simulated s", self.clock.now_s)
+            self.interrupted = True
+            metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), self.clock.now_s / 60)
+            metrics["sim_seconds"] = self.clock.now_us / US_PER_S
+            metrics["interrupted"] = True
+            return metrics
+
+    def _run(self, progress: bool, stop) -> dict:  # noqa: ANN001
         end_us = int(self.cfg.minutes * 60 * US_PER_S)
+        if stop is not None:
+            def check_stop() -> None:
+                if stop.is_set():
+                    raise _Halt
+
+            self.clock.every(TICK_US, check_stop)
         self.clock.every(TICK_US, self._tick)
         self.clock.every(ACCEL_PERIOD_US, self._accel_tick, start_us=ACCEL_PERIOD_US // 2)
         self.clock.every(self.robots[0].phone.cfg.frame_period_us, self._frame_tick, start_us=1000)
@@ -258,6 +284,12 @@ class Mission:
 
     def map_views(self) -> list[dict]:
         return self.score.map_views(self.judged())
+
+    @property
+    def has_video(self) -> bool:
+        """A video file was written (a run stopped before its first sample has none)."""
+        video = self.score.video
+        return video is not None and video.frames > 0
 
     def close(self) -> None:
         self.score.close()

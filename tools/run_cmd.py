@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from pathlib import Path
 
@@ -86,17 +87,26 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
 def run(args: argparse.Namespace) -> int:
     from sim.mission import Mission
     from sim.report import summary_table
+    from sim.signals import StopOnSignals
 
     cfg, out = mission_from_args(args)
     started = time.monotonic()
-    mission = Mission(cfg)
-    try:
-        metrics = mission.run(progress=not args.no_progress)
-    finally:
-        mission.close()
-    metrics["wall_seconds"] = round(time.monotonic() - started, 3)
-    mission.write_outputs(out, metrics)
+    # SIGINT/SIGTERM stop the mission at the next tick; it is scored as far as it got, the video is finished and
+    # every Zenoh session and socket folder is closed by the normal path below (sim/signals.py).
+    with StopOnSignals() as stop:
+        mission = Mission(cfg)
+        try:
+            metrics = mission.run(progress=not args.no_progress, stop=stop)
+        finally:
+            mission.close()
+        metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+        mission.write_outputs(out, metrics)
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video or not mission.has_video else
+                                                          ["map.mp4"])
+    if stop.interrupted:
+        print(f"maslam run: interrupted by {stop.name} at {metrics['sim_seconds']:g} of {cfg.minutes * 60:g} "
+              f"simulated s; wrote {', '.join(files)} (interrupted) in {out}", file=sys.stderr)
+        return stop.exit_code
     print(summary_table(metrics))
-    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
     print(f"\nwrote {', '.join(str(out / f) for f in files)}")
     return 0
