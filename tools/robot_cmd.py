@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from bridge import world_link as wl
     from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
     from sim.robot_proc import JoinError, RobotProcess
+    from sim.signals import StopOnSignals
     from tools.cli import UsageError
     from tools.key_cmd import key_from_args
 
@@ -55,8 +54,8 @@ def run(args: argparse.Namespace) -> int:
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
     key = key_from_args(args)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stopper = StopOnSignals().__enter__()  # SIGINT/SIGTERM: BYE, radio off, sessions closed, exit 130/143
+    stop = stopper.event
     try:
         with open_session(listen=listen, connect=args.connect, mode=args.mode,
                           allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
@@ -74,11 +73,17 @@ def run(args: argparse.Namespace) -> int:
                     print(f"maslam robot: error: {args.name}: the world left before the end", file=sys.stderr)
                     return 1
                 stats = robot.phone.stats
+                if stopper.interrupted:
+                    print(f"maslam robot: {args.name} interrupted by {stopper.name}; said BYE to the world",
+                          file=sys.stderr, flush=True)
+                    return stopper.exit_code
                 print(f"DONE {args.name} commands={stats.commands_sent} frames={stats.frames_processed} "
                       f"team_bytes={stats.team_bytes_sent} {robot.auth_summary()}", flush=True)
             except JoinError as exc:
                 if stop.is_set():
-                    return 0
+                    print(f"maslam robot: {args.name} interrupted by {stopper.name} before joining", file=sys.stderr,
+                          flush=True)
+                    return stopper.exit_code
                 print(f"maslam robot: error: {exc}", file=sys.stderr)
                 return 1
             finally:
@@ -87,6 +92,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"maslam robot: error: cannot open Zenoh to {', '.join(args.connect)}: {exc}", file=sys.stderr)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        stopper.__exit__()
     return 0

@@ -10,9 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -47,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from bridge import world_link as wl
     from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
     from sim.report import summary_table
+    from sim.signals import StopOnSignals
     from sim.world_proc import NoRobotError, World, WorldOptions
     from tools.cli import UsageError
     from tools.key_cmd import key_from_args
@@ -72,8 +71,8 @@ def run(args: argparse.Namespace) -> int:
     cfg, out = mission_from_args(args, "-world")
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
                            else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout, key=key)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stopper = StopOnSignals().__enter__()  # SIGINT/SIGTERM: end the mission at the next tick (sim/signals.py)
+    stop = stopper.event
     started = time.monotonic()
     try:
         with open_session(listen=args.listen, connect=args.connect, mode=args.mode,
@@ -85,8 +84,10 @@ def run(args: argparse.Namespace) -> int:
                 metrics = world.run()
                 if metrics is None:
                     print("stopped before any robot joined: nothing to score", flush=True)
-                    return 0
+                    return stopper.exit_code
                 metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+                if stopper.interrupted:
+                    metrics["interrupted"] = True
                 world.write_outputs(out, metrics)
                 # Beside metrics.json, whose keys are `maslam run`'s: what the link dropped (forgeries included).
                 (out / "world_link.json").write_text(json.dumps(world.link_counters(), indent=1) + "\n")
@@ -100,9 +101,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"maslam world: error: {exc}", file=sys.stderr)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    print(summary_table(metrics))
+        stopper.__exit__()
     files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"])
+    if stopper.interrupted:
+        print(f"maslam world: interrupted by {stopper.name} at {metrics['sim_seconds']:g} of "
+              f"{args.minutes * 60:g} s; wrote {', '.join(files)} (interrupted) in {out}", file=sys.stderr, flush=True)
+        return stopper.exit_code
+    print(summary_table(metrics))
     print(f"\nwrote {', '.join(str(out / f) for f in files)}", flush=True)
     return 0

@@ -193,8 +193,8 @@ def test_bad_arguments_exit_2_with_the_reason(missions, maslam):
 
 def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tmp_path):
     """A world waiting for robots, a world mid-mission (scored as far as it got) and a robot waiting for a world
-    all stop on SIGTERM with exit 0; the mid-mission world's robot is sent END and stops too. A robot stopped by
-    SIGTERM says BYE, and the world notes it left."""
+    all stop on SIGTERM with exit 143; the mid-mission world's robot is sent END and stops too (exit 0). A robot
+    stopped by SIGTERM says BYE, and the world notes it left."""
     idle_ep, busy_ep = (f"unixsock-stream/{socket_dir / n}" for n in ("idle.sock", "busy.sock"))
     idle = maslam("world", "--listen", idle_ep, "--realm", "idle", "--no-video", "--out", str(tmp_path / "idle"))
     busy = maslam("world", "--listen", busy_ep, "--realm", "busy", "--no-video", "--out", str(tmp_path / "busy"),
@@ -209,17 +209,20 @@ def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tm
     quitter.wait_line("JOINED", timeout=30)
     lonely.wait_line("HELLO", timeout=30)
     quitter.popen.send_signal(signal.SIGTERM)
-    assert quitter.wait(timeout=30) == 0, quitter.err[-10:]
+    assert quitter.wait(timeout=30) == 143, quitter.err[-10:]  # 128 + SIGTERM: it was stopped, cleanly
+    assert any("interrupted by SIGTERM" in line for line in quitter.err), quitter.err
     time.sleep(1.0)
     for p in (idle, busy, lonely):
         p.popen.send_signal(signal.SIGTERM)
-    for p in (idle, busy, lonely, worker):
-        assert p.wait(timeout=30) == 0, (p.args, p.err[-10:])
+    for p in (idle, busy, lonely):
+        assert p.wait(timeout=30) == 143, (p.args, p.err[-10:])
+    assert worker.wait(timeout=30) == 0, worker.err[-10:]  # ended by the world's END, not by a signal
     assert idle.wait_line("stopped before any robot joined")
     assert worker.wait_line("DONE")
     assert any("quitter left the mission (said goodbye)" in line for line in busy.err), busy.err
     metrics = json.loads((tmp_path / "busy" / "metrics.json").read_text())
     assert 1.0 < metrics["sim_seconds"] < 60.0, "scored as far as it got, not the 5 minutes asked for"
+    assert metrics["interrupted"] is True
     assert [r["name"] for r in metrics["per_robot"]] == ["worker", "quitter"]
     assert metrics["per_robot"][0]["frames_offered"] > 0
 
