@@ -127,7 +127,26 @@ class FlashStore:
         else:
             atomic_write(self.slot_path(slot), image)
 
+    def remove_stale_temporaries(self) -> list[str]:
+        """Temporary files `atomic_write` left when the controller was killed mid-write (`.slot_b.img.*.tmp`):
+        never a slot (those are only ever renamed into place whole), so removed at boot. Returns their names."""
+        if self.dir is None:
+            return []
+        gone = []
+        for name in (*SLOT_NAMES, STAGING_NAME):
+            for tmp in self.dir.glob(f".{name}.*.tmp"):
+                try:
+                    tmp.unlink()
+                except OSError as exc:  # pragma: no cover - a read-only state folder
+                    log.warning("flash: cannot remove stale %s: %s", tmp.name, exc)
+                    continue
+                gone.append(tmp.name)
+        if gone:
+            log.info("flash: removed stale temporary file(s) %s", ", ".join(sorted(gone)))
+        return gone
+
     def boot(self) -> BootReport:
+        self.remove_stale_temporaries()
         best: tuple[int, int, dict[str, bytes]] | None = None
         rejected: dict[int, str] = {}
         for slot in (0, 1):

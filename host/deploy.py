@@ -28,7 +28,7 @@ from bridge.phonelink import MsgType
 from firmware_emu import control_table as ct
 from firmware_emu import flash as fl
 from firmware_emu.motion.model import MotionSet
-from host.devices import START_EMULATOR_HINT, DeployError, NoDevice, WrongDevice
+from host.devices import START_EMULATOR_HINT, DeployError, DeviceLost, NoDevice, WrongDevice
 
 log = logging.getLogger(__name__)
 
@@ -226,6 +226,18 @@ class FlashDeployer:
         return self.survey(self.handshake())
 
     def run(self) -> DeployResult:
+        """The whole deploy. A port that vanishes (OSError from the serial layer) or a controller that stops
+        answering mid-way is `DeviceLost` (exit 3) naming the last acknowledged step: the A/B flash keeps the old
+        image active until COMMIT, and a rerun resumes from the blocks already staged."""
+        self.stage = "the handshake"
+        try:
+            return self._run()
+        except (OSError, NoReply) as exc:
+            reason = (getattr(exc, "strerror", None) or str(exc) or type(exc).__name__).split("\n")[0][:100]
+            raise DeviceLost(f"{self.port_name}: device lost at {self.stage} ({reason}); run the same command again "
+                             "to resume") from None
+
+    def _run(self) -> DeployResult:
         plan = self.plan()
         result = DeployResult(plan)
         if plan.erase:
@@ -235,6 +247,7 @@ class FlashDeployer:
             log.info("resuming: %d of %d blocks already staged", sum(plan.staged_ok), plan.blocks)
         blocks = self.blocks()
         for i, (offset, data) in enumerate(blocks):
+            self.stage = f"block {i + 1}/{len(blocks)}"
             if plan.staged_ok[i]:
                 result.skipped += 1
                 log.info("kept block %d/%d (already staged, CRC matches)", i + 1, len(blocks))
@@ -243,8 +256,11 @@ class FlashDeployer:
                 result.written += 1
                 log.info("wrote block %d/%d", i + 1, len(blocks))
             self.progress(1)
+        self.stage = "the verification"
         self._verify_staged(result, blocks)
+        self.stage = "the commit"
         self._commit(result)
+        self.stage = "the reboot"
         self._reboot_and_read_back(result)
         return result
 

@@ -34,6 +34,13 @@ class WrongDevice(DeployError, DeviceError):
     exit_code = 4
 
 
+class DeviceLost(DeployError, DeviceError):
+    """The device vanished mid-way (unplugged, its process killed, its pty closed). Exit 3 like no device: what
+    the user does is the same (connect it again, run the same command), and a deploy resumes where it stopped."""
+
+    exit_code = 3
+
+
 def parse_ids(text: str, what: str = "--scan") -> list[int]:
     """`1-18`, `1,2,5`, `1-4,9` → sorted ids 0..253."""
     ids: set[int] = set()

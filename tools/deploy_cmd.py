@@ -12,7 +12,7 @@ import argparse
 import logging
 
 from host import deploy as dp
-from host.devices import START_EMULATOR_HINT, DeployError, NoDevice, parse_ids, resolve_port
+from host.devices import START_EMULATOR_HINT, DeployError, DeviceLost, NoDevice, parse_ids, resolve_port
 from tools.cli import progress_bar
 from tools.errors import UsageError
 
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def deploy_motions(args: argparse.Namespace) -> int:
-    from bridge.controller_client import ClientError, PhonelinkClient
+    from bridge.controller_client import PhonelinkClient
     from firmware_emu.motion.loader import load_motion_file
     from firmware_emu.motion.model import MotionFormatError
 
@@ -93,30 +93,43 @@ def deploy_motions(args: argparse.Namespace) -> int:
         client = PhonelinkClient.open(port_name, timeout_s=args.timeout, retries=args.retries)
     except (OSError, ValueError) as exc:
         raise NoDevice(f"--port {port_name}: cannot open: {exc}; {START_EMULATOR_HINT}") from None
-    with client:
-        try:
-            with progress_bar(blocks, "deploy", args.no_progress or args.dry_run) as update:
-                engine = dp.FlashDeployer(client, image, sections, expect_name=args.expect,
-                                          block_size=args.block_size, port_name=port_name, progress=update,
-                                          joints=list(motion_set.joints))
-                if args.dry_run:
-                    plan = engine.plan()
-                    ident = plan.identity
-                    print(summary)
-                    print(f"device {ident.name!r} firmware {ident.firmware[0]}.{ident.firmware[1]} on {port_name}: "
-                          f"slot {ident.flash_slot_size} bytes x {ident.flash_slots}")
-                    print(f"dry run: would {'erase and ' if plan.erase else ''}write {plan.to_write} of "
-                          f"{plan.blocks} blocks ({plan.blocks - plan.to_write} already staged), verify, commit, "
-                          "reboot; nothing was written")
-                    return 0
-                result = engine.run()
-        except ClientError as exc:
-            raise DeployError(f"{port_name}: {exc}; the active image is unchanged unless the read-back "
-                                 "of a later deploy says otherwise") from None
+    try:
+        with client:
+            result = _flash(args, client, image, sections, motion_set, port_name, blocks, summary)
+    except OSError as exc:  # the port vanished outside the engine's steps (dry run, closing)
+        raise DeviceLost(f"{port_name}: device lost ({exc.strerror or exc}); run the same command again") from None
+    if result is None:
+        return 0
     print(summary)
     print(f"deployed to {result.plan.identity.name!r} on {port_name}: wrote {result.written} blocks, "
           f"kept {result.skipped} already staged, rewrote {result.rewritten}; committed, rebooted, read back")
     return 0
+
+
+def _flash(args: argparse.Namespace, client, image: bytes, sections: dict, motion_set, port_name: str,  # noqa: ANN001
+           blocks: int, summary: str) -> dp.DeployResult | None:
+    """The deploy (or the dry run's plan, printed; None) on an open client."""
+    from bridge.controller_client import ClientError
+
+    try:
+        with progress_bar(blocks, "deploy", args.no_progress or args.dry_run) as update:
+            engine = dp.FlashDeployer(client, image, sections, expect_name=args.expect,
+                                      block_size=args.block_size, port_name=port_name, progress=update,
+                                      joints=list(motion_set.joints))
+            if args.dry_run:
+                plan = engine.plan()
+                ident = plan.identity
+                print(summary)
+                print(f"device {ident.name!r} firmware {ident.firmware[0]}.{ident.firmware[1]} on {port_name}: "
+                      f"slot {ident.flash_slot_size} bytes x {ident.flash_slots}")
+                print(f"dry run: would {'erase and ' if plan.erase else ''}write {plan.to_write} of "
+                      f"{plan.blocks} blocks ({plan.blocks - plan.to_write} already staged), verify, commit, "
+                      "reboot; nothing was written")
+                return None
+            return engine.run()
+    except ClientError as exc:
+        raise DeployError(f"{port_name}: {exc}; the active image is unchanged unless the read-back "
+                             "of a later deploy says otherwise") from None
 
 
 def deploy_servo_config(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ from firmware_emu.motion.model import MotionPage, MotionSet, MotionStep
 from firmware_emu.motion.project_format import to_document
 from helpers import MTN
 from host import deploy as dp
+from host.devices import DeviceLost
 from tools.cli import main
 
 JOINTS = list(range(1, 19))
@@ -120,7 +121,7 @@ def test_deploy_writes_verifies_commits_reboots_and_reads_back() -> None:
 def test_interrupted_deploy_resumes_and_rewrites_a_corrupted_staged_block(tmp_path) -> None:
     ctl, phone = controller(str(tmp_path))
     new = motion_set("new", 600, pages=8)
-    with pytest.raises(OSError, match="cable pulled"):
+    with pytest.raises(DeviceLost, match=r"device lost at block 8/\d+ \(cable pulled\); run the same command again"):
         deployer(Wire(ctl, phone, cut_after_writes=7), new).run()
     assert ctl.motion_set.name == "factory"  # nothing committed
     staging = tmp_path / fl.STAGING_NAME
@@ -328,7 +329,7 @@ def test_controller_without_range_verify_is_erased_and_written_from_the_start() 
         return frame
 
     new = motion_set("new", 510)
-    with pytest.raises(OSError):
+    with pytest.raises(DeviceLost, match="device lost at block 4/"):
         deployer(Wire(ctl, phone, cut_after_writes=3), new).run()
     engine = deployer(Wire(ctl, phone, mangle=old_firmware), new)
     assert engine.plan().erase
