@@ -83,15 +83,20 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
         for point in points:
             proc = subprocess.Popen(deploy_cmd(new_file, ctl.path), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE, text=True)
-            lines = []
-            while len(lines) < point:
+            raw = []
+            while sum("host.deploy: " in x and "WARNING" not in x for x in raw) < point:
                 line = proc.stderr.readline()
-                assert line, f"deploy ended before line {point}: {lines}"
-                if "host.deploy: " in line and "WARNING" not in line:
-                    lines.append(line.split("host.deploy: ", 1)[1].strip())
+                assert line, f"deploy ended before line {point}: {raw}"
+                raw.append(line)
             proc.kill()
             proc.wait(10)
+            # What the deployer had acknowledged when it died is everything it logged, not the lines read so far:
+            # on a loaded machine it runs ahead of this reader (that was the flaky "new set booted before its
+            # verification": the kill landed after "committed", long after the line that had been read). Each step
+            # is logged, and flushed, only after the controller's ACK, so the whole log is its real progress.
+            raw += proc.stderr.read().splitlines()
             proc.stderr.close()
+            lines = [x.split("host.deploy: ", 1)[1].strip() for x in raw if "host.deploy: " in x and "WARNING" not in x]
             assert ctl.stop() == 0
             if point == points[-1]:  # a torn block in what the killed deploy staged: found by CRC, rewritten
                 staging = state / fl.STAGING_NAME
@@ -108,6 +113,7 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
             if not any(line.startswith("verified") for line in lines) and not seen_new:
                 assert motion == old, f"killed after {lines[-1]!r}: new set booted before its verification"
             seen_new = motion == new
+            last_written = sum(line.startswith(("wrote block", "kept block")) for line in lines)
         # the last kill was in the middle of the block writes: the next deploy resumes from the staged blocks
         last = subprocess.run(deploy_cmd(new_file, ctl.path), cwd=REPO, env=env, capture_output=True, text=True,
                               timeout=60)
@@ -115,7 +121,7 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
         assert "resuming:" in last.stderr
         assert "wrote block 2/" in last.stderr and "kept block 1/" in last.stderr  # block 2 was torn
         kept = int(last.stdout.split("kept ")[1].split()[0])
-        assert kept >= points[-1] - 4  # every block whose "wrote" line was seen, but the torn one
+        assert kept >= last_written - 1  # every block whose write was acknowledged, but the torn one
         assert booted_motion(ctl.path) == (new, True)
     finally:
         assert ctl.stop() == 0
