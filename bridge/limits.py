@@ -15,7 +15,7 @@ import math
 import os
 import re
 import stat
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from bridge.errors import FileFormatError
@@ -51,27 +51,41 @@ def capped(items: Sequence[str], limit: int = 5, total: int | None = None) -> st
     return f"{shown} and {rest:,} more" if rest > 0 else shown
 
 
-def read_input(path: str | os.PathLike[str], what: str, max_bytes: int) -> bytes:
+def read_input(path: str | os.PathLike[str], what: str, max_bytes: int,
+               error: Callable[[str, str], FileFormatError] | None = None) -> bytes:
     """The bytes of `path`, or a FileFormatError naming it: missing, a directory, not a regular file, or larger
-    than `max_bytes` (checked from stat, before reading anything)."""
-    p = Path(path)
+    than `max_bytes` (checked from stat, before reading anything). `error(path, what_is_wrong)` builds a format's
+    own error class instead."""
+    try:
+        return _read_input(Path(path), what, max_bytes)
+    except _InputError as exc:
+        if error is None:
+            raise FileFormatError(f"{path}: {exc}") from None
+        raise error(str(path), str(exc)) from None
+
+
+class _InputError(Exception):
+    pass
+
+
+def _read_input(p: Path, what: str, max_bytes: int) -> bytes:
     try:
         st = p.stat()
     except OSError as exc:
-        raise FileFormatError(f"{p}: cannot read {what}: {exc.strerror or exc}") from None
+        raise _InputError(f"cannot read {what}: {exc.strerror or exc}") from None
     if stat.S_ISDIR(st.st_mode):
-        raise FileFormatError(f"{p}: is a directory, expected {what}")
+        raise _InputError(f"is a directory, expected {what}")
     if not stat.S_ISREG(st.st_mode):
-        raise FileFormatError(f"{p}: not a regular file, expected {what}")
+        raise _InputError(f"not a regular file, expected {what}")
     if st.st_size > max_bytes:
-        raise FileFormatError(f"{p}: {st.st_size:,} bytes, more than the {max_bytes:,} {what} may have")
+        raise _InputError(f"{st.st_size:,} bytes, more than the {max_bytes:,} {what} may have")
     try:
         with open(p, "rb") as fh:
             data = fh.read(max_bytes + 1)
     except OSError as exc:
-        raise FileFormatError(f"{p}: cannot read {what}: {exc.strerror or exc}") from None
+        raise _InputError(f"cannot read {what}: {exc.strerror or exc}") from None
     if len(data) > max_bytes:  # grew since stat
-        raise FileFormatError(f"{p}: more than the {max_bytes:,} bytes {what} may have")
+        raise _InputError(f"more than the {max_bytes:,} bytes {what} may have")
     return data
 
 

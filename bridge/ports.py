@@ -21,11 +21,17 @@ from bridge.stream import StreamBase
 class PtyEnd(StreamBase):
     """One end of a pty (master or slave side) as a non-blocking byte stream."""
 
-    def __init__(self, fd: int, path: str, name: str) -> None:
+    def __init__(self, fd: int, path: str, name: str, drop_when_full: bool = False) -> None:
         super().__init__(name)
         self.fd = fd
         self.path = path
         self.peer: PtyEnd | None = None
+        # A device serving an outside client (`maslam controller --pty`) must behave like a UART: what the host
+        # does not read is lost and counted, and the device goes on ticking. Waiting instead (the default, for the
+        # ptys inside a mission, whose readers drain every tick) blocked the controller forever on a client that
+        # stopped reading, SIGTERM included.
+        self.drop_when_full = drop_when_full
+        self.overruns = 0  # bytes dropped because the other side's buffer was full
         os.set_blocking(fd, False)
 
     def _write(self, data: bytes) -> int:
@@ -35,6 +41,9 @@ class PtyEnd(StreamBase):
             try:
                 sent += os.write(self.fd, view[sent:])
             except BlockingIOError:
+                if self.drop_when_full:
+                    self.overruns += len(view) - sent
+                    return sent
                 select.select([], [self.fd], [], 0.05)
         return sent
 

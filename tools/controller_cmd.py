@@ -8,6 +8,7 @@ the deployed motion set) lives in DIR: servo EEPROM changes are committed after 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import sys
@@ -21,6 +22,8 @@ from firmware_emu.load_guard import LoadGuard
 from firmware_emu.motion.model import MotionFormatError
 from firmware_emu.motion.playback import DEFAULT_TICK_US
 from tools.errors import UsageError
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         path = args.port
     else:
         master, path = open_pty()
-        host = PtyEnd(master, path, "controller")
+        host = PtyEnd(master, path, "controller", drop_when_full=True)  # a UART: a client that stops reading
+        # loses replies (counted), it never stops the controller
         fd = master
         keeper = os.open(path, os.O_RDWR | os.O_NOCTTY)  # holds the slave open: no EIO/hangup between clients
     if args.timing:
@@ -88,7 +92,11 @@ def run(args: argparse.Namespace) -> int:
     announced = announce_emulator(path, "controller", state_dir=args.state, servos=args.servos) if keeper else None
     try:
         board.serve(controller, servobus, fd, args.tick_us, persist=bool(args.state), stop=lambda: bool(stopping))
+        print("stopped", flush=True)  # the tick loop has ended (what follows is closing files and the interpreter)
     finally:
+        overruns = getattr(host, "overruns", 0) or getattr(getattr(host, "inner", None), "overruns", 0)
+        if overruns:
+            log.warning("dropped %d reply bytes the client did not read (overruns)", overruns)
         host.close()
         if keeper is not None:
             withdraw_emulator(announced)

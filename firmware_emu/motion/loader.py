@@ -38,7 +38,8 @@ def detect_format(data: bytes) -> str | None:
 def load_motion_file(path: str | os.PathLike[str]) -> tuple[MotionSet, list[str]]:
     """(MotionSet, warnings) from a project JSON, RoboPlus .mtn or Motion512 file; MotionFormatError if bad."""
     path = Path(path)
-    data = read_input(path, "a motion file", MAX_MOTION_BYTES)  # a directory, a FIFO or 1 GB: refused unread
+    data = read_input(path, "a motion file", MAX_MOTION_BYTES,  # a directory, a FIFO or 1 GB: refused unread
+                      lambda file, what: MotionFormatError(what, file=file))
     kind = detect_format(data)
     if kind == "mtn":
         return parse_mtn(data, str(path), name=path.stem)

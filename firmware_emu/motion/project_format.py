@@ -25,7 +25,7 @@ _STEP_KEYS = {"positions", "pause", "time"}
 
 def load_project(path: str | os.PathLike[str]) -> tuple[MotionSet, list[str]]:
     path = Path(path)
-    data = read_input(path, "a motion file", MAX_JSON_BYTES)
+    data = read_input(path, "a motion file", MAX_JSON_BYTES, lambda file, what: MotionFormatError(what, file=file))
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
