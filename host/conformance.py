@@ -10,6 +10,7 @@ misread. A check that changes a setting restores it before it returns, and says 
 from __future__ import annotations
 
 import logging
+import termios
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -507,6 +508,10 @@ def select_checks(write: bool = False, names: list[str] | None = None) -> list[C
     return [c for c in CHECKS if write or not c.writes]
 
 
+# What pyserial raises when the device behind the port has gone (EIO from the pty, termios on a closed tty).
+PORT_GONE = (OSError, termios.error)
+
+
 def run_checks(bus: Bus, ids: list[int], checks: list[Check], ctx: Context | None = None,
                progress: Callable[[int], None] | None = None) -> list[Result]:
     """Every check on every servo (bus-wide checks once); a check's exception is its failure, never the run's."""
@@ -521,6 +526,8 @@ def run_checks(bus: Bus, ids: list[int], checks: list[Check], ctx: Context | Non
                 status = "skip" if detail.startswith("skip:") else "pass"
             except CheckFailed as exc:
                 status, detail = "fail", str(exc)
+            except PORT_GONE:  # the port itself vanished: no later check can run either (the caller says so)
+                raise
             except Exception as exc:  # noqa: BLE001 - a broken device must not stop the other checks
                 status, detail = "fail", f"{type(exc).__name__}: {exc}"
             log.info("%s %s: %s (%s)", check.name, "bus" if sid is None else f"servo {sid}", status, detail)

@@ -9,6 +9,7 @@ Read-only by default so it is safe on a robot someone cares about; `--write` add
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -65,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     except DeviceError as exc:
         print(f"maslam conformance: {exc}", file=sys.stderr)
         return EXIT_NO_DEVICE
+    done = [0]  # checks finished, for the line if the port vanishes
     try:
         bus = cf.Bus(port, latency_ms=args.latency_ms, retries=args.retries)
         present = [sid for sid in ids if bus.ph.ping(port, sid)[1] == 0]  # COMM_SUCCESS
@@ -76,10 +78,21 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return EXIT_NO_DEVICE
         total = sum(len(present) if c.per_servo else 1 for c in checks)
+
+        def step(n: int) -> None:
+            done[0] += n
+            update(n)
+
         with progress_bar(total, "checks", args.no_progress) as update:
-            results = cf.run_checks(bus, present, checks, cf.Context(args.model, args.absent_id), update)
+            results = cf.run_checks(bus, present, checks, cf.Context(args.model, args.absent_id), step)
+    except cf.PORT_GONE as exc:  # the port vanished (unplugged, the emulator killed): one line, exit 3
+        reason = getattr(exc, "strerror", None) or (exc.args[-1] if exc.args else type(exc).__name__)
+        print(f"maslam conformance: {port_name}: device lost after {done[0]} checks ({reason}); run the same "
+              "command again", file=sys.stderr)
+        return EXIT_NO_DEVICE
     finally:
-        port.closePort()
+        with contextlib.suppress(*cf.PORT_GONE):
+            port.closePort()
     report = cf.report(results, port_name, present, args.write)
     report["not_answering"] = absent
     report["retries"] = bus.retried
