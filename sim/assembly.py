@@ -16,8 +16,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from bridge.auth import Authenticator, MissionKey
+from bridge.irda.faults import WireFaults
 from bridge.irda.link import Mcp2150Link, PhoneLink
 from bridge.l2cap import BluetoothDevice
+from bridge.l2cap.link_model import LinkModel
 from bridge.ports import pty_pair
 from bridge.stream import TapStream
 from bridge.world_link import robot_bdaddr
@@ -44,6 +46,28 @@ def robot_name(i: int) -> str:
 
 
 @dataclass(frozen=True)
+class LinkFaults:
+    """Faults a whole mission runs under, through the existing models: `bridge.irda.faults.WireFaults` on the
+    phone <-> controller infrared wire (bit errors, bursts of garbage, both directions, seeded per robot from
+    `sim.streams`), and `bridge.l2cap.link_model.LinkModel.base_loss` on every radio link (a lost baseband packet
+    is retransmitted: latency, and the link is dropped when nothing gets through for the supervision timeout)."""
+
+    irda_ber: float = 0.0
+    irda_burst_rate: float = 0.0  # probability that a burst of 2..16 garbage bytes starts at a byte
+    radio_loss: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("irda_ber", "irda_burst_rate"):
+            if not 0.0 <= getattr(self, name) <= 0.1:
+                raise ValueError(f"{name} {getattr(self, name)} outside 0..0.1")
+        if not 0.0 <= self.radio_loss <= 0.95:
+            raise ValueError(f"radio_loss {self.radio_loss} outside 0..0.95")
+
+    def link_model(self) -> LinkModel:
+        return LinkModel(base_loss=self.radio_loss, edge_loss=max(LinkModel.edge_loss, self.radio_loss))
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """Everything that decides how one robot is built and behaves; the mission or the world's WELCOME gives it."""
 
@@ -61,6 +85,7 @@ class RobotSpec:
     policy: str = "paper"
     resampler: str = "select"
     name: str | None = None  # default: robot_name(index)
+    faults: LinkFaults | None = None  # wire faults on the IrDA link and the radio (`maslam run --irda-ber ...`)
 
     @property
     def robot_name(self) -> str:
@@ -86,6 +111,11 @@ class AssembledRobot:
         self.bus_port = LocalBusPort(self.bus, tap=bus_tap)
         self.pty_ends = pty_pair(f"{self.name}.phone", f"{self.name}.mcp2150")
         wires = list(self.pty_ends)
+        self.wire_faults: WireFaults | None = None
+        if spec.faults is not None and (spec.faults.irda_ber or spec.faults.irda_burst_rate):
+            self.wire_faults = WireFaults(seed=streams.int_seed("irda_wire"), ber=spec.faults.irda_ber,
+                                          burst_rate=spec.faults.irda_burst_rate)
+            wires = [self.wire_faults.wrap(w) for w in wires]  # what each end writes is corrupted
         if irda_tap is not None:
             wires = [TapStream(w, w.name, irda_tap) for w in wires]
         self.ir_phone = PhoneLink(wires[0], seed=streams.int_seed("irda_phone"))
@@ -103,8 +133,10 @@ class AssembledRobot:
                         key: MissionKey | None = None) -> None:
         """At deployment the phone joins the team: radio on, presence announced (`clock` None = wall time).
         With the mission `key` every radio frame is sealed and checked (bridge.auth); None is `--insecure`."""
+        faults = self.spec.faults
         self.radio = BluetoothDevice(self.name, self.addr, session, clock=clock, distance_m=distance_m,
                                      seed=self._radio_seed, realm=realm,
+                                     link_model=faults.link_model() if faults is not None else None,
                                      auth=None if key is None else Authenticator(key))
         self.phone.attach_radio(self.radio)
 

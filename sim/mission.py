@@ -29,7 +29,7 @@ from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
-from sim.assembly import SERVOS, RobotSpec, build_robot
+from sim.assembly import SERVOS, LinkFaults, RobotSpec, build_robot
 from sim.embodiment import Embodied, Embodiment, StepTap
 from sim.metrics import Judged, Scoreboard
 from sim.phone_units import to_phone_pose
@@ -67,6 +67,7 @@ class MissionConfig:
     # 5 minutes exists only for the runs that were quick, so comparing one robot's with a team's on the runs
     # where both finished in 5 minutes compares one robot's lucky runs with a team's ordinary ones.
     cover_minutes: float | None = None
+    faults: LinkFaults | None = None  # IrDA and radio faults for the whole mission (docs/faults.md)
 
 
 def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
@@ -168,7 +169,7 @@ class Mission:
         return RobotSpec(index=index, agents=cfg.agents, seed=cfg.seed, rows=arena.rows, cols=arena.cols,
                          cell_mm=int(round(arena.cell_m * 1000)), start_pose=to_phone_pose(arena.start_pose()),
                          camera=self.phone_camera, tick_us=TICK_US, phone_mhz=cfg.phone_mhz,
-                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler)
+                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler, faults=cfg.faults)
 
     @property
     def time_to_cover_s(self) -> float | None:
@@ -277,7 +278,34 @@ class Mission:
         return metrics
 
     def metrics(self) -> dict:
-        return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+        metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+        if self.cfg.faults is not None:  # only under faults: a plain run's metrics.json keeps its keys
+            metrics["faults"] = self.fault_counters()
+        return metrics
+
+    def fault_counters(self) -> dict:
+        """What the faults did and what the links did about them, summed over the robots (docs/faults.md)."""
+        out = {"irda_ber": self.cfg.faults.irda_ber, "irda_burst_rate": self.cfg.faults.irda_burst_rate,
+               "radio_loss": self.cfg.faults.radio_loss, "irda_bits_flipped": 0, "irda_bursts": 0,
+               "sir_crc_errors": 0, "irlap_retransmissions": 0, "irlap_rej": 0, "radio_link_drops": 0,
+               "radio_reconnects": 0, "team_messages_sent": 0, "team_messages_received": 0, "team_bad_crc": 0}
+        for r in self.robots:
+            hw = r.hw
+            if hw.wire_faults is not None:
+                out["irda_bits_flipped"] += hw.wire_faults.counters.bits_flipped
+                out["irda_bursts"] += hw.wire_faults.counters.bursts
+            for link in (hw.ir_phone, hw.ir_chip):
+                out["sir_crc_errors"] += link.rx.counters.rx_crc_errors
+                out["irlap_retransmissions"] += link.counters.retransmissions
+                out["irlap_rej"] += link.counters.rej_sent
+            phone = r.phone
+            out["team_messages_sent"] += phone.team.counters.sent
+            out["team_messages_received"] += phone.team.counters.received
+            out["team_bad_crc"] += phone.team.counters.bad_crc
+            if phone.mesh is not None:
+                out["radio_reconnects"] += phone.mesh.retries
+                out["radio_link_drops"] += phone.mesh.links_lost
+        return out
 
     def write_outputs(self, out: Path, metrics: dict) -> None:
         self.score.write_outputs(out, metrics, self.judged(), coverage_title(self.cfg))

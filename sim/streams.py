@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 # Fixed order: the position is the spawn key, so appending keeps every existing stream; reordering changes them all.
-SUBSYSTEMS = ("body", "accelerometer", "camera", "irda_phone", "irda_chip", "radio", "phone")
+SUBSYSTEMS = ("body", "accelerometer", "camera", "irda_phone", "irda_chip", "radio", "phone", "irda_wire")
 # The lab's camera calibration (a robot standing after one step) is not part of any mission: one fixed stream.
 CALIBRATION_SEED = 0
 

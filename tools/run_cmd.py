@@ -58,7 +58,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<arena>-<N>r-s<seed>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-video", action="store_true", help="do not write map.mp4 of the maps being built")
+    faults = parser.add_argument_group("faults (docs/faults.md): seeded, so the same seed still gives the same run")
+    faults.add_argument("--irda-ber", type=probability, default=0.0, metavar="P",
+                        help="bit error rate on the phone <-> controller infrared wire, e.g. 1e-3")
+    faults.add_argument("--irda-burst", type=probability, default=0.0, metavar="P",
+                        help="probability per byte that a burst of 2-16 garbage bytes starts on the infrared wire")
+    faults.add_argument("--radio-loss", type=probability, default=0.0, metavar="P",
+                        help="probability that a Bluetooth baseband packet is lost (and retransmitted), e.g. 0.3")
     add_mission_arguments(parser)
+
+
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
+    if not 0.0 <= value <= 0.95:
+        raise argparse.ArgumentTypeError(f"expected a probability 0..0.95, got {text!r}")
+    return value
 
 
 def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
@@ -76,10 +93,18 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create run folder {out}: {exc}") from None
+    faults = None
+    if getattr(args, "irda_ber", 0) or getattr(args, "irda_burst", 0) or getattr(args, "radio_loss", 0):
+        from sim.assembly import LinkFaults
+
+        try:
+            faults = LinkFaults(args.irda_ber, args.irda_burst, args.radio_loss)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     cfg = MissionConfig(
         arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
-        resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4",
+        resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4", faults=faults,
     )
     return cfg, out
 

@@ -33,6 +33,7 @@ class MeshLinks:
         self._channels: dict[str, Channel] = {}  # peer -> newest channel (any state but closed)
         self._retry_pending: set[str] = set()
         self.retries = 0
+        self.links_lost = 0  # open channels that went down (supervision timeout, peer gone)
         device.listen(psm, mtu=mtu)
 
     @property
@@ -59,6 +60,7 @@ class MeshLinks:
                     self._channels[ev.channel.peer] = ev.channel
             elif isinstance(ev, ConnectFailed | Disconnected):
                 peer = ev.channel.peer
+                self.links_lost += isinstance(ev, Disconnected)
                 if self._channels.get(peer) is ev.channel:
                     del self._channels[peer]
                     self._schedule_retry(peer)
