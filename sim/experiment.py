@@ -8,11 +8,14 @@ robot and team message bytes, with the paper's numbers beside ours.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
 import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import os
+import signal
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from tqdm import tqdm
@@ -45,13 +48,17 @@ def first_time(curve: list[list[float]], level: float) -> float | None:
     return None
 
 
-def one_run(job: dict) -> dict:
+def one_run(job: dict) -> dict | None:
     """Run one mission in a worker (imports here: the worker is a fresh interpreter)."""
     import time
 
     from sim.mission import Mission, MissionConfig
+    from sim.signals import worker_stop
     from world.arena import load_arena
 
+    stop = worker_stop()
+    if stop is not None and stop.is_set():
+        return None  # the sweep was interrupted before this job started: nothing to run
     arena = load_arena(job["arena"])
     cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
                         phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
@@ -60,7 +67,7 @@ def one_run(job: dict) -> dict:
     started = time.monotonic()
     mission = Mission(cfg)
     try:
-        metrics = mission.run()
+        metrics = mission.run(stop=stop)
     finally:
         mission.close()
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
@@ -159,15 +166,30 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def run_sweep(jobs: list[dict], workers: int, progress: bool = True) -> list[dict]:
-    """Every job's metrics, sorted by arena, agents, policy and seed (the order jobs finish in does not matter)."""
+def run_sweep(jobs: list[dict], workers: int, progress: bool = True, stop=None) -> list[dict]:  # noqa: ANN001
+    """Every job's metrics, sorted by arena, agents, policy and seed (the order jobs finish in does not matter).
+    With `stop` (sim.signals.StopOnSignals) set: jobs not started are dropped, running ones are told to stop at
+    their next tick (SIGTERM to the workers; a Ctrl-C has reached them already) and return interrupted metrics."""
+    from sim.signals import install_in_worker
+
     runs: list[dict] = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool, \
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=install_in_worker) as pool, \
             tqdm(total=len(jobs), unit="run", disable=not progress, desc="experiment") as bar:
-        futures = [pool.submit(one_run, job) for job in jobs]
-        for fut in as_completed(futures):
-            runs.append(fut.result())
-            bar.update(1)
+        pending = {pool.submit(one_run, job) for job in jobs}
+        forwarded = False
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            for fut in done:
+                if not fut.cancelled() and (result := fut.result()) is not None:
+                    runs.append(result)
+                    bar.update(1)
+            if stop is not None and stop.is_set() and not forwarded:
+                forwarded = True
+                pending = {f for f in pending if not f.cancel()}  # the ones already running remain
+                for proc in list(getattr(pool, "_processes", {}).values()):  # the executor's own workers
+                    with contextlib.suppress(ProcessLookupError, AttributeError):
+                        os.kill(proc.pid, signal.SIGTERM)
     runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], m["seed"]))
     return runs
 

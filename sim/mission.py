@@ -244,7 +244,8 @@ class Mission:
         except _Halt:
             log.info("mission interrupted at %.2f simulated s", self.clock.now_s)
             self.interrupted = True
-            metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), self.clock.now_s / 60)
+            reached_us = max(self.clock.now_us, TICK_US)  # at least one tick: rates divide by the time
+            metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), reached_us / US_PER_S / 60)
             metrics["sim_seconds"] = self.clock.now_us / US_PER_S
             metrics["interrupted"] = True
             return metrics

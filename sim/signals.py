@@ -69,3 +69,17 @@ class StopOnSignals:
     def exit_code(self) -> int:
         """128 + the signal's number (130 for SIGINT, 143 for SIGTERM); 0 when no signal came."""
         return 128 + self.signum if self.signum is not None else 0
+
+
+_WORKER: list[StopOnSignals] = []
+
+
+def install_in_worker() -> None:
+    """A `ProcessPoolExecutor` initializer: the worker's missions stop at the next tick on SIGINT (a Ctrl-C reaches
+    the whole process group) or SIGTERM (forwarded by the parent), and return their interrupted metrics."""
+    stop = StopOnSignals().__enter__()
+    _WORKER[:] = [stop]
+
+
+def worker_stop() -> StopOnSignals | None:
+    return _WORKER[0] if _WORKER else None

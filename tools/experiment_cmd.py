@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from pathlib import Path
 
 from phone_app.explore import Policy
@@ -71,9 +72,20 @@ def run(args: argparse.Namespace) -> int:
              "resampler": args.resampler}
             for a in arenas for n in args.agents for pol in policies
             for s in range(args.first_seed, args.first_seed + args.seeds)]
-    runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress)
-    rows = experiment.summarise(runs)
-    experiment.write_outputs(args.out, runs, rows, policies)
+    from sim.signals import StopOnSignals
+
+    with StopOnSignals() as stop:  # SIGINT/SIGTERM: the running missions stop at their next tick (sim/signals.py)
+        runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress, stop=stop)
+        if runs:
+            rows = experiment.summarise(runs)
+            experiment.write_outputs(args.out, runs, rows, policies)
+    if stop.interrupted:
+        cut = sum(1 for r in runs if r.get("interrupted"))
+        wrote = f"wrote {args.out}/runs.json (cut-short runs marked \"interrupted\"), table.*" if runs else \
+            "nothing to write"
+        print(f"maslam experiment: interrupted by {stop.name}: {len(runs) - cut} of {len(jobs)} runs finished, "
+              f"{cut} cut short; {wrote}", file=sys.stderr)
+        return stop.exit_code
     print(experiment.format_table(rows))
     print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png")
     return 0

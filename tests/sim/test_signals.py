@@ -55,3 +55,33 @@ def test_a_signalled_run_writes_interrupted_metrics_and_cleans_up(tmp_path, sig,
     assert frames >= int(metrics["sim_seconds"]) - 1, "the video is finished, one frame per simulated second"
     assert list(tmp.iterdir()) == [], "no socket folder left behind"
     assert took < 20.0
+
+
+def test_a_signalled_experiment_stops_its_running_missions_and_writes_what_it_has(tmp_path):
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = tmp_path / "exp"
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena1",
+                             "--seeds", "4", "--minutes", "2", "--jobs", "2", "--out", str(out), "--no-progress"],
+                            cwd=REPO, env=dict(os.environ, TMPDIR=str(tmp)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.name.startswith("maslam-zenoh-") for p in tmp.iterdir()):  # a worker's mission is built
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.05)
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "interrupted by SIGTERM" in lines[0] and "cut short" in lines[0], stderr
+    runs = json.loads((out / "runs.json").read_text())
+    cut = [r for r in runs if r.get("interrupted")]
+    assert cut and all(0 < r["sim_seconds"] < 120 for r in cut)
+    assert len(runs) < 4, "the runs not started were dropped"
+    assert not [p for p in tmp.iterdir() if p.name.startswith("maslam-zenoh-")], "no socket folder left"
