@@ -17,6 +17,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -75,12 +76,40 @@ def _endpoint_list(value: str | Sequence[str] | None, default: list[str], allow_
     return [check_endpoint(e, allow_remote) for e in items]
 
 
+@dataclass(frozen=True)
+class TlsFiles:
+    """Zenoh's own TLS for `tls/HOST:PORT` endpoints, from PEM files: `ca` signs every peer's certificate, `cert` and
+    `key` are this process's (used both to listen and to connect). With `mutual` (the default) a listener also
+    demands a certificate from whoever connects, so only holders of a CA-signed certificate join at all; the mission
+    key (bridge.auth) still decides whose messages are believed. Why both: TLS keeps traffic between hosts private
+    and keeps strangers off the transport; the key covers loopback and unixsock endpoints, which TLS does not."""
+
+    ca: str
+    cert: str
+    key: str
+    mutual: bool = True
+
+    def __post_init__(self) -> None:
+        for what, path in (("CA certificate", self.ca), ("certificate", self.cert), ("private key", self.key)):
+            if not Path(path).is_file():
+                raise EndpointError(f"TLS {what} {path!r}: no such file")
+
+    def apply(self, conf: zenoh.Config) -> None:
+        base = "transport/link/tls"
+        for key, value in (("root_ca_certificate", self.ca), ("listen_certificate", self.cert),
+                           ("listen_private_key", self.key), ("connect_certificate", self.cert),
+                           ("connect_private_key", self.key)):
+            conf.insert_json5(f"{base}/{key}", json.dumps(str(Path(value).resolve())))
+        conf.insert_json5(f"{base}/enable_mtls", "true" if self.mutual else "false")
+
+
 def loopback_config(
     listen: str | Sequence[str] | None = None,
     connect: str | Sequence[str] | None = None,
     mode: str = "peer",
     allow_remote: bool = False,
     lease_ms: int | None = None,
+    tls: TlsFiles | None = None,
 ) -> zenoh.Config:
     """A Zenoh config with explicit endpoints and no scouting.
 
@@ -105,6 +134,8 @@ def loopback_config(
         if not isinstance(lease_ms, int) or lease_ms < 100:
             raise EndpointError(f"lease_ms {lease_ms!r}: expected an integer >= 100")
         conf.insert_json5("transport/link/tx/lease", str(lease_ms))
+    if tls is not None:
+        tls.apply(conf)
     return conf
 
 
@@ -150,9 +181,10 @@ def open_session(
     mode: str = "peer",
     allow_remote: bool = False,
     lease_ms: int | None = None,
+    tls: TlsFiles | None = None,
 ) -> Iterator[zenoh.Session]:
     """Open a session with `loopback_config` and always close it: an unclosed session hangs interpreter exit."""
-    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote, lease_ms))
+    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote, lease_ms, tls))
     try:
         yield session
     finally:

@@ -59,6 +59,9 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, client_help: str) -> No
     parser.add_argument("--key-file", default=None, metavar="PATH",
                         help="the mission key (`maslam key PATH` writes one; mode 600): every world-link and radio "
                              "message is authenticated with it (docs/security.md)")
+    parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"), default=None,
+                        help="PEM files for tls/HOST:PORT endpoints: the CA, this process's certificate and key "
+                             "(mutual TLS: peers without a CA-signed certificate cannot connect; docs/security.md)")
     parser.add_argument("--insecure", action="store_true",
                         help="run without a key: anyone who can reach the endpoints can forge messages")
 

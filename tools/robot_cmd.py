@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridge import world_link as wl
-    from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
+    from bridge.zenoh_conf import EndpointError, TlsFiles, check_endpoint, open_session
     from sim.robot_proc import JoinError, RobotProcess
     from sim.signals import StopOnSignals
     from tools.cli import UsageError
@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     stop = stopper.event
     try:
         with open_session(listen=listen, connect=args.connect, mode=args.mode,
-                          allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
+                          allow_remote=args.allow_remote, lease_ms=args.lease_ms,
+                          tls=TlsFiles(*args.tls) if args.tls else None) as session:
             robot = RobotProcess(session, args.name, realm=args.realm, seed=args.seed, stop=stop,
                                  join_timeout_s=args.join_timeout, key=key)
             try:

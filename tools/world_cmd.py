@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridge import world_link as wl
-    from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
+    from bridge.zenoh_conf import EndpointError, TlsFiles, check_endpoint, listening_locators, open_session
     from sim.report import summary_table
     from sim.signals import StopOnSignals
     from sim.world_proc import NoRobotError, World, WorldOptions
@@ -76,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         with open_session(listen=args.listen, connect=args.connect, mode=args.mode,
-                          allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
+                          allow_remote=args.allow_remote, lease_ms=args.lease_ms,
+                          tls=TlsFiles(*args.tls) if args.tls else None) as session:
             for locator in listening_locators(session):
                 print(locator, flush=True)
             world = World(cfg, session, options, stop)
