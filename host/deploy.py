@@ -24,6 +24,7 @@ from pathlib import Path
 
 from bridge import phonelink as pl
 from bridge.controller_client import ClientError, NoReply, PhonelinkClient, Refused
+from bridge.errors import FileFormatError
 from bridge.phonelink import MsgType
 from firmware_emu import control_table as ct
 from firmware_emu import flash as fl
@@ -47,19 +48,19 @@ CONFIG_KEYS = {"name": str, "alarm_policy": str, "tick_us": int, "offsets": dict
 def check_config(doc: object, source: str) -> dict:
     """Controller configuration (JSON object); unknown keys and wrong types are refused, naming the key."""
     if not isinstance(doc, dict):
-        raise ValueError(f"{source}: controller configuration must be a JSON object")
+        raise FileFormatError(f"{source}: controller configuration must be a JSON object")
     for key, value in doc.items():
         if key not in CONFIG_KEYS:
-            raise ValueError(f"{source}: unknown key {key!r} (known: {', '.join(sorted(CONFIG_KEYS))})")
+            raise FileFormatError(f"{source}: unknown key {key!r} (known: {', '.join(sorted(CONFIG_KEYS))})")
         want = CONFIG_KEYS[key]
         if not isinstance(value, want) or isinstance(value, bool):
-            raise ValueError(f"{source}: {key!r} must be {want.__name__}, got {type(value).__name__}")
+            raise FileFormatError(f"{source}: {key!r} must be {want.__name__}, got {type(value).__name__}")
     if doc.get("alarm_policy", "torque_off") not in ("torque_off", "reduced"):
-        raise ValueError(f"{source}: alarm_policy must be 'torque_off' or 'reduced'")
+        raise FileFormatError(f"{source}: alarm_policy must be 'torque_off' or 'reduced'")
     for joint, offset in doc.get("offsets", {}).items():
         if not str(joint).isdigit() or not 1 <= int(joint) <= 253 or not isinstance(offset, int) \
                 or not -1023 <= offset <= 1023:
-            raise ValueError(f"{source}: offsets[{joint!r}] = {offset!r}: want servo id 1..253 -> int -1023..1023")
+            raise FileFormatError(f"{source}: offsets[{joint!r}] = {offset!r}: want servo id 1..253 -> int -1023..1023")
     return doc
 
 
@@ -365,47 +366,47 @@ class ServoConfig:
 def parse_servo_config(doc: object, source: str = "<config>") -> ServoConfig:
     """The JSON document (docs/tools.md) → ServoConfig; ValueError naming the servo entry and key otherwise."""
     if not isinstance(doc, dict):
-        raise ValueError(f"{source}: servo configuration must be a JSON object")
+        raise FileFormatError(f"{source}: servo configuration must be a JSON object")
     unknown = set(doc) - {"format", "version", "defaults", "servos"}
     if unknown:
-        raise ValueError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
+        raise FileFormatError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
     if doc.get("format") != SERVO_CONFIG_FORMAT or doc.get("version") != 1:
-        raise ValueError(f"{source}: expected \"format\": \"{SERVO_CONFIG_FORMAT}\" and \"version\": 1")
+        raise FileFormatError(f"{source}: expected \"format\": \"{SERVO_CONFIG_FORMAT}\" and \"version\": 1")
     defaults = doc.get("defaults", {})
     raw_servos = doc.get("servos")
     if not isinstance(defaults, dict):
-        raise ValueError(f"{source}: \"defaults\" must be an object")
+        raise FileFormatError(f"{source}: \"defaults\" must be an object")
     if not isinstance(raw_servos, list) or not raw_servos:
-        raise ValueError(f"{source}: \"servos\" must be a non-empty list")
+        raise FileFormatError(f"{source}: \"servos\" must be a non-empty list")
     servos: list[ServoSpec] = []
     for index, raw in enumerate(raw_servos):
         where = f"{source}: servos[{index}]"
         if not isinstance(raw, dict) or "id" not in raw:
-            raise ValueError(f"{where}: must be an object with an \"id\"")
+            raise FileFormatError(f"{where}: must be an object with an \"id\"")
         merged = {**defaults, **raw}
         spec = ServoSpec(_int(merged.pop("id"), 0, 253, f"{where}.id"), _int(merged.pop("model", 12), 0, 65535,
                                                                                 f"{where}.model"))
         for key, value in merged.items():
             if key not in SETTINGS:
-                raise ValueError(f"{where}: unknown setting {key!r} (known: {', '.join(SETTINGS)})")
+                raise FileFormatError(f"{where}: unknown setting {key!r} (known: {', '.join(SETTINGS)})")
             _addr, _size, lo, hi = SETTINGS[key]
             spec.settings[key] = _int(value, lo, hi, f"{where}.{key}")
         cw, ccw = spec.settings.get("cw_limit"), spec.settings.get("ccw_limit")
         if cw is not None and ccw is not None and cw > ccw:
-            raise ValueError(f"{where}: cw_limit {cw} is above ccw_limit {ccw}")
+            raise FileFormatError(f"{where}: cw_limit {cw} is above ccw_limit {ccw}")
         servos.append(spec)
     ids = [s.id for s in servos]
     if len(set(ids)) != len(ids):
-        raise ValueError(f"{source}: servo id listed twice in {ids}")
+        raise FileFormatError(f"{source}: servo id listed twice in {ids}")
     finals = [s.settings.get("new_id", s.id) for s in servos]
     if len(set(finals)) != len(finals):
-        raise ValueError(f"{source}: two servos would end with the same id ({finals})")
+        raise FileFormatError(f"{source}: two servos would end with the same id ({finals})")
     return ServoConfig(servos, source)
 
 
 def _int(value: object, lo: int, hi: int, where: str) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
-        raise ValueError(f"{where}: {value!r} is not an integer {lo}..{hi}")
+        raise FileFormatError(f"{where}: {value!r} is not an integer {lo}..{hi}")
     return value
 
 
