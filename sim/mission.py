@@ -303,6 +303,11 @@ class Mission:
             out["team_messages_sent"] += phone.team.counters.sent
             out["team_messages_received"] += phone.team.counters.received
             out["team_bad_crc"] += phone.team.counters.bad_crc
+            if r.radio is not None:
+                out.setdefault("radio_air_us", 0)
+                out.setdefault("radio_air_nominal_us", 0)
+                out["radio_air_us"] += r.radio.air_time_us
+                out["radio_air_nominal_us"] += r.radio.air_time_nominal_us
             if phone.mesh is not None:
                 out["radio_reconnects"] += phone.mesh.retries
                 out["radio_link_drops"] += phone.mesh.links_lost

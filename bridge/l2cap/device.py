@@ -133,6 +133,8 @@ class BluetoothDevice(ChannelSignalling):
         self._next_cid = c.FIRST_DYNAMIC_CID
         self._idents = itertools.cycle(range(1, 256))
         self._radio_busy_until = 0
+        self.air_time_us = 0  # radio air time spent, baseband retransmissions included
+        self.air_time_nominal_us = 0  # what the same frames take when no packet is lost
         # Shared with Zenoh callback threads:
         self._cond = threading.Condition()
         self._inbox: dict[tuple[str, int], f.Envelope] = {}
@@ -429,6 +431,9 @@ class BluetoothDevice(ChannelSignalling):
         start = max(now, self._radio_busy_until)
         end = start + self.model.air_time_us(len(frame), self.model.packet_loss(distance), self.rng)
         self._radio_busy_until = end
+        # For fault reports: air time used against what the frame needs with no loss (no random draw at loss 0).
+        self.air_time_us += end - start
+        self.air_time_nominal_us += self.model.air_time_us(len(frame), 0.0, self.rng)
         deliver = end + self.model.host_latency_us + self.model.extra_latency_us(distance) + self.model.jitter(self.rng)
         deliver = max(deliver, acl.last_delivery_us)
         acl.last_delivery_us = deliver
