@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import struct
 import subprocess
 import sys
@@ -78,7 +79,9 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
         log_lines = image_blocks + 6  # identity, erase|resume, a line per block, verified, committed, rebooted,
         # read back: the same count whether a block is written or kept
         rng = random.Random(SEED)
-        points = sorted(rng.sample(range(1, log_lines), 4)) + [2 + image_blocks // 2]  # last: mid-write
+        # last: early in the block writes (line 4 = block 2), so that however far the deployer has run ahead of
+        # this reader when its controller is frozen, it is still writing blocks
+        points = sorted(rng.sample(range(1, log_lines), 4)) + [4]
         seen_new = False
         for point in points:
             proc = subprocess.Popen(deploy_cmd(new_file, ctl.path), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
@@ -88,8 +91,12 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
                 line = proc.stderr.readline()
                 assert line, f"deploy ended before line {point}: {raw}"
                 raw.append(line)
+            # Freeze the controller first: the deployer cannot get one more step acknowledged, wherever it is
+            # (this reader may be behind it); then kill the deployer.
+            ctl.proc.send_signal(signal.SIGSTOP)
             proc.kill()
             proc.wait(10)
+            ctl.proc.send_signal(signal.SIGCONT)
             # What the deployer had acknowledged when it died is everything it logged, not the lines read so far:
             # on a loaded machine it runs ahead of this reader (that was the flaky "new set booted before its
             # verification": the kill landed after "committed", long after the line that had been read). Each step
@@ -99,6 +106,7 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
             lines = [x.split("host.deploy: ", 1)[1].strip() for x in raw if "host.deploy: " in x and "WARNING" not in x]
             assert ctl.stop() == 0
             if point == points[-1]:  # a torn block in what the killed deploy staged: found by CRC, rewritten
+                assert not any(x.startswith("verified") for x in lines), f"ran past the block writes: {lines[-3:]}"
                 staging = state / fl.STAGING_NAME
                 torn = bytearray(staging.read_bytes())
                 assert len(torn) >= 2 * 256
