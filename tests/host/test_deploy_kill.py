@@ -27,6 +27,9 @@ from host import deploy as dp
 
 JOINTS = list(range(1, 19))
 SEED = 20261214
+# Small blocks: over 200 acknowledged steps, so the early resume point stays inside the block writes however far
+# the deployer runs ahead of this test's reader on a loaded machine (it ran 25 lines ahead on the CI box).
+BLOCK = 32
 
 
 def controller(state: Path, runtime_dir: Path) -> Emulator:
@@ -61,7 +64,7 @@ def motion_file(tmp: Path, name: str, pages: int, seed: int) -> tuple[Path, byte
 
 def deploy_cmd(motions: Path, port: str) -> list[str]:
     return [sys.executable, "-m", "tools.cli", "-v", "deploy", str(motions), "--port", port, "--no-progress",
-            "--block-size", "256"]
+            "--block-size", str(BLOCK)]
 
 
 def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None:
@@ -75,13 +78,14 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
                               timeout=60)
         assert done.returncode == 0, done.stderr
         assert booted_motion(ctl.path) == (old, False)
-        image_blocks = -(-len(dp.build_image({fl.SECTION_MOTION: new})) // 256)
+        image_blocks = -(-len(dp.build_image({fl.SECTION_MOTION: new})) // BLOCK)
         log_lines = image_blocks + 6  # identity, erase|resume, a line per block, verified, committed, rebooted,
         # read back: the same count whether a block is written or kept
         rng = random.Random(SEED)
         # last: early in the block writes (line 4 = block 2), so that however far the deployer has run ahead of
         # this reader when its controller is frozen, it is still writing blocks
         points = sorted(rng.sample(range(1, log_lines), 4)) + [4]
+        assert image_blocks > 100
         seen_new = False
         for point in points:
             proc = subprocess.Popen(deploy_cmd(new_file, ctl.path), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
@@ -109,8 +113,8 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
                 assert not any(x.startswith("verified") for x in lines), f"ran past the block writes: {lines[-3:]}"
                 staging = state / fl.STAGING_NAME
                 torn = bytearray(staging.read_bytes())
-                assert len(torn) >= 2 * 256
-                torn[256 + 17] ^= 0x5A
+                assert len(torn) >= 2 * BLOCK
+                torn[BLOCK + 17] ^= 0x5A
                 staging.write_bytes(bytes(torn))
             ctl = controller(state, tmp_path / "rt")
             motion, playable = booted_motion(ctl.path)
