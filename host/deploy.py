@@ -24,11 +24,12 @@ from pathlib import Path
 
 from bridge import phonelink as pl
 from bridge.controller_client import ClientError, NoReply, PhonelinkClient, Refused
+from bridge.errors import FileFormatError
 from bridge.phonelink import MsgType
 from firmware_emu import control_table as ct
 from firmware_emu import flash as fl
 from firmware_emu.motion.model import MotionSet
-from host.devices import START_EMULATOR_HINT, DeployError, NoDevice, WrongDevice
+from host.devices import START_EMULATOR_HINT, DeployError, DeviceLost, NoDevice, WrongDevice
 
 log = logging.getLogger(__name__)
 
@@ -47,30 +48,28 @@ CONFIG_KEYS = {"name": str, "alarm_policy": str, "tick_us": int, "offsets": dict
 def check_config(doc: object, source: str) -> dict:
     """Controller configuration (JSON object); unknown keys and wrong types are refused, naming the key."""
     if not isinstance(doc, dict):
-        raise ValueError(f"{source}: controller configuration must be a JSON object")
+        raise FileFormatError(f"{source}: controller configuration must be a JSON object")
     for key, value in doc.items():
         if key not in CONFIG_KEYS:
-            raise ValueError(f"{source}: unknown key {key!r} (known: {', '.join(sorted(CONFIG_KEYS))})")
+            raise FileFormatError(f"{source}: unknown key {key!r} (known: {', '.join(sorted(CONFIG_KEYS))})")
         want = CONFIG_KEYS[key]
         if not isinstance(value, want) or isinstance(value, bool):
-            raise ValueError(f"{source}: {key!r} must be {want.__name__}, got {type(value).__name__}")
+            raise FileFormatError(f"{source}: {key!r} must be {want.__name__}, got {type(value).__name__}")
     if doc.get("alarm_policy", "torque_off") not in ("torque_off", "reduced"):
-        raise ValueError(f"{source}: alarm_policy must be 'torque_off' or 'reduced'")
+        raise FileFormatError(f"{source}: alarm_policy must be 'torque_off' or 'reduced'")
     for joint, offset in doc.get("offsets", {}).items():
         if not str(joint).isdigit() or not 1 <= int(joint) <= 253 or not isinstance(offset, int) \
                 or not -1023 <= offset <= 1023:
-            raise ValueError(f"{source}: offsets[{joint!r}] = {offset!r}: want servo id 1..253 -> int -1023..1023")
+            raise FileFormatError(f"{source}: offsets[{joint!r}] = {offset!r}: want servo id 1..253 -> int -1023..1023")
     return doc
 
 
 def load_json(path: str | Path) -> object:
-    """A JSON file, or a ValueError naming the file (and line:column) and what is wrong."""
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}:{exc.lineno}:{exc.colno}: not JSON: {exc.msg}") from None
+    """A JSON file, or a FileFormatError (a ValueError) naming the file (and line:column) and what is wrong:
+    missing, a directory, too big, binary, or beyond `bridge.limits` (huge integers, NaN, deep nesting)."""
+    from bridge.limits import MAX_JSON_BYTES, loads_json, read_input
+
+    return loads_json(read_input(path, "a JSON configuration", MAX_JSON_BYTES), str(path))
 
 
 def load_config(path: str | Path) -> dict:
@@ -228,6 +227,18 @@ class FlashDeployer:
         return self.survey(self.handshake())
 
     def run(self) -> DeployResult:
+        """The whole deploy. A port that vanishes (OSError from the serial layer) or a controller that stops
+        answering mid-way is `DeviceLost` (exit 3) naming the last acknowledged step: the A/B flash keeps the old
+        image active until COMMIT, and a rerun resumes from the blocks already staged."""
+        self.stage = "the handshake"
+        try:
+            return self._run()
+        except (OSError, NoReply) as exc:
+            reason = (getattr(exc, "strerror", None) or str(exc) or type(exc).__name__).split("\n")[0][:100]
+            raise DeviceLost(f"{self.port_name}: device lost at {self.stage} ({reason}); run the same command again "
+                             "to resume") from None
+
+    def _run(self) -> DeployResult:
         plan = self.plan()
         result = DeployResult(plan)
         if plan.erase:
@@ -237,6 +248,7 @@ class FlashDeployer:
             log.info("resuming: %d of %d blocks already staged", sum(plan.staged_ok), plan.blocks)
         blocks = self.blocks()
         for i, (offset, data) in enumerate(blocks):
+            self.stage = f"block {i + 1}/{len(blocks)}"
             if plan.staged_ok[i]:
                 result.skipped += 1
                 log.info("kept block %d/%d (already staged, CRC matches)", i + 1, len(blocks))
@@ -245,8 +257,11 @@ class FlashDeployer:
                 result.written += 1
                 log.info("wrote block %d/%d", i + 1, len(blocks))
             self.progress(1)
+        self.stage = "the verification"
         self._verify_staged(result, blocks)
+        self.stage = "the commit"
         self._commit(result)
+        self.stage = "the reboot"
         self._reboot_and_read_back(result)
         return result
 
@@ -351,47 +366,47 @@ class ServoConfig:
 def parse_servo_config(doc: object, source: str = "<config>") -> ServoConfig:
     """The JSON document (docs/tools.md) → ServoConfig; ValueError naming the servo entry and key otherwise."""
     if not isinstance(doc, dict):
-        raise ValueError(f"{source}: servo configuration must be a JSON object")
+        raise FileFormatError(f"{source}: servo configuration must be a JSON object")
     unknown = set(doc) - {"format", "version", "defaults", "servos"}
     if unknown:
-        raise ValueError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
+        raise FileFormatError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
     if doc.get("format") != SERVO_CONFIG_FORMAT or doc.get("version") != 1:
-        raise ValueError(f"{source}: expected \"format\": \"{SERVO_CONFIG_FORMAT}\" and \"version\": 1")
+        raise FileFormatError(f"{source}: expected \"format\": \"{SERVO_CONFIG_FORMAT}\" and \"version\": 1")
     defaults = doc.get("defaults", {})
     raw_servos = doc.get("servos")
     if not isinstance(defaults, dict):
-        raise ValueError(f"{source}: \"defaults\" must be an object")
+        raise FileFormatError(f"{source}: \"defaults\" must be an object")
     if not isinstance(raw_servos, list) or not raw_servos:
-        raise ValueError(f"{source}: \"servos\" must be a non-empty list")
+        raise FileFormatError(f"{source}: \"servos\" must be a non-empty list")
     servos: list[ServoSpec] = []
     for index, raw in enumerate(raw_servos):
         where = f"{source}: servos[{index}]"
         if not isinstance(raw, dict) or "id" not in raw:
-            raise ValueError(f"{where}: must be an object with an \"id\"")
+            raise FileFormatError(f"{where}: must be an object with an \"id\"")
         merged = {**defaults, **raw}
         spec = ServoSpec(_int(merged.pop("id"), 0, 253, f"{where}.id"), _int(merged.pop("model", 12), 0, 65535,
                                                                                 f"{where}.model"))
         for key, value in merged.items():
             if key not in SETTINGS:
-                raise ValueError(f"{where}: unknown setting {key!r} (known: {', '.join(SETTINGS)})")
+                raise FileFormatError(f"{where}: unknown setting {key!r} (known: {', '.join(SETTINGS)})")
             _addr, _size, lo, hi = SETTINGS[key]
             spec.settings[key] = _int(value, lo, hi, f"{where}.{key}")
         cw, ccw = spec.settings.get("cw_limit"), spec.settings.get("ccw_limit")
         if cw is not None and ccw is not None and cw > ccw:
-            raise ValueError(f"{where}: cw_limit {cw} is above ccw_limit {ccw}")
+            raise FileFormatError(f"{where}: cw_limit {cw} is above ccw_limit {ccw}")
         servos.append(spec)
     ids = [s.id for s in servos]
     if len(set(ids)) != len(ids):
-        raise ValueError(f"{source}: servo id listed twice in {ids}")
+        raise FileFormatError(f"{source}: servo id listed twice in {ids}")
     finals = [s.settings.get("new_id", s.id) for s in servos]
     if len(set(finals)) != len(finals):
-        raise ValueError(f"{source}: two servos would end with the same id ({finals})")
+        raise FileFormatError(f"{source}: two servos would end with the same id ({finals})")
     return ServoConfig(servos, source)
 
 
 def _int(value: object, lo: int, hi: int, where: str) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
-        raise ValueError(f"{where}: {value!r} is not an integer {lo}..{hi}")
+        raise FileFormatError(f"{where}: {value!r} is not an integer {lo}..{hi}")
     return value
 
 

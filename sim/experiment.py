@@ -13,6 +13,7 @@ import csv
 import io
 import logging
 import math
+import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -47,13 +48,17 @@ def first_time(curve: list[list[float]], level: float) -> float | None:
     return None
 
 
-def one_run(job: dict) -> dict:
+def one_run(job: dict) -> dict | None:
     """Run one mission in a worker (imports here: the worker is a fresh interpreter)."""
     import time
 
     from sim.mission import Mission, MissionConfig
+    from sim.signals import worker_stop
     from world.arena import load_arena
 
+    stop = worker_stop()
+    if stop is not None and stop.is_set():
+        return None  # the sweep was interrupted before this job started: nothing to run
     arena = load_arena(job["arena"])
     cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
                         phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
@@ -62,7 +67,7 @@ def one_run(job: dict) -> dict:
     started = time.monotonic()
     mission = Mission(cfg)
     try:
-        metrics = mission.run()
+        metrics = mission.run(stop=stop)
     finally:
         mission.close()
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
@@ -161,7 +166,8 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: str | None = None) -> list[dict]:
+def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: str | None = None,
+              stop=None) -> list[dict]:  # noqa: ANN001 - stop: a threading.Event-like (sim.signals.StopOnSignals)
     """Every job's metrics, sorted by arena, agents, policy and seed (the order jobs finish in does not matter).
 
     The runs go through Dask distributed, the cluster engine the field uses, not a scheduler of our own. With no
@@ -170,10 +176,13 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
     process on the host can submit work to it (a Dask scheduler runs whatever it is sent). With `scheduler`
     (`tcp://HOST:8786` or `tls://...`), an existing cluster whose workers have maslam installed; its security
     comes from the Dask configuration (docs/team.md). Each run is deterministic by its seed, so either way the
-    results are the same.
+    results are the same. With `stop` set, every worker is told to stop (`sim.signals.stop_worker`): a running
+    mission ends at its next tick and returns interrupted metrics, a job not started returns None at once.
     """
     from distributed import Client, LocalCluster, as_completed
     from distributed.security import Security
+
+    from sim.signals import reset_worker, stop_worker
 
     # Dask configures its own loggers at INFO; a sweep stays as quiet as the rest of maslam unless asked (-v).
     logging.getLogger("distributed").setLevel(logging.getLogger().getEffectiveLevel())
@@ -187,11 +196,26 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
             client = stack.enter_context(Client(cluster))
         else:
             client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT_S))
+        client.run(reset_worker)  # an existing cluster's workers may carry the stop of an earlier sweep
         futures = client.map(one_run, jobs, pure=False)
+        finished = as_completed(futures)
+        told = False
         with tqdm(total=len(jobs), unit="run", disable=not progress, desc="experiment") as bar:
-            for fut in as_completed(futures):
-                runs.append(fut.result())
-                bar.update(1)
+            while not finished.is_empty():
+                if not finished.has_ready():
+                    time.sleep(0.1)
+                for fut in finished.next_batch(block=False) if finished.has_ready() else []:
+                    if fut.cancelled():
+                        continue
+                    if told and fut.status == "error":
+                        continue  # a worker that a Ctrl-C reached died with its mission: nothing to score
+                    result = fut.result()
+                    if result is not None:
+                        runs.append(result)
+                        bar.update(1)
+                if stop is not None and stop.is_set() and not told:
+                    told = True  # running missions end at their next tick, queued ones return None at once
+                    client.run(stop_worker)
     runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], m["seed"]))
     return runs
 

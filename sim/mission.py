@@ -19,6 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bridge import phonelink, zenoh_conf
+from bridge.auth import MissionKey
 from bridge.stream import memory_pair
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
@@ -28,7 +29,7 @@ from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
-from sim.assembly import SERVOS, RobotSpec, build_robot
+from sim.assembly import SERVOS, LinkFaults, RobotSpec, build_robot
 from sim.embodiment import Embodied, Embodiment, StepTap
 from sim.metrics import Judged, Scoreboard
 from sim.phone_units import to_phone_pose
@@ -70,6 +71,7 @@ class MissionConfig:
     # A `sim.record.RunRecorder` (or anything with attach/tick/sample): called at the tick and the sample, reads
     # the robots, changes nothing. The caller closes it after the mission.
     recorder: object | None = None
+    faults: LinkFaults | None = None  # IrDA and radio faults for the whole mission (docs/faults.md)
 
 
 def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
@@ -123,7 +125,7 @@ class Robot(Embodied):
     def deploy(self, now_us: int) -> None:
         self.embodiment.deploy(now_us)
         self.hw.switch_radio_on(self.session, self.mission.realm, self.mission.distance_between,
-                                clock=self.mission.clock)
+                                clock=self.mission.clock, key=self.mission.key)
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
         self.hw.tick_hardware(now_us)
@@ -139,7 +141,13 @@ class Robot(Embodied):
         self.hw.close()
 
 
+class _Halt(Exception):
+    """Raised by the stop check (a clock event) to leave the clock's loop at a tick boundary."""
+
+
 class Mission:
+    interrupted = False
+
     def __init__(self, cfg: MissionConfig) -> None:
         if cfg.agents < 1:
             raise ValueError(f"agents must be >= 1, got {cfg.agents}")
@@ -151,6 +159,9 @@ class Mission:
         self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order
         self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
         self.realm = f"run{cfg.seed}"
+        # A fresh random key per run (never from the seeded streams): it changes only the radio's trailer bytes,
+        # so the same seed still gives the same metrics (tests/sim/test_security.py).
+        self.key = MissionKey.generate()
         self.robots: list[Robot] = []
         for i in range(cfg.agents):
             self.robots.append(Robot(self, i))
@@ -165,7 +176,8 @@ class Mission:
         return RobotSpec(index=index, agents=cfg.agents, seed=cfg.seed, rows=arena.rows, cols=arena.cols,
                          cell_mm=int(round(arena.cell_m * 1000)), start_pose=to_phone_pose(arena.start_pose()),
                          camera=self.phone_camera, tick_us=TICK_US, phone_mhz=cfg.phone_mhz,
-                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler, links=cfg.links)
+                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler, links=cfg.links,
+                         faults=cfg.faults)
 
     @property
     def time_to_cover_s(self) -> float | None:
@@ -235,8 +247,29 @@ class Mission:
         if self.recorder is not None:
             self.recorder.sample(self.clock.now_us)
 
-    def run(self, progress: bool = False) -> dict:
+    def run(self, progress: bool = False, stop=None) -> dict:  # noqa: ANN001 - a threading.Event or StopOnSignals
+        """The mission to `cfg.minutes` (and on to `cover_minutes` for the time to cover only). With `stop` (an
+        Event, e.g. `sim.signals.StopOnSignals`), a set Event ends it at the next 8 ms tick: the metrics are taken
+        at the time reached, with `"interrupted": true`."""
+        try:
+            return self._run(progress, stop)
+        except _Halt:
+            log.info("mission interrupted at %.2f simulated s", self.clock.now_s)
+            self.interrupted = True
+            reached_us = max(self.clock.now_us, TICK_US)  # at least one tick: rates divide by the time
+            metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), reached_us / US_PER_S / 60)
+            metrics["sim_seconds"] = self.clock.now_us / US_PER_S
+            metrics["interrupted"] = True
+            return metrics
+
+    def _run(self, progress: bool, stop) -> dict:  # noqa: ANN001
         end_us = int(self.cfg.minutes * 60 * US_PER_S)
+        if stop is not None:
+            def check_stop() -> None:
+                if stop.is_set():
+                    raise _Halt
+
+            self.clock.every(TICK_US, check_stop)
         self.clock.every(TICK_US, self._tick)
         self.clock.every(ACCEL_PERIOD_US, self._accel_tick, start_us=ACCEL_PERIOD_US // 2)
         self.clock.every(self.robots[0].phone.cfg.frame_period_us, self._frame_tick, start_us=1000)
@@ -258,13 +291,51 @@ class Mission:
         return metrics
 
     def metrics(self) -> dict:
-        return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+        metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+        if self.cfg.faults is not None:  # only under faults: a plain run's metrics.json keeps its keys
+            metrics["faults"] = self.fault_counters()
+        return metrics
+
+    def fault_counters(self) -> dict:
+        """What the faults did and what the links did about them, summed over the robots (docs/faults.md)."""
+        out = {"irda_ber": self.cfg.faults.irda_ber, "irda_burst_rate": self.cfg.faults.irda_burst_rate,
+               "radio_loss": self.cfg.faults.radio_loss, "irda_bits_flipped": 0, "irda_bursts": 0,
+               "sir_crc_errors": 0, "irlap_retransmissions": 0, "irlap_rej": 0, "radio_link_drops": 0,
+               "radio_reconnects": 0, "team_messages_sent": 0, "team_messages_received": 0, "team_bad_crc": 0}
+        for r in self.robots:
+            hw = r.hw
+            if hw.wire_faults is not None:
+                out["irda_bits_flipped"] += hw.wire_faults.counters.bits_flipped
+                out["irda_bursts"] += hw.wire_faults.counters.bursts
+            for link in (hw.ir_phone, hw.ir_chip):
+                out["sir_crc_errors"] += link.rx.counters.rx_crc_errors
+                out["irlap_retransmissions"] += link.counters.retransmissions
+                out["irlap_rej"] += link.counters.rej_sent
+            phone = r.phone
+            out["team_messages_sent"] += phone.team.counters.sent
+            out["team_messages_received"] += phone.team.counters.received
+            out["team_bad_crc"] += phone.team.counters.bad_crc
+            if r.radio is not None:
+                out.setdefault("radio_air_us", 0)
+                out.setdefault("radio_air_nominal_us", 0)
+                out["radio_air_us"] += r.radio.air_time_us
+                out["radio_air_nominal_us"] += r.radio.air_time_nominal_us
+            if phone.mesh is not None:
+                out["radio_reconnects"] += phone.mesh.retries
+                out["radio_link_drops"] += phone.mesh.links_lost
+        return out
 
     def write_outputs(self, out: Path, metrics: dict) -> None:
         self.score.write_outputs(out, metrics, self.judged(), coverage_title(self.cfg))
 
     def map_views(self) -> list[dict]:
         return self.score.map_views(self.judged())
+
+    @property
+    def has_video(self) -> bool:
+        """A video file was written (a run stopped before its first sample has none)."""
+        video = self.score.video
+        return video is not None and video.frames > 0
 
     def close(self) -> None:
         self.score.close()

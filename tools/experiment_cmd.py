@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from pathlib import Path
 
 from bridge.errors import LinkError
@@ -77,12 +78,24 @@ def run(args: argparse.Namespace) -> int:
             for s in range(args.first_seed, args.first_seed + args.seeds)]
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
         raise UsageError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
-    try:
-        runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress, scheduler=args.scheduler)
-    except OSError as exc:  # the scheduler did not answer (distributed raises OSError subclasses for that)
-        raise LinkError(f"--scheduler {args.scheduler}: {exc}") from None
-    rows = experiment.summarise(runs)
-    experiment.write_outputs(args.out, runs, rows, policies)
+    from sim.signals import StopOnSignals
+
+    with StopOnSignals() as stop:  # SIGINT/SIGTERM: the running missions stop at their next tick (sim/signals.py)
+        try:
+            runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress, scheduler=args.scheduler,
+                                        stop=stop)
+        except OSError as exc:  # the scheduler did not answer (distributed raises OSError subclasses for that)
+            raise LinkError(f"--scheduler {args.scheduler}: {exc}") from None
+        if runs:
+            rows = experiment.summarise(runs)
+            experiment.write_outputs(args.out, runs, rows, policies)
+    if stop.interrupted:
+        cut = sum(1 for r in runs if r.get("interrupted"))
+        wrote = f"wrote {args.out}/runs.json (cut-short runs marked \"interrupted\"), table.*" if runs else \
+            "nothing to write"
+        print(f"maslam experiment: interrupted by {stop.name}: {len(runs) - cut} of {len(jobs)} runs finished, "
+              f"{cut} cut short; {wrote}", file=sys.stderr)
+        return stop.exit_code
     print(experiment.format_table(rows))
     print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png")
     return 0

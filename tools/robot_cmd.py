@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 
 log = logging.getLogger(__name__)
 
@@ -35,9 +33,11 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridge import world_link as wl
-    from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
+    from bridge.zenoh_conf import EndpointError, TlsFiles, check_endpoint, open_session
     from sim.robot_proc import JoinError, RobotProcess
+    from sim.signals import StopOnSignals
     from tools.cli import UsageError
+    from tools.key_cmd import key_from_args
 
     listen = args.listen
     if args.mode == "client":
@@ -53,13 +53,15 @@ def run(args: argparse.Namespace) -> int:
             raise EndpointError(f"--lease-ms {args.lease_ms}: at least 100 ms")
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    key = key_from_args(args)
+    stopper = StopOnSignals().__enter__()  # SIGINT/SIGTERM: BYE, radio off, sessions closed, exit 130/143
+    stop = stopper.event
     try:
         with open_session(listen=listen, connect=args.connect, mode=args.mode,
-                          allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
+                          allow_remote=args.allow_remote, lease_ms=args.lease_ms,
+                          tls=TlsFiles(*args.tls) if args.tls else None) as session:
             robot = RobotProcess(session, args.name, realm=args.realm, seed=args.seed, stop=stop,
-                                 join_timeout_s=args.join_timeout)
+                                 join_timeout_s=args.join_timeout, key=key)
             try:
                 print(f"HELLO {args.name} waiting for the world in realm {args.realm}", flush=True)
                 welcome = robot.join()
@@ -72,11 +74,17 @@ def run(args: argparse.Namespace) -> int:
                     print(f"maslam robot: error: {args.name}: the world left before the end", file=sys.stderr)
                     return 1
                 stats = robot.phone.stats
+                if stopper.interrupted:
+                    print(f"maslam robot: {args.name} interrupted by {stopper.name}; said BYE to the world",
+                          file=sys.stderr, flush=True)
+                    return stopper.exit_code
                 print(f"DONE {args.name} commands={stats.commands_sent} frames={stats.frames_processed} "
-                      f"team_bytes={stats.team_bytes_sent}", flush=True)
+                      f"team_bytes={stats.team_bytes_sent} {robot.auth_summary()}", flush=True)
             except JoinError as exc:
                 if stop.is_set():
-                    return 0
+                    print(f"maslam robot: {args.name} interrupted by {stopper.name} before joining", file=sys.stderr,
+                          flush=True)
+                    return stopper.exit_code
                 print(f"maslam robot: error: {exc}", file=sys.stderr)
                 return 1
             finally:
@@ -85,6 +93,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"maslam robot: error: cannot open Zenoh to {', '.join(args.connect)}: {exc}", file=sys.stderr)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        stopper.__exit__()
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from pathlib import Path
 
@@ -68,6 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="robot kind: the paper's humanoids (default) or the dissertation's LiDAR robots")
     parser.add_argument("--explore", choices=("frontier", "wall", "random"), default="frontier",
                         help="LiDAR robots: the paper's frontier rule (default), wall tracking or a random walk")
+    faults = parser.add_argument_group("faults (docs/faults.md): seeded, so the same seed still gives the same run")
+    faults.add_argument("--irda-ber", type=probability, default=0.0, metavar="P",
+                        help="bit error rate on the phone <-> controller infrared wire, e.g. 1e-3")
+    faults.add_argument("--irda-burst", type=probability, default=0.0, metavar="P",
+                        help="probability per byte that a burst of 2-16 garbage bytes starts on the infrared wire")
+    faults.add_argument("--radio-loss", type=probability, default=0.0, metavar="P",
+                        help="probability that a Bluetooth baseband packet is lost (and retransmitted), e.g. 0.3")
     add_mission_arguments(parser)
     add_record_arguments(parser)
 
@@ -118,6 +126,16 @@ def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False)
     return recorder
 
 
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
+    if not 0.0 <= value <= 0.95:
+        raise argparse.ArgumentTypeError(f"expected a probability 0..0.95, got {text!r}")
+    return value
+
+
 def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     """The arena, the run folder (created) and the MissionConfig the mission options describe: shared by
     `maslam run` and `maslam world`, so both read the options the same way. Bad input is a UsageError."""
@@ -133,10 +151,18 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"cannot create run folder {out}: {exc}") from None
+    faults = None
+    if getattr(args, "irda_ber", 0) or getattr(args, "irda_burst", 0) or getattr(args, "radio_loss", 0):
+        from sim.assembly import LinkFaults
+
+        try:
+            faults = LinkFaults(args.irda_ber, args.irda_burst, args.radio_loss)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     cfg = MissionConfig(
         arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
-        resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4",
+        resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4", faults=faults,
         links=getattr(args, "links", "memory"),
     )
     return cfg, out
@@ -164,28 +190,37 @@ def run_lidar(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     from sim.mission import Mission
     from sim.report import summary_table
+    from sim.signals import StopOnSignals
 
     if args.robot == "lidar":
         return run_lidar(args)
     cfg, out = mission_from_args(args)
     cfg.recorder = recorder_from_args(args, out)
     started = time.monotonic()
+    # SIGINT/SIGTERM stop the mission at the next tick; it is scored as far as it got, the video is finished and
+    # every Zenoh session and socket folder is closed by the normal path below (sim/signals.py).
     try:
-        mission = Mission(cfg)
-        try:
-            metrics = mission.run(progress=not args.no_progress)
-        finally:
-            mission.close()
+        with StopOnSignals() as stop:
+            mission = Mission(cfg)
+            try:
+                metrics = mission.run(progress=not args.no_progress, stop=stop)
+            finally:
+                mission.close()
+            metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+            mission.write_outputs(out, metrics)
     except BaseException:
         if cfg.recorder is not None:
             cfg.recorder.abandon()
         raise
     if cfg.recorder is not None:
         cfg.recorder.close()
-    metrics["wall_seconds"] = round(time.monotonic() - started, 3)
-    mission.write_outputs(out, metrics)
-    print(summary_table(metrics))
-    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"]) \
+    files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video or not mission.has_video else
+                                                          ["map.mp4"]) \
         + (["run.mcap"] if args.mcap else []) + ["map_*.pgm/.yaml", "traj_*.tum"]
+    if stop.interrupted:
+        print(f"maslam run: interrupted by {stop.name} at {metrics['sim_seconds']:g} of {cfg.minutes * 60:g} "
+              f"simulated s; wrote {', '.join(files)} (interrupted) in {out}", file=sys.stderr)
+        return stop.exit_code
+    print(summary_table(metrics))
     print(f"\nwrote {', '.join(str(out / f) for f in files)}")
     return 0

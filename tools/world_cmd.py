@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -45,10 +43,12 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridge import world_link as wl
-    from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
-    from sim.report import summary_table
+    from bridge.zenoh_conf import EndpointError, TlsFiles, check_endpoint, listening_locators, open_session
+    from sim.report import summary_table, write_json
+    from sim.signals import StopOnSignals
     from sim.world_proc import NoRobotError, World, WorldOptions
     from tools.cli import UsageError
+    from tools.key_cmd import key_from_args
     from tools.run_cmd import mission_from_args, recorder_from_args
 
     try:
@@ -67,16 +67,18 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--agents {args.agents}: at most 254 robots")
     if args.particles > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
+    key = key_from_args(args)
     cfg, out = mission_from_args(args, "-world")
     cfg.recorder = recorder_from_args(args, out, world=True)
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
-                           else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+                           else wl.FrameEncoding.RAW, join_timeout_s=args.join_timeout, key=key)
+    stopper = StopOnSignals().__enter__()  # SIGINT/SIGTERM: end the mission at the next tick (sim/signals.py)
+    stop = stopper.event
     started = time.monotonic()
     try:
         with open_session(listen=args.listen, connect=args.connect, mode=args.mode,
-                          allow_remote=args.allow_remote, lease_ms=args.lease_ms) as session:
+                          allow_remote=args.allow_remote, lease_ms=args.lease_ms,
+                          tls=TlsFiles(*args.tls) if args.tls else None) as session:
             for locator in listening_locators(session):
                 print(locator, flush=True)
             world = World(cfg, session, options, stop)
@@ -84,9 +86,13 @@ def run(args: argparse.Namespace) -> int:
                 metrics = world.run()
                 if metrics is None:
                     print("stopped before any robot joined: nothing to score", flush=True)
-                    return 0
+                    return stopper.exit_code
                 metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+                if stopper.interrupted:
+                    metrics["interrupted"] = True
                 world.write_outputs(out, metrics)
+                # Beside metrics.json, whose keys are `maslam run`'s: what the link dropped (forgeries included).
+                write_json(out / "world_link.json", world.link_counters())
             finally:
                 world.close()
             if cfg.recorder is not None:
@@ -99,12 +105,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"maslam world: error: {exc}", file=sys.stderr)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        stopper.__exit__()
         if cfg.recorder is not None:
             cfg.recorder.abandon()  # no-op after close(); otherwise no file that looks like a whole recording
-    print(summary_table(metrics))
     files = ["metrics.json", "map.png", "coverage.png"] + ([] if args.no_video else ["map.mp4"]) \
         + (["run.mcap"] if args.mcap else [])
+    if stopper.interrupted:
+        print(f"maslam world: interrupted by {stopper.name} at {metrics['sim_seconds']:g} of "
+              f"{args.minutes * 60:g} s; wrote {', '.join(files)} (interrupted) in {out}", file=sys.stderr, flush=True)
+        return stopper.exit_code
+    print(summary_table(metrics))
     print(f"\nwrote {', '.join(str(out / f) for f in files)}", flush=True)
     return 0

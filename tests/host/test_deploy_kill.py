@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import struct
 import subprocess
 import sys
@@ -26,6 +27,9 @@ from host import deploy as dp
 
 JOINTS = list(range(1, 19))
 SEED = 20261214
+# Small blocks: over 200 acknowledged steps, so the early resume point stays inside the block writes however far
+# the deployer runs ahead of this test's reader on a loaded machine (it ran 25 lines ahead on the CI box).
+BLOCK = 32
 
 
 def controller(state: Path, runtime_dir: Path) -> Emulator:
@@ -60,7 +64,7 @@ def motion_file(tmp: Path, name: str, pages: int, seed: int) -> tuple[Path, byte
 
 def deploy_cmd(motions: Path, port: str) -> list[str]:
     return [sys.executable, "-m", "tools.cli", "-v", "deploy", str(motions), "--port", port, "--no-progress",
-            "--block-size", "256"]
+            "--block-size", str(BLOCK)]
 
 
 def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None:
@@ -74,30 +78,43 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
                               timeout=60)
         assert done.returncode == 0, done.stderr
         assert booted_motion(ctl.path) == (old, False)
-        image_blocks = -(-len(dp.build_image({fl.SECTION_MOTION: new})) // 256)
+        image_blocks = -(-len(dp.build_image({fl.SECTION_MOTION: new})) // BLOCK)
         log_lines = image_blocks + 6  # identity, erase|resume, a line per block, verified, committed, rebooted,
         # read back: the same count whether a block is written or kept
         rng = random.Random(SEED)
-        points = sorted(rng.sample(range(1, log_lines), 4)) + [2 + image_blocks // 2]  # last: mid-write
+        # last: early in the block writes (line 4 = block 2), so that however far the deployer has run ahead of
+        # this reader when its controller is frozen, it is still writing blocks
+        points = sorted(rng.sample(range(1, log_lines), 4)) + [4]
+        assert image_blocks > 100
         seen_new = False
         for point in points:
             proc = subprocess.Popen(deploy_cmd(new_file, ctl.path), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE, text=True)
-            lines = []
-            while len(lines) < point:
+            raw = []
+            while sum("host.deploy: " in x and "WARNING" not in x for x in raw) < point:
                 line = proc.stderr.readline()
-                assert line, f"deploy ended before line {point}: {lines}"
-                if "host.deploy: " in line and "WARNING" not in line:
-                    lines.append(line.split("host.deploy: ", 1)[1].strip())
+                assert line, f"deploy ended before line {point}: {raw}"
+                raw.append(line)
+            # Freeze the controller first: the deployer cannot get one more step acknowledged, wherever it is
+            # (this reader may be behind it); then kill the deployer.
+            ctl.proc.send_signal(signal.SIGSTOP)
             proc.kill()
             proc.wait(10)
+            ctl.proc.send_signal(signal.SIGCONT)
+            # What the deployer had acknowledged when it died is everything it logged, not the lines read so far:
+            # on a loaded machine it runs ahead of this reader (that was the flaky "new set booted before its
+            # verification": the kill landed after "committed", long after the line that had been read). Each step
+            # is logged, and flushed, only after the controller's ACK, so the whole log is its real progress.
+            raw += proc.stderr.read().splitlines()
             proc.stderr.close()
+            lines = [x.split("host.deploy: ", 1)[1].strip() for x in raw if "host.deploy: " in x and "WARNING" not in x]
             assert ctl.stop() == 0
             if point == points[-1]:  # a torn block in what the killed deploy staged: found by CRC, rewritten
+                assert not any(x.startswith("verified") for x in lines), f"ran past the block writes: {lines[-3:]}"
                 staging = state / fl.STAGING_NAME
                 torn = bytearray(staging.read_bytes())
-                assert len(torn) >= 2 * 256
-                torn[256 + 17] ^= 0x5A
+                assert len(torn) >= 2 * BLOCK
+                torn[BLOCK + 17] ^= 0x5A
                 staging.write_bytes(bytes(torn))
             ctl = controller(state, tmp_path / "rt")
             motion, playable = booted_motion(ctl.path)
@@ -108,6 +125,7 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
             if not any(line.startswith("verified") for line in lines) and not seen_new:
                 assert motion == old, f"killed after {lines[-1]!r}: new set booted before its verification"
             seen_new = motion == new
+            last_written = sum(line.startswith(("wrote block", "kept block")) for line in lines)
         # the last kill was in the middle of the block writes: the next deploy resumes from the staged blocks
         last = subprocess.run(deploy_cmd(new_file, ctl.path), cwd=REPO, env=env, capture_output=True, text=True,
                               timeout=60)
@@ -115,7 +133,7 @@ def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None
         assert "resuming:" in last.stderr
         assert "wrote block 2/" in last.stderr and "kept block 1/" in last.stderr  # block 2 was torn
         kept = int(last.stdout.split("kept ")[1].split()[0])
-        assert kept >= points[-1] - 4  # every block whose "wrote" line was seen, but the torn one
+        assert kept >= last_written - 1  # every block whose write was acknowledged, but the torn one
         assert booted_motion(ctl.path) == (new, True)
     finally:
         assert ctl.stop() == 0
