@@ -125,22 +125,20 @@ def build_corpus(root: Path) -> list[tuple[str, list[str], str]]:
     bomb = bytearray(good_png)
     bomb[16:24] = (100_000).to_bytes(4, "big") * 2
     arena("png-bomb-header", "bomb.png", bytes(bomb))
-    bad = _white(8, 8)
-    bad[3, 5] = (30, 20, 10)
-    arena("png-bad-colour", "badcolour.png", _png(root / "tmp1.png", bad).read_bytes())
+    # A picture of any size whose cells are uniform squares is an arena (world/arena_image.py): an odd colour, a
+    # missing start mark, a wide or a 16-bit picture are read, not refused. What is still bad about a picture:
+    noise = np.random.default_rng(2).integers(0, 256, (64, 64, 3), np.uint8)
+    arena("png-no-cells", "noise.png", _png(root / "tmp1.png", noise).read_bytes())
+    stripes = _white(10, 300)
+    stripes[1:, ::2] = 0  # one-pixel columns: 300 cells a side
+    arena("png-300-cells", "stripes300.png", _png(root / "tmp5.png", stripes).read_bytes())
     many = _white(40, 40)
     many[1:, :] = (12, 34, 56)
     many[20, 20] = (0, 255, 0)
     arena("png-1600-bad-pixels", "many.png", _png(root / "tmp2.png", many).read_bytes())
-    arena("png-no-start", "nostart.png", _png(root / "tmp3.png", _white(8, 8, start=False)).read_bytes())
     two = _white(8, 8)
     two[6, 6] = (0, 255, 0)
     arena("png-two-starts", "twostarts.png", _png(root / "tmp4.png", two).read_bytes())
-    arena("png-300", "wide300.png", _png(root / "tmp5.png", _white(10, 300)).read_bytes())
-    arena("png-3000", "big3000.png", _png(root / "tmp6.png", _white(3000, 3000)).read_bytes())
-    deep = (_white(8, 8).astype(np.uint16) * 257)
-    assert cv2.imwrite(str(root / "tmp7.png"), cv2.cvtColor(deep, cv2.COLOR_RGB2BGR))
-    arena("png-16-bit", "deep.png", (root / "tmp7.png").read_bytes())
 
     # -- motion files
     def motion(case: str, name: str, data: bytes | str) -> None:
