@@ -30,13 +30,14 @@ import numpy as np
 from bridge.errors import ProtocolError
 
 MAGIC = b"MW"
-VERSION = 2  # 2: WELCOME carries the resampler
+VERSION = 3  # 2: WELCOME carries the resampler; 3: and the method's features
 HEADER = struct.Struct("<2sBBI")
 JOINTS = 18
 FRAME_W, FRAME_H = 176, 144
 MAX_NAME = 64
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _REALM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_FEATURE_RE = re.compile(r"^[a-z][a-z\-]{0,31}$")
 
 
 class WireError(ProtocolError):
@@ -149,8 +150,12 @@ class Welcome:
     # the world has the arena and the body to measure it with, the phone's vision needs it.
     camera_height_m: float = 0.32
     camera_pitch_deg: float = 20.0
+    # The phone method's beyond-paper features that are on (names, phone_app.method), or None for the robot's
+    # default method. On the wire after the fixed part: u16 length (0xFFFF = None), then the names comma-joined.
+    features: tuple[str, ...] | None = None
     KIND = Kind.WELCOME
     _S = struct.Struct("<HqHHH10sHIHBBdd")
+    _NONE = 0xFFFF
 
     def payload(self) -> bytes:
         if self.policy not in POLICIES:
@@ -159,13 +164,35 @@ class Welcome:
             raise WireError(f"WELCOME: resampler {self.resampler!r} not one of {RESAMPLERS}")
         return self._S.pack(self.index, self.seed, self.rows, self.cols, self.cell_mm, _pack_pose(self.start_pose),
                             self.agents, self.phone_khz, self.particles, POLICIES.index(self.policy),
-                            RESAMPLERS.index(self.resampler), self.camera_height_m, self.camera_pitch_deg)
+                            RESAMPLERS.index(self.resampler), self.camera_height_m, self.camera_pitch_deg) \
+            + self._features_payload()
+
+    def _features_payload(self) -> bytes:
+        if self.features is None:
+            return struct.pack("<H", self._NONE)
+        for name in self.features:
+            if not _FEATURE_RE.match(name):
+                raise WireError(f"WELCOME: feature name {name!r} is not lower-case letters and dashes")
+        text = ",".join(self.features).encode()
+        return struct.pack("<H", len(text)) + text
 
     @classmethod
     def parse(cls, p: bytes) -> Welcome:
-        _exact(p, cls._S.size, "WELCOME")
+        fixed = cls._S.size
+        if len(p) < fixed + 2:
+            raise WireError(f"WELCOME: {len(p)} bytes, expected at least {fixed + 2}")
+        (n,) = struct.unpack_from("<H", p, fixed)
+        if n == cls._NONE:
+            _exact(p, fixed + 2, "WELCOME")
+            features = None
+        else:
+            _exact(p, fixed + 2 + n, "WELCOME")
+            text = p[fixed + 2:].decode("ascii", errors="replace")
+            features = tuple(text.split(",")) if text else ()
+            if any(not _FEATURE_RE.match(f) for f in features):
+                raise WireError(f"WELCOME: bad feature list {text!r}")
         (index, seed, rows, cols, cell_mm, pose, agents, khz, particles, policy, resampler, height,
-         pitch) = cls._S.unpack(p)
+         pitch) = cls._S.unpack(p[:fixed])
         if rows == 0 or cols == 0 or cell_mm == 0:
             raise WireError(f"WELCOME: empty arena {rows}x{cols} cells of {cell_mm} mm")
         if khz == 0 or particles == 0:
@@ -177,7 +204,7 @@ class Welcome:
         if not (0.0 < height < 10.0 and -90.0 < pitch < 90.0):
             raise WireError(f"WELCOME: camera {height} m high pitched {pitch} deg is not a robot's camera")
         return cls(index, seed, rows, cols, cell_mm, _POSE.unpack(pose), agents, khz, particles, POLICIES[policy],
-                   RESAMPLERS[resampler], height, pitch)
+                   RESAMPLERS[resampler], height, pitch, features)
 
 
 @dataclass

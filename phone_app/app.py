@@ -30,6 +30,7 @@ from phone_app.budget import PHONE_MHZ
 from phone_app.explore import Explorer, OtherRobot, unit_vector_1024
 from phone_app.fixedpoint import BAU_PER_TURN
 from phone_app.localization import PARTICLES, FilterParams, ParticleFilter
+from phone_app.ranges import MAX_SENSOR_RANGE_MM, NEAR_MAPPING_RANGE_MM
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
 from phone_app.vision import Vision
@@ -59,6 +60,7 @@ class PhoneConfig:
     team_period_us: int = 1_000_000
     # Map a frame only when the particles agree on the pose (1 sd): a map written from a rotated or shifted pose
     # is one the filter then locks onto. 10 degrees keeps coverage; 6 keeps every run tight but maps far less.
+    # map_max_spread_mm 0 = no gate (the paper maps every frame from the best particle).
     map_max_spread_mm: int = 120
     map_max_heading_bau: int = 1820
     # Share a landmark once it has been seen twice (128 + one re-sighting): a single misplaced sighting stays in
@@ -88,8 +90,15 @@ class PhoneConfig:
     # The floor seen in front of a detected obstacle counts as an empty ray too, or a landmark misplaced in front
     # of a wall would never be cleared. Only contacts within 1.2 m are mapped: farther ones are less precise
     # (one image row is 4 cm of range there) and a heading error moves them more.
-    recency: RecencyParams = field(default_factory=lambda: RecencyParams(increment=16, decrement=64,
-                                                                          max_range_mm=1200, clear_before_hits=True))
+    recency: RecencyParams = field(default_factory=lambda: RecencyParams(
+        increment=16, decrement=64, max_range_mm=NEAR_MAPPING_RANGE_MM, clear_before_hits=True))
+    # The filter's options (None = FilterParams() with `resampler`); phone_app.method switches some of them off.
+    filter_params: FilterParams | None = None
+    # Stand still after a motion and use only sharp frames (beyond the paper). False = the paper: frames taken
+    # while walking are used too, with the vision's lower certainty for a stepping robot; a frame taken during a
+    # motion is held and applied after the motion's steps are predicted ("after an action ... then the weights").
+    stop_and_look: bool = True
+    explore_range_mm: int = MAX_SENSOR_RANGE_MM  # the target rule's maximum sensor range
 
 
 CLEAR_START_MM = 400
@@ -132,11 +141,12 @@ class PhoneApp:
         self.vision = vision
         self.stats = PhoneStats(particles=cfg.particles)
         self.map = RecencyMap(cfg.rows, cfg.cols, cfg.cell_mm, cfg.recency)
-        self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed,
-                                 params=FilterParams(resampler=cfg.resampler))
+        filter_params = dataclasses.replace(cfg.filter_params or FilterParams(), resampler=cfg.resampler)
+        self.pf = ParticleFilter(cfg.particles, cfg.start_pose, seed=cfg.seed, params=filter_params)
         self.team = TeamNode(cfg.robot_id, cfg.rows, cfg.cols, cell_mm=cfg.cell_mm,
                              share_min_recency=cfg.share_min_recency, seen_bytes=cfg.team_seen_bytes)
-        self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy)
+        self.explorer = Explorer(cfg.rows, cfg.cols, cfg.cell_mm, policy=cfg.policy,
+                                 sensor_range_mm=cfg.explore_range_mm)
         self.behaviour = Behaviour(cfg.rows, cfg.cols, cfg.cell_mm)
         self.budget = budget_mod.Budget(cfg.mhz)
         self.degrader = budget_mod.Degrader(nominal_particles=cfg.particles, min_particles=min(25, cfg.particles))
@@ -182,6 +192,9 @@ class PhoneApp:
 
     def ready_for_frame(self, now_us: int) -> bool:
         """Would the next offered frame be processed? (Lets the world skip rendering frames nobody looks at.)"""
+        if not self.cfg.stop_and_look:  # the paper: walking or not; a newer frame replaces one held in a motion
+            return now_us >= self.busy_until_us and (self._pending is None or self._in_flight is not None) \
+                and not self._joining(now_us)
         return now_us >= self.busy_until_us and self._pending is None and self._in_flight is None \
             and not self.stepping() and not self._joining(now_us)
 
@@ -226,11 +239,12 @@ class PhoneApp:
         for msg in self.link.messages():
             self._on_controller(now_us, msg)
         self._poll_radio(now_us)
-        if self._pending is not None and now_us >= self._pending[0]:
+        if self._pending is not None and now_us >= self._pending[0] \
+                and (self.cfg.stop_and_look or self._in_flight is None):
             _, result = self._pending
             self._pending = None
             self.pf.update(result, self.map)
-            if self.pf.confident(self.cfg.map_max_spread_mm, self.cfg.map_max_heading_bau):
+            if self.may_map():
                 self.map.observe(self.pf.estimate(), self._agreed(result))
             else:
                 self.stats.frames_not_mapped += 1
@@ -242,6 +256,12 @@ class PhoneApp:
         if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
                 and now_us >= self._still_since_us + self.cfg.look_us and not self._joining(now_us)):
             self._decide(now_us)
+
+    def may_map(self) -> bool:
+        """May this frame go on the map? The spread gate (beyond the paper) asks for a tight cloud; without it
+        (map_max_spread_mm 0) every frame is mapped from the best particle, as in the paper."""
+        return self.cfg.map_max_spread_mm <= 0 or self.pf.confident(self.cfg.map_max_spread_mm,
+                                                                    self.cfg.map_max_heading_bau)
 
     def _agreed(self, result):
         """The frame with the landmark detections the particle cloud does not agree on turned into empty rays up to

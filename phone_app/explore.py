@@ -30,6 +30,7 @@ from phone_app.fixedpoint import BAU_PER_TURN
 from phone_app.fixedpoint import atan2_bau as _bearing
 from phone_app.fixedpoint import wrap_bau_signed as _wrap
 from phone_app.planner import CostModel, Path, Terrain
+from phone_app.ranges import MAX_SENSOR_RANGE_MM
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +112,7 @@ class Explorer:
         cell_mm: int = 250,
         *,
         policy: Policy | str = Policy.PAPER,
-        sensor_range_mm: int = 1500,
+        sensor_range_mm: int = MAX_SENSOR_RANGE_MM,
         progress_timeout_us: int = 30_000_000,
         obstacle_ttl_us: int = 60_000_000,
         coord_target_radius_mm: int | None = None,

@@ -216,10 +216,12 @@ class ParticleFilter:
             res = quarter_turn_residual(self.th[:, None] + fa[None, :])
             scores.append(_gauss_q8(res * res, (fsd * fsd)[None, :]))
             certs.append(np.full(len(faces), 255 * p.face_weight_q8 >> 8, dtype=np.int64))
-            near = [f for f in faces if f.range_mm <= p.face_offset_max_range_mm]
-            if p.use_face_offsets and near:
-                scores.append(self._face_offset_scores(near, cell))
-                certs.append(np.full(len(near), 255 * p.face_offset_weight_q8 >> 8, dtype=np.int64))
+        # The position cue stands on its own (a switch of its own in phone_app.method): it needs the face's
+        # direction from the particle's heading, not the heading cue's weight.
+        near = [f for f in faces if f.range_mm <= p.face_offset_max_range_mm] if p.use_face_offsets else []
+        if near:
+            scores.append(self._face_offset_scores(near, cell))
+            certs.append(np.full(len(near), 255 * p.face_offset_weight_q8 >> 8, dtype=np.int64))
         if result.free_rays and occ.any():
             fr = np.array(result.free_rays, dtype=np.int64)
             step = p.free_ray_step_mm

@@ -29,6 +29,7 @@ import numpy as np
 
 from phone_app import budget
 from phone_app.fixedpoint import cos_q14, sin_q14
+from phone_app.ranges import MAX_SENSOR_RANGE_MM
 
 FREE, WALL, GATE = 0, 1, 2
 _CLASS_CODE = {"wall": WALL, "gate": GATE}
@@ -41,7 +42,7 @@ class RecencyParams:
     decrement: int = 4
     circle_radius_mm: int | None = None  # None = 2/5 of a cell (100 mm at 25 cm)
     depth_offset_mm: int | None = None  # None = snap to the face (see module docstring)
-    max_range_mm: int | None = 1500  # ignore detections beyond this (None = all the vision reports)
+    max_range_mm: int | None = MAX_SENSOR_RANGE_MM  # ignore detections beyond this (None = all the vision reports)
     clear_before_hits: bool = False  # extension: the ray up to a detection (less a margin) is an empty ray too
     clear_margin_mm: int = 80  # ... ending clear_margin_mm + range/16 before the contact
     # How many of one frame's empty rays may each take `decrement` off the same landmark (0 = all of them, the

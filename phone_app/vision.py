@@ -30,9 +30,10 @@ import numpy as np
 from phone_app import budget
 from phone_app.faces import Face, FaceParams, find_faces
 from phone_app.fixedpoint import Q14, bau_from_rad
+from phone_app.ranges import LONG_VISION_RANGE_MM
 
 INFINITE_MM = 1 << 30
-DEFAULT_MAX_RANGE_MM = 2000
+DEFAULT_MAX_RANGE_MM = LONG_VISION_RANGE_MM  # the default method's "long-vision"; the paper: MAX_SENSOR_RANGE_MM
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.motion.model import MotionSet
 from firmware_emu.servo import AX12
+from phone_app import method
 from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
@@ -60,6 +61,8 @@ class RobotSpec:
     policy: str = "paper"
     resampler: str = "select"
     name: str | None = None  # default: robot_name(index)
+    # The method's beyond-paper features that are on (phone_app.method); None = the default method, all of them.
+    features: frozenset[str] | None = None
 
     @property
     def robot_name(self) -> str:
@@ -90,11 +93,13 @@ class AssembledRobot:
         self.ir_phone = PhoneLink(wires[0], seed=streams.int_seed("irda_phone"))
         self.ir_chip = Mcp2150Link(wires[1], seed=streams.int_seed("irda_chip"))
         self.controller = Controller(motion_set, self.bus_port, self.ir_chip.host, tick_us=spec.tick_us)
-        self.phone = PhoneApp(PhoneConfig(
+        features = method.profile(method.MASLAM) if spec.features is None else spec.features
+        cfg = method.apply(PhoneConfig(
             robot_id=spec.index, name=self.name, rows=spec.rows, cols=spec.cols, cell_mm=spec.cell_mm,
             start_pose=spec.start_pose, commands=motion_set.commands, seed=streams.int_seed("phone"),
             mhz=spec.phone_mhz, particles=spec.particles, policy=spec.policy, resampler=spec.resampler,
-            clear_start_mm=clear_start_mm_for(spec.index, spec.agents)), self.ir_phone, None, Vision(spec.camera))
+            clear_start_mm=clear_start_mm_for(spec.index, spec.agents)), features)
+        self.phone = PhoneApp(cfg, self.ir_phone, None, Vision(spec.camera, method.vision_params(features)))
         self.radio: BluetoothDevice | None = None
         self._radio_seed = streams.int_seed("radio")
 

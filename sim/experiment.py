@@ -50,13 +50,16 @@ def one_run(job: dict) -> dict:
     import time
 
     from sim.mission import Mission, MissionConfig
-    from world.arena import load_arena
+    from world.arena_gen import load_arena_spec
 
-    arena = load_arena(job["arena"])
+    arena = load_arena_spec(job["arena"])
+    features = job.get("features")
     cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
                         phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
                         deploy_interval_s=job["deploy_interval"], resampler=job["resampler"],
-                        cover_minutes=job.get("cover_minutes"))
+                        cover_minutes=job.get("cover_minutes"),
+                        features=None if features is None else frozenset(features),
+                        stop_when_covered=job.get("stop_when_covered", False))
     started = time.monotonic()
     mission = Mission(cfg)
     try:
@@ -68,17 +71,35 @@ def one_run(job: dict) -> dict:
     return metrics
 
 
+def _reached(ms: list[dict], level: float) -> list[float]:
+    """The times the runs reached `level` coverage within their minutes; runs that never did are left out (and
+    counted by the caller), never entered as the time limit."""
+    times = [first_time(m["coverage_curve"], level) for m in ms]
+    return [t for t, m in zip(times, ms, strict=True) if t is not None and t <= m["sim_seconds"]]
+
+
+WRONG_KEYS = ("wrong_cells", "false_touching", "false_alone", "missed_obstacles")
+
+
+def variant(m: dict) -> str:
+    """A run's method and policy as one label (the table's first column)."""
+    method = m.get("method", "maslam")
+    policy = m.get("policy", "paper")
+    return method if policy == "paper" else f"{method}/{policy}"
+
+
 def summarise(runs: list[dict]) -> list[dict]:
     cells: dict[tuple[str, int, str], list[dict]] = {}
+    order: dict[str, int] = {}
     for m in runs:
-        cells.setdefault((m.get("policy", "paper"), m["agents"], m["arena"]), []).append(m)
+        order.setdefault(variant(m), len(order))
+        cells.setdefault((variant(m), m["agents"], m["arena"]), []).append(m)
     rows = []
-    for (policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][2], kv[0][1], kv[0][0])):
+    for (policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][2], kv[0][1], order[kv[0][0]])):
         horizon = [m.get("cover_horizon_s", m["sim_seconds"]) for m in ms]
         ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else h
                for m, h in zip(ms, horizon, strict=True)]
-        t50 = [first_time(m["coverage_curve"], 0.5) or m["sim_seconds"] for m in ms]
-        t90 = [first_time(m["coverage_curve"], 0.9) or m["sim_seconds"] for m in ms]
+        t50, t90 = _reached(ms, 0.5), _reached(ms, 0.9)
         overlap = [sum(r["coverage"] for r in m["per_robot"]) - m["coverage"] for m in ms]
         path = [sum(r.get("path_length_m", 0.0) for r in m["per_robot"]) / max(1, len(m["per_robot"])) for m in ms]
         traffic = [sum(r["team_bytes_sent"] for r in m["per_robot"]) / max(1, len(m["per_robot"])) / m["sim_seconds"]
@@ -89,9 +110,11 @@ def summarise(runs: list[dict]) -> list[dict]:
                           ("blank_map", [m["blank_map_score"] for m in ms]),
                           ("coverage", [m["coverage"] for m in ms]), ("time_to_cover_s", ttc), ("t50_s", t50),
                           ("t90_s", t90), ("overlap", overlap), ("path_m_per_robot", path),
+                          *((k, [m.get(k, 0) for m in ms]) for k in WRONG_KEYS),
                           ("team_bytes_per_s_per_robot", traffic),
                           ("mean_pose_error_m", [_mean([r["mean_pose_error_m"] for r in m["per_robot"]]) for m in ms])):
             row[key], row[key + "_ci95"] = mean_ci([float(v) for v in vals])
+        row["t50_runs"], row["t90_runs"] = len(t50), len(t90)
         row["covered_runs"] = sum(1 for m in ms if m["time_to_cover_s"] is not None)
         row["covered_in_time_runs"] = sum(1 for m in ms if _in_time(m))
         row["cover_horizon_s"] = max(horizon)
@@ -134,20 +157,33 @@ def _ratio(row: dict, key: str) -> str:
     return "" if value is None else f"{value:.2f} ({row['paired_runs' + key]})"
 
 
+def _reached_text(row: dict, key: str) -> str:
+    """Mean time over the runs that reached the level, with how many did; "not reached" when none did."""
+    n = row[key + "_runs"]
+    return "not reached" if n == 0 else f"{row[key + '_s']:.0f} ({n}/{row['runs']})"
+
+
+def _wrong_text(row: dict) -> str:
+    return (f"{row['wrong_cells']:.1f} ± {row['wrong_cells_ci95']:.1f} ({row['false_touching']:.1f}/"
+            f"{row['false_alone']:.1f}/{row['missed_obstacles']:.1f})")
+
+
 def format_table(rows: list[dict]) -> str:
     horizon = max((r.get("cover_horizon_s", 0) for r in rows), default=0)
-    head = ("policy", "agents", "arena", "accuracy", "blank", "coverage %", f"time to cover s (<= {horizon:.0f} s)",
+    head = ("method", "agents", "arena", "accuracy", "blank", "wrong (fat/alone/missed)", "coverage %",
+            f"time to cover s (<= {horizon:.0f} s)",
             "T50 s", "T90 s", "overlap", "bytes/s/robot", "vs 1 robot", "vs 1 robot in time", "paper acc",
             "paper cov %", "paper time")
     lines = [head]
     for r in rows:
         lines.append((
             r["policy"], str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}",
-            f"{r['blank_map']:.0f}",
+            f"{r['blank_map']:.0f}", _wrong_text(r),
             f"{100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f}",
             f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']}, "
             f"{r['covered_in_time_runs']} in time)",
-            f"{r['t50_s']:.0f}", f"{r['t90_s']:.0f}", f"{r['overlap']:.2f}", f"{r['team_bytes_per_s_per_robot']:.0f}",
+            _reached_text(r, "t50"), _reached_text(r, "t90"), f"{r['overlap']:.2f}",
+            f"{r['team_bytes_per_s_per_robot']:.0f}",
             _ratio(r, ""), _ratio(r, "_in_time"),
             "" if r["paper_accuracy"] is None else str(r["paper_accuracy"]),
             "" if r["paper_coverage"] is None else f"{100 * r['paper_coverage']:.2f}",
@@ -168,7 +204,11 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True) -> list[dic
         for fut in as_completed(futures):
             runs.append(fut.result())
             bar.update(1)
-    runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], m["seed"]))
+    rank = {}
+    for job in jobs:
+        rank.setdefault(tuple(job.get("features") or ()), len(rank))
+    runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], rank.get(tuple(m.get("features", ())), 0),
+                             m["seed"]))
     return runs
 
 
@@ -185,9 +225,51 @@ def write_outputs(out: Path, runs: list[dict], rows: list[dict], policies: list[
         for agents in sorted({m["agents"] for m in runs}):
             for pol in policies:
                 curves = {f"seed {m['seed']}": [tuple(p) for p in m["coverage_curve"]] for m in runs
-                          if m["arena"] == arena and m["agents"] == agents and m["policy"] == pol}
+                          if m["arena"] == arena and m["agents"] == agents and variant(m) == pol}
                 if not curves:
                     continue
                 suffix = "" if len(policies) == 1 else f"-{pol}"
                 report.write_png(out / f"coverage-{arena}-{agents}r{suffix}.png", report.coverage_plot(
                     curves, f"coverage vs time, {agents} robot(s), {arena}, {pol} policy"))
+
+
+def ablation_rows(runs: list[dict], rungs: list[tuple[str, list[str], str]]) -> list[dict]:
+    """One row per rung (label, features, the command line that reproduces it), pooled over every arena and seed
+    it ran: mean ± 95 % CI of accuracy (and accuracy minus the blank-map score, which differs between arenas),
+    wrong cells and their split, coverage, time to cover (a run that did not cover counts as its horizon) and
+    pose error."""
+    rows = []
+    for name, features, command in rungs:
+        ms = [m for m in runs if sorted(m.get("features", [])) == sorted(features)]
+        if not ms:
+            continue
+        ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else m.get("cover_horizon_s",
+                                                                                   m["sim_seconds"]) for m in ms]
+        row = {"rung": name, "runs": len(ms), "command": command,
+               "covered_runs": sum(1 for m in ms if m["time_to_cover_s"] is not None)}
+        for key, vals in (("accuracy", [m["accuracy_score"] for m in ms]),
+                          ("over_blank", [m["accuracy_score"] - m["blank_map_score"] for m in ms]),
+                          *((k, [m.get(k, 0) for m in ms]) for k in WRONG_KEYS),
+                          ("coverage", [m["coverage"] for m in ms]), ("time_to_cover_s", ttc),
+                          ("mean_pose_error_m", [_mean([r["mean_pose_error_m"] for r in m["per_robot"]])
+                                                 for m in ms])):
+            row[key], row[key + "_ci95"] = mean_ci([float(v) for v in vals])
+        rows.append(row)
+    return rows
+
+
+def format_ablation(rows: list[dict]) -> str:
+    """The ablation table as Markdown (it goes into docs/perception.md as printed)."""
+    lines = ["| rung | runs | accuracy | over blank | wrong cells (fat / alone / missed) | coverage % | "
+             "time to cover s (covered) | pose error m |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['rung']} | {r['runs']} | {r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f} | "
+            f"{r['over_blank']:+.1f} ± {r['over_blank_ci95']:.1f} | {r['wrong_cells']:.1f} ± "
+            f"{r['wrong_cells_ci95']:.1f} ({r['false_touching']:.1f} / {r['false_alone']:.1f} / "
+            f"{r['missed_obstacles']:.1f}) | {100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f} | "
+            f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']}) | "
+            f"{r['mean_pose_error_m']:.2f} ± {r['mean_pose_error_m_ci95']:.2f} |")
+    lines.append("")
+    lines += [f"- {r['rung']}: `{r['command']}`" for r in rows]
+    return "\n".join(lines)

@@ -26,6 +26,7 @@ from firmware_emu.motion.playback import DEFAULT_TICK_US
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
+from phone_app import method
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
 from sim.assembly import SERVOS, RobotSpec, build_robot
@@ -66,6 +67,11 @@ class MissionConfig:
     # 5 minutes exists only for the runs that were quick, so comparing one robot's with a team's on the runs
     # where both finished in 5 minutes compares one robot's lucky runs with a team's ordinary ones.
     cover_minutes: float | None = None
+    # The method's beyond-paper features that are on (phone_app.method.resolve); None = the default method.
+    features: frozenset[str] | None = None
+    # The paper's protocol: stop at 100 % coverage or at `minutes`, whichever comes first (metrics then taken at
+    # the stop). Off: run the full `minutes`, so every run's map is judged after the same time.
+    stop_when_covered: bool = False
 
 
 def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
@@ -158,7 +164,8 @@ class Mission:
         return RobotSpec(index=index, agents=cfg.agents, seed=cfg.seed, rows=arena.rows, cols=arena.cols,
                          cell_mm=int(round(arena.cell_m * 1000)), start_pose=to_phone_pose(arena.start_pose()),
                          camera=self.phone_camera, tick_us=TICK_US, phone_mhz=cfg.phone_mhz,
-                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler)
+                         particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler,
+                         features=cfg.features)
 
     @property
     def time_to_cover_s(self) -> float | None:
@@ -235,7 +242,12 @@ class Mission:
             for s in range(1, seconds + 1):
                 self.clock.run_until(min(s * US_PER_S, end_us))
                 bar.update(1)
-        metrics = self.metrics()
+                if self.cfg.stop_when_covered and self.score.time_to_cover_s is not None:
+                    end_us = s * US_PER_S
+                    break
+        metrics = self.metrics(end_us / (60 * US_PER_S))
+        if self.cfg.stop_when_covered:
+            metrics["stopped_when_covered"] = self.score.time_to_cover_s is not None
         horizon_us = int((self.cfg.cover_minutes or 0) * 60 * US_PER_S)
         if horizon_us > end_us:
             s = end_us // US_PER_S  # on from the last whole second: the sample there may be the first past the end
@@ -246,8 +258,10 @@ class Mission:
             metrics["cover_horizon_s"] = horizon_us / US_PER_S
         return metrics
 
-    def metrics(self) -> dict:
-        return self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+    def metrics(self, minutes: float | None = None) -> dict:
+        """metrics.json as of now; `minutes` the simulated time run (default the configured minutes)."""
+        return self.score.metrics(self.judged(), mission_settings(self.cfg),
+                                  self.cfg.minutes if minutes is None else minutes)
 
     def write_outputs(self, out: Path, metrics: dict) -> None:
         self.score.write_outputs(out, metrics, self.judged(), coverage_title(self.cfg))
@@ -264,8 +278,10 @@ class Mission:
 
 def mission_settings(cfg: MissionConfig) -> dict:
     """The head of metrics.json: what the run was."""
+    features = method.profile(method.MASLAM) if cfg.features is None else cfg.features
     return {"arena": cfg.arena.name, "agents": cfg.agents, "seed": cfg.seed, "phone_mhz": cfg.phone_mhz,
-            "policy": cfg.policy, "resampler": cfg.resampler}
+            "policy": cfg.policy, "resampler": cfg.resampler, "method": method.label(features),
+            "features": [n for n in method.LADDER if n in features]}
 
 
 def coverage_title(cfg: MissionConfig) -> str:

@@ -99,11 +99,41 @@ def render_maps(arena: Arena, robots: list[dict]) -> np.ndarray:
     for rb in robots:
         _decorate(merged, arena, rb)
     panels.append(merged)
+    panels.append(error_panel(arena, best))
     gap = np.full((panels[0].shape[0], 8, 3), 20, np.uint8)
     row = []
     for p in panels:
         row += [p, gap]
     return np.hstack(row[:-1])
+
+
+ERROR_COLOURS = {"truth": (120, 120, 120), "false_touching": (0, 150, 255), "false_alone": (40, 40, 255),
+                 "missed": (255, 150, 40)}  # BGR: grey, orange, red, blue
+
+
+def error_panel(arena: Arena, grid: np.ndarray) -> np.ndarray:
+    """Where the team map is wrong, at a glance: true obstacles grey, a false obstacle touching one orange
+    (fattening), a false obstacle on its own red, a missed obstacle a blue frame around its grey."""
+    from world.score import wrong_cells
+
+    truth = arena.occupied()
+    split = wrong_cells(np.asarray(grid) > 0, truth)
+    img = _panel(arena, f"errors: {int(split['false_touching'].sum())} fat, {int(split['false_alone'].sum())} "
+                        f"alone, {int(split['missed'].sum())} missed")
+    for r in range(arena.rows):
+        for c in range(arena.cols):
+            y0, x0 = 22 + r * CELL_PX, c * CELL_PX
+            box = ((x0 + 2, y0 + 2), (x0 + CELL_PX - 3, y0 + CELL_PX - 3))
+            if truth[r, c]:
+                cv2.rectangle(img, *box, ERROR_COLOURS["truth"], -1)
+            if split["missed"][r, c]:
+                cv2.rectangle(img, *box, ERROR_COLOURS["missed"], 2)
+            for key in ("false_touching", "false_alone"):
+                if split[key][r, c]:
+                    cv2.line(img, box[0], box[1], ERROR_COLOURS[key], 2, cv2.LINE_AA)
+                    cv2.line(img, (box[0][0], box[1][1]), (box[1][0], box[0][1]), ERROR_COLOURS[key], 2,
+                             cv2.LINE_AA)
+    return img
 
 
 def _decorate(img: np.ndarray, arena: Arena, rb: dict) -> None:
@@ -122,9 +152,14 @@ def summary_table(metrics: dict) -> str:
     t = metrics["time_to_cover_s"]
     rows = [("", "accuracy", "blank map", "coverage", "time to cover")]
     ours_time = f"{t:.1f} s" if t is not None else f"not in {metrics['sim_seconds']:.0f} s"
-    rows.append((f"maslam, {agents} robot(s), {arena}", f"{metrics['accuracy_score']}/{metrics['accuracy_max']}",
+    method = metrics.get("method", "maslam")
+    rows.append((f"{method}, {agents} robot(s), {arena}", f"{metrics['accuracy_score']}/{metrics['accuracy_max']}",
                  str(metrics["blank_map_score"]), f"{metrics['coverage'] * 100:.2f} % ({metrics['clusters_found']}/"
                  f"{metrics['clusters_total']})", ours_time))
+    if "wrong_cells" in metrics:
+        rows.append(("  wrong cells (team map)", str(metrics["wrong_cells"]), "",
+                     f"{metrics['false_touching']} false touching, {metrics['false_alone']} false alone",
+                     f"{metrics['missed_obstacles']} missed"))
     for rb in metrics["per_robot"]:
         if rb["pose_error_m"] is None:
             pose = "never deployed"

@@ -27,6 +27,7 @@ from bridge import world_link as wl
 from bridge.errors import LinkError
 from firmware_emu.motion.project_format import load_project
 from motions import default_motion_path
+from phone_app import method
 from phone_app.app import PhoneApp
 from sim.assembly import AssembledRobot, RobotSpec, build_robot
 from sim.mission import SAMPLE_PERIOD_US, TICK_US
@@ -138,6 +139,7 @@ class RobotProcess:
         spec = RobotSpec(index=w.index, agents=w.agents, seed=seed, rows=w.rows, cols=w.cols, cell_mm=w.cell_mm,
                          start_pose=w.start_pose, tick_us=TICK_US, phone_mhz=w.phone_khz / 1000,
                          particles=w.particles, policy=w.policy, resampler=w.resampler, name=self.name,
+                         features=None if w.features is None else frozenset(method.check_names(w.features)),
                          camera=CameraModel(mount_height_m=w.camera_height_m, pitch_down_deg=w.camera_pitch_deg))
         self.hw = build_robot(spec, self.motion_set)
         self._stack.callback(self.hw.close)

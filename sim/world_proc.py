@@ -266,7 +266,8 @@ class World:
         return wl.Welcome(robot.index, self.cfg.seed, arena.rows, arena.cols, int(round(arena.cell_m * 1000)),
                           to_phone_pose(arena.start_pose()), self.cfg.agents, int(round(self.cfg.phone_mhz * 1000)),
                           self.cfg.particles, self.cfg.policy, self.cfg.resampler, self.phone_camera.mount_height_m,
-                          self.phone_camera.pitch_down_deg)
+                          self.phone_camera.pitch_down_deg,
+                          None if self.cfg.features is None else tuple(sorted(self.cfg.features)))
 
     def _refuse(self, name: str, reason: str) -> None:
         log.warning("refused %s: %s", name, reason)

@@ -17,6 +17,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     conv = sub.add_parser("convert", help="write an arena (name or file) as .txt or .png")
     conv.add_argument("arena")
     conv.add_argument("output", type=Path)
+    gen = sub.add_parser("generate", help="write a generated arena (random walls and gates) as a text file")
+    gen.add_argument("--seed", type=int, required=True, help="the generator's seed (same seed, same arena)")
+    gen.add_argument("--size", type=int, default=16, help="cells per side, at least 16 (default 16)")
+    gen.add_argument("--clusters", type=int, default=None, help="obstacle clusters (default: ~7 per 16 x 16)")
+    gen.add_argument("--out", type=Path, required=True, help="the .txt file to write")
 
 
 def _load(name: str):
@@ -39,6 +44,19 @@ def run(args: argparse.Namespace) -> int:
             print(describe(load_arena(name)))
     elif args.action == "check":
         print(describe(_load(args.arena)))
+    elif args.action == "generate":
+        from world import arena_gen
+
+        try:
+            arena = arena_gen.generate(args.seed, args.size, args.clusters)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        try:
+            args.out.write_text(arena_gen.to_text(arena, args.seed, args.size, args.clusters))
+        except OSError as exc:
+            raise UsageError(f"cannot write {args.out}: {exc}") from None
+        print(describe(arena))
+        print(f"wrote {args.out}")
     else:
         arena = _load(args.arena)
         suffix = args.output.suffix.lower()

@@ -39,21 +39,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: twice --minutes; 0: stop at --minutes)")
     parser.add_argument("--policies", default=None,
                         help="compare target policies in one table, e.g. paper,coordinated (default: --policy)")
+    parser.add_argument("--methods", default=None,
+                        help="compare methods in one table, e.g. paper,maslam (each with --with/--without; "
+                             "default: --method)")
+    parser.add_argument("--ablation", action="store_true",
+                        help="the ablation ladder: the paper, then one feature added at a time up to the default "
+                             "method (phone_app.method.LADDER); prints one table with one row per rung")
     add_mission_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim import experiment
-    from world.arena import ArenaFormatError, load_arena
+    from sim import experiment, report
+    from world.arena import ArenaFormatError
+    from world.arena_gen import arena_specs, load_arena_spec
 
-    arenas = [a.strip() for a in args.arenas.split(",") if a.strip()]
+    try:
+        arenas = arena_specs(args.arenas)
+    except ValueError as exc:
+        raise UsageError(f"--arenas: {exc}") from None
     if not arenas:
         raise UsageError("--arenas: no arena given")
     for a in arenas:
         try:
-            load_arena(a)
-        except ArenaFormatError as exc:
+            arena = load_arena_spec(a)
+        except (ArenaFormatError, ValueError) as exc:
             raise UsageError(str(exc)) from None
+        if a.startswith("gen:"):
+            seed, size = a[4:].split(":")
+            print(f"arena {arena.name}: maslam arena generate --seed {seed} --size {size}")
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -65,15 +78,61 @@ def run(args: argparse.Namespace) -> int:
     cover = 2 * args.minutes if args.cover_minutes is None else args.cover_minutes
     if not (cover == 0 or cover >= args.minutes) or not math.isfinite(cover):
         raise UsageError(f"--cover-minutes {cover:g}: must be 0 or at least --minutes ({args.minutes:g})")
+    variants = _variants(args)
     jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "cover_minutes": cover or None,
              "phone_mhz": args.phone_mhz,
              "particles": args.particles, "policy": pol, "deploy_interval": args.deploy_interval,
-             "resampler": args.resampler}
-            for a in arenas for n in args.agents for pol in policies
+             "resampler": args.resampler, "features": features, "stop_when_covered": args.stop_when_covered}
+            for a in arenas for n in args.agents for pol in policies for _, features, _ in variants
             for s in range(args.first_seed, args.first_seed + args.seeds)]
     runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress)
     rows = experiment.summarise(runs)
-    experiment.write_outputs(args.out, runs, rows, policies)
+    experiment.write_outputs(args.out, runs, rows, sorted({experiment.variant(m) for m in runs}))
     print(experiment.format_table(rows))
-    print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png")
+    if args.ablation:
+        ablation = experiment.ablation_rows(runs, variants)
+        report.write_json(args.out / "ablation.json", ablation)
+        text = experiment.format_ablation(ablation)
+        report.atomic_write_bytes(args.out / "ablation.md", (text + "\n").encode())
+        print("\n" + text)
+    print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png"
+          + (", ablation.md, ablation.json" if args.ablation else ""))
     return 0
+
+
+def _variants(args: argparse.Namespace) -> list[tuple[str, list[str], str]]:
+    """(label, features, command line) for each method the sweep compares: the ablation's rungs, the --methods
+    list (each with --with/--without), or the one --method."""
+    from phone_app import method
+
+    common = _common_command(args)
+    if args.ablation:
+        rungs = method.ladder()
+    else:
+        names = [args.method] if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()]
+        bad = [m for m in names if m not in method.METHODS]
+        if bad or not names:
+            raise UsageError(f"--methods: {', '.join(bad) or 'none given'}: choose from {', '.join(method.METHODS)}")
+        try:
+            rungs = [(None, method.resolve(m, args.with_features, args.without_features)) for m in names]
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    out = []
+    for name, features in rungs:
+        label = name or method.label(features)
+        out.append((label, [n for n in method.LADDER if n in features],
+                    f"{common} {method.cli_args(features)}"))
+    return out
+
+
+def _common_command(args: argparse.Namespace) -> str:
+    """`maslam experiment` with this sweep's scale, less the method (each rung adds its own)."""
+    parts = ["maslam experiment", f"--agents {','.join(map(str, args.agents))}", f"--arenas {args.arenas}",
+             f"--seeds {args.seeds}", f"--minutes {args.minutes:g}"]
+    if args.first_seed:
+        parts.append(f"--first-seed {args.first_seed}")
+    if args.cover_minutes is not None:
+        parts.append(f"--cover-minutes {args.cover_minutes:g}")
+    if args.stop_when_covered:
+        parts.append("--stop-when-covered")
+    return " ".join(parts)

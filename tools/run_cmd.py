@@ -48,6 +48,31 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                              "systematic (more robust: docs/perception.md)")
     parser.add_argument("--deploy-interval", type=positive_float, default=5.0,
                         help="seconds between robots entering from the start cell (default 5)")
+    add_method_arguments(parser)
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """--method and its feature switches (phone_app.method), shared by run, experiment and world."""
+    from phone_app import method
+
+    parser.add_argument("--method", choices=method.METHODS, default=method.MASLAM,
+                        help="paper: the paper's pipeline only; maslam (default): with every beyond-paper feature")
+    parser.add_argument("--with", dest="with_features", action="append", default=[], metavar="FEATURE",
+                        choices=method.LADDER,
+                        help=f"add a feature to --method (repeatable): {', '.join(method.LADDER)}")
+    parser.add_argument("--without", dest="without_features", action="append", default=[], metavar="FEATURE",
+                        choices=method.LADDER, help="remove a feature from --method (repeatable)")
+    parser.add_argument("--stop-when-covered", action="store_true",
+                        help="the paper's protocol: stop at 100 %% coverage or at --minutes, whichever is first")
+
+
+def features_from_args(args: argparse.Namespace) -> frozenset[str]:
+    from phone_app import method
+
+    try:
+        return method.resolve(args.method, args.with_features, args.without_features)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,6 +104,7 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
         arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
         particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
         resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4",
+        features=features_from_args(args), stop_when_covered=args.stop_when_covered,
     )
     return cfg, out
 
