@@ -85,17 +85,19 @@ def variant(m: dict) -> str:
     """A run's method and policy as one label (the table's first column)."""
     method = m.get("method", "maslam")
     policy = m.get("policy", "paper")
-    return method if policy == "paper" else f"{method}/{policy}"
+    return method if policy == "paper" else f"{method} {policy}"
 
 
 def summarise(runs: list[dict]) -> list[dict]:
-    cells: dict[tuple[str, int, str], list[dict]] = {}
-    order: dict[str, int] = {}
+    cells: dict[tuple[str, str, int, str], list[dict]] = {}
+    order: dict[str, int] = {}  # methods in the order they were run (the ablation's rung order)
     for m in runs:
-        order.setdefault(variant(m), len(order))
-        cells.setdefault((variant(m), m["agents"], m["arena"]), []).append(m)
+        meth = m.get("method", "maslam")
+        order.setdefault(meth, len(order))
+        cells.setdefault((meth, m.get("policy", "paper"), m["agents"], m["arena"]), []).append(m)
     rows = []
-    for (policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][2], kv[0][1], order[kv[0][0]])):
+    for (meth, policy, agents, arena), ms in sorted(cells.items(), key=lambda kv: (kv[0][3], kv[0][2],
+                                                                                   order[kv[0][0]], kv[0][1])):
         horizon = [m.get("cover_horizon_s", m["sim_seconds"]) for m in ms]
         ttc = [m["time_to_cover_s"] if m["time_to_cover_s"] is not None else h
                for m, h in zip(ms, horizon, strict=True)]
@@ -105,7 +107,8 @@ def summarise(runs: list[dict]) -> list[dict]:
         traffic = [sum(r["team_bytes_sent"] for r in m["per_robot"]) / max(1, len(m["per_robot"])) / m["sim_seconds"]
                    for m in ms]
         paper = report.PAPER_TABLE1.get((agents, arena))
-        row = {"policy": policy, "agents": agents, "arena": arena, "runs": len(ms)}
+        row = {"method": meth, "policy": policy, "variant": variant(ms[0]), "agents": agents, "arena": arena,
+               "runs": len(ms)}
         for key, vals in (("accuracy", [m["accuracy_score"] for m in ms]),
                           ("blank_map", [m["blank_map_score"] for m in ms]),
                           ("coverage", [m["coverage"] for m in ms]), ("time_to_cover_s", ttc), ("t50_s", t50),
@@ -130,15 +133,15 @@ def _in_time(m: dict) -> bool:
     return m["time_to_cover_s"] is not None and m["time_to_cover_s"] <= m["sim_seconds"]
 
 
-def _add_time_against_one_robot(rows: list[dict], cells: dict[tuple[str, int, str], list[dict]]) -> None:
+def _add_time_against_one_robot(rows: list[dict], cells: dict[tuple[str, str, int, str], list[dict]]) -> None:
     """A team's time to cover over one robot's: the sum of the team's times over the sum of one robot's, on the
     seeds where both covered, and how many seeds paired. A run that did not cover has no time to compare, and a
     mean over different seeds would mix easy runs with hard ones. None where nothing pairs. `time_vs_one_robot`
     pairs runs that covered within the cover horizon; `time_vs_one_robot_in_time` only those that covered within
     --minutes, which leaves out every slow run of one robot."""
     for row in rows:
-        alone = {m["seed"]: m for m in cells.get((row["policy"], 1, row["arena"]), [])}
-        team = {m["seed"]: m for m in cells[(row["policy"], row["agents"], row["arena"])]}
+        alone = {m["seed"]: m for m in cells.get((row["method"], row["policy"], 1, row["arena"]), [])}
+        team = {m["seed"]: m for m in cells[(row["method"], row["policy"], row["agents"], row["arena"])]}
         for key, ok in (("", lambda m: m["time_to_cover_s"] is not None), ("_in_time", _in_time)):
             pairs = [(alone[s]["time_to_cover_s"], t["time_to_cover_s"]) for s, t in team.items()
                      if ok(t) and s in alone and ok(alone[s])]
@@ -177,7 +180,7 @@ def format_table(rows: list[dict]) -> str:
     lines = [head]
     for r in rows:
         lines.append((
-            r["policy"], str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}",
+            r["variant"], str(r["agents"]), r["arena"], f"{r['accuracy']:.1f} ± {r['accuracy_ci95']:.1f}",
             f"{r['blank_map']:.0f}", _wrong_text(r),
             f"{100 * r['coverage']:.1f} ± {100 * r['coverage_ci95']:.1f}",
             f"{r['time_to_cover_s']:.0f} ± {r['time_to_cover_s_ci95']:.0f} ({r['covered_runs']}/{r['runs']}, "
@@ -212,8 +215,9 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True) -> list[dic
     return runs
 
 
-def write_outputs(out: Path, runs: list[dict], rows: list[dict], policies: list[str]) -> None:
-    """runs.json, table.json, table.csv and one coverage-versus-time PNG per arena, agent count (and policy)."""
+def write_outputs(out: Path, runs: list[dict], rows: list[dict]) -> None:
+    """runs.json, table.json, table.csv and one coverage-versus-time PNG per arena, agent count (and method and
+    policy, when several are compared)."""
     report.write_json(out / "runs.json", runs)
     report.write_json(out / "table.json", rows)
     buf = io.StringIO()
@@ -221,16 +225,21 @@ def write_outputs(out: Path, runs: list[dict], rows: list[dict], policies: list[
     writer.writeheader()
     writer.writerows(rows)
     report.atomic_write_bytes(out / "table.csv", buf.getvalue().encode())
+    methods = list(dict.fromkeys(m.get("method", "maslam") for m in runs))
+    pols = sorted({m.get("policy", "paper") for m in runs})
     for arena in sorted({m["arena"] for m in runs}):
         for agents in sorted({m["agents"] for m in runs}):
-            for pol in policies:
-                curves = {f"seed {m['seed']}": [tuple(p) for p in m["coverage_curve"]] for m in runs
-                          if m["arena"] == arena and m["agents"] == agents and variant(m) == pol}
-                if not curves:
-                    continue
-                suffix = "" if len(policies) == 1 else f"-{pol}"
-                report.write_png(out / f"coverage-{arena}-{agents}r{suffix}.png", report.coverage_plot(
-                    curves, f"coverage vs time, {agents} robot(s), {arena}, {pol} policy"))
+            for meth in methods:
+                for pol in pols:
+                    curves = {f"seed {m['seed']}": [tuple(p) for p in m["coverage_curve"]] for m in runs
+                              if m["arena"] == arena and m["agents"] == agents and m["policy"] == pol
+                              and m.get("method", "maslam") == meth}
+                    if not curves:
+                        continue
+                    parts = ([meth] if len(methods) > 1 else []) + ([pol] if len(pols) > 1 else [])
+                    suffix = "".join(f"-{p}" for p in parts)
+                    report.write_png(out / f"coverage-{arena}-{agents}r{suffix}.png", report.coverage_plot(
+                        curves, f"coverage vs time, {agents} robot(s), {arena}, {meth}, {pol} policy"))
 
 
 def ablation_rows(runs: list[dict], rungs: list[tuple[str, list[str], str]]) -> list[dict]:

@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
             for s in range(args.first_seed, args.first_seed + args.seeds)]
     runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress)
     rows = experiment.summarise(runs)
-    experiment.write_outputs(args.out, runs, rows, sorted({experiment.variant(m) for m in runs}))
+    experiment.write_outputs(args.out, runs, rows)
     print(experiment.format_table(rows))
     if args.ablation:
         ablation = experiment.ablation_rows(runs, variants)

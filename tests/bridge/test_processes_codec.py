@@ -90,7 +90,7 @@ def test_header_errors_say_what_is_wrong():
         wl.decode(good[:5])
     with pytest.raises(wl.WireError, match="bad magic"):
         wl.decode(b"XX" + good[2:])
-    with pytest.raises(wl.WireError, match="version 9, this build speaks 2"):
+    with pytest.raises(wl.WireError, match=f"version 9, this build speaks {wl.VERSION}"):
         wl.decode(good[:2] + bytes([9]) + good[3:])
     with pytest.raises(wl.WireError, match="unknown kind 200"):
         wl.decode(good[:3] + bytes([200]) + good[4:])
@@ -174,3 +174,15 @@ def test_welcome_carries_the_resampler_and_rejects_an_unknown_one():
         wl.decode(bytes(data))
     with pytest.raises(wl.WireError, match="resampler 'stratified'"):
         wl.encode(wl.Welcome(1, 3, 16, 16, 250, (0, 0, 0), 2, 235_000, 100, resampler="stratified"))
+
+
+def test_welcome_carries_the_methods_features():
+    msg = wl.Welcome(1, 3, 16, 16, 250, (375, 3625, 16384), 2, 235_000, 100, features=("border", "faces"))
+    assert roundtrip(msg).features == ("border", "faces")
+    assert roundtrip(wl.Welcome(1, 3, 16, 16, 250, (0, 0, 0), 2, 235_000, 100, features=())).features == ()
+    assert roundtrip(wl.Welcome(1, 3, 16, 16, 250, (0, 0, 0), 2, 235_000, 100)).features is None
+    with pytest.raises(wl.WireError, match="feature name"):
+        wl.encode(wl.Welcome(1, 3, 16, 16, 250, (0, 0, 0), 2, 235_000, 100, features=("Faces!",)))
+    data = wl.encode(msg)
+    with pytest.raises(wl.WireError):
+        wl.decode(data[:-1])  # the feature list cut short

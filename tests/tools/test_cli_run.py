@@ -60,3 +60,23 @@ def test_bad_arguments_exit_code_2(capsys):
         except SystemExit as exc:
             code = exc.code
         assert code == 2, argv
+
+
+def test_run_method_paper_with_a_feature_and_stop_when_covered(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--method", "paper", "--with", "faces", "--with", "border", "--stop-when-covered",
+                 "--agents", "1", "--minutes", "0.1", "--no-video", "--out", str(out), "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["method"] == "paper+border+faces" and m["features"] == ["border", "faces"]
+    assert m["stopped_when_covered"] is False and m["sim_seconds"] == 6.0
+    for key in ("wrong_cells", "false_touching", "false_alone", "missed_obstacles"):
+        assert isinstance(m[key], int)
+    assert m["false_touching"] + m["false_alone"] + m["missed_obstacles"] == (256 - m["accuracy_score"]) // 2
+
+
+def test_unknown_feature_is_a_usage_error(capsys):
+    try:
+        code = main(["run", "--with", "telepathy"])
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2 and "telepathy" in capsys.readouterr().err

@@ -30,6 +30,9 @@ HOMES = {
     "TABLE_SIZE": "firmware_emu/control_table.py",
     "ERR_OVERLOAD": "bridge/dynamixel.py",
     "ROBOT_NAMES": "sim/assembly.py",
+    "MAX_SENSOR_RANGE_MM": "phone_app/ranges.py",  # vision, mapping and the target rule read the paper's one range
+    "LONG_VISION_RANGE_MM": "phone_app/ranges.py",
+    "NEAR_MAPPING_RANGE_MM": "phone_app/ranges.py",
 }
 # the same figures written as bare numbers (number tokens, not prose) where a name should be imported
 LITERALS = {"65536": "BAU_PER_TURN", "235": "PHONE_MHZ", "235.0": "PHONE_MHZ", "672": "DEFAULT_MTU"}
