@@ -91,3 +91,40 @@ def test_cover_minutes_below_minutes_is_a_usage_error(tmp_path):
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "--cover-minutes 3" in proc.stderr
+
+
+def test_methods_stay_apart_and_t50_t90_never_reached_are_not_the_time_limit():
+    from sim.experiment import format_table
+
+    runs = [dict(run_metrics("paper", 2, s, 240, None), method="paper", features=[],
+                 coverage_curve=[[10.0, 0.2], [300.0, 0.4]]) for s in range(2)]
+    runs += [dict(run_metrics("paper", 2, s, 250, 100.0), method="maslam", features=["faces"]) for s in range(2)]
+    rows = summarise(runs)
+    assert [r["method"] for r in rows] == ["paper", "maslam"]  # in the order run, not alphabetical
+    paper = rows[0]
+    assert paper["t50_runs"] == 0 and paper["t90_runs"] == 0
+    assert rows[1]["t50_runs"] == 2 and rows[1]["t50_s"] == 10.0
+    text = format_table(rows)
+    assert "not reached" in text and "10 (2/2)" in text
+
+
+def test_ablation_rows_pool_every_arena_per_rung_and_print_its_command():
+    from sim.experiment import ablation_rows, format_ablation
+
+    def m(features, acc, arena, ttc):
+        out = dict(run_metrics("paper", 2, 0, acc, ttc), features=features, arena=arena, wrong_cells=(256 - acc) // 2,
+                   false_touching=1, false_alone=0, missed_obstacles=(256 - acc) // 2 - 1)
+        return out
+
+    runs = [m([], 200, "arena1", None), m([], 210, "gen16-s1", None), m(["faces"], 240, "arena1", 100.0),
+            m(["faces"], 250, "gen16-s1", 120.0)]
+    rungs = [("paper", [], "maslam experiment --method paper"),
+             ("+faces", ["faces"], "maslam experiment --method paper --with faces")]
+    rows = ablation_rows(runs, rungs)
+    assert [r["rung"] for r in rows] == ["paper", "+faces"] and [r["runs"] for r in rows] == [2, 2]
+    assert rows[0]["accuracy"] == 205.0 and rows[1]["time_to_cover_s"] == 110.0 and rows[0]["covered_runs"] == 0
+    assert rows[0]["time_to_cover_s"] == 300.0  # not covered: the horizon
+    assert rows[1]["wrong_cells"] == (8 + 3) / 2
+    text = format_ablation(rows)
+    assert "`maslam experiment --method paper --with faces`" in text
+    assert sum(line.startswith("| ") for line in text.splitlines()) == 3  # the head and one row per rung
