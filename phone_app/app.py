@@ -98,6 +98,10 @@ class PhoneConfig:
     # while walking are used too, with the vision's lower certainty for a stepping robot; a frame taken during a
     # motion is held and applied after the motion's steps are predicted ("after an action ... then the weights").
     stop_and_look: bool = True
+    # Without stop_and_look, which blurred frames count (the paper does not say): "held" = those taken during a
+    # motion, the latest applied once its steps are predicted; "after" = only those taken once the motion is done
+    # (no standing still to look: the body is still settling, so they are blurred and count at 5/8).
+    walking_frames: str = "held"
     explore_range_mm: int = MAX_SENSOR_RANGE_MM  # the target rule's maximum sensor range
 
 
@@ -192,6 +196,9 @@ class PhoneApp:
 
     def ready_for_frame(self, now_us: int) -> bool:
         """Would the next offered frame be processed? (Lets the world skip rendering frames nobody looks at.)"""
+        if not self.cfg.stop_and_look and self.cfg.walking_frames == "after":
+            return now_us >= self.busy_until_us and self._pending is None and self._in_flight is None \
+                and not self._joining(now_us)
         if not self.cfg.stop_and_look:  # the paper: walking or not; a newer frame replaces one held in a motion
             return now_us >= self.busy_until_us and (self._pending is None or self._in_flight is not None) \
                 and not self._joining(now_us)

@@ -254,3 +254,16 @@ def test_filter_params_from_the_method_keep_the_missions_resampler():
     app = PhoneApp(cfg, FakeLink(), None, None)
     assert app.pf.params.resampler == "systematic" and app.pf.params.use_faces is False
     assert FilterParams().use_faces  # the defaults stay the default method's
+
+
+def test_paper_walking_frames_after_takes_no_frame_during_a_motion():
+    """The unstated choice measured in docs/perception.md: blurred frames held from the motion, or only after it."""
+    held = app_for(paper())
+    after = PhoneApp(dataclasses.replace(method.apply(base_cfg(), paper()), walking_frames="after"), FakeLink(),
+                     None, None)
+    for app in (held, after):
+        app._in_flight = Command("turn_left", 2, "test")
+    assert held.ready_for_frame(1_000_000) and not after.ready_for_frame(1_000_000)
+    after._in_flight = None
+    after._accel = [(0, 0, 50), (0, 0, 60), (0, 0, 40), (0, 0, 70)]  # still swaying: stepping, but taken
+    assert after.stepping() and after.ready_for_frame(1_000_000)
