@@ -100,9 +100,10 @@ def test_faces_weigh_particles_by_heading_modulo_a_quarter_turn():
 
 
 def test_faces_can_be_switched_off():
+    # both cues off (they are separate switches since issue 15: tests/phone_app/test_method.py)
     m = RecencyMap(16, 16, 250)
     pf = ParticleFilter(2, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0,
-                        params=FilterParams(resampler="systematic", use_faces=False))
+                        params=FilterParams(resampler="systematic", use_faces=False, use_face_offsets=False))
     pf.th[:] = [bau_from_deg(10), bau_from_deg(30)]
     face = Face(angle_bau=bau_from_deg(80), sd_bau=bau_from_deg(2), points=40, length_mm=400, range_mm=900)
     pf.update(VisionResult(faces=[face]), m)
