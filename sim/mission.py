@@ -27,6 +27,7 @@ from firmware_emu.motion.playback import DEFAULT_TICK_US
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
+from phone_app import method
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
 from sim.assembly import SERVOS, LinkFaults, RobotSpec, build_robot
@@ -72,6 +73,11 @@ class MissionConfig:
     # the robots, changes nothing. The caller closes it after the mission.
     recorder: object | None = None
     faults: LinkFaults | None = None  # IrDA and radio faults for the whole mission (docs/faults.md)
+    # The method's beyond-paper features that are on (phone_app.method.resolve); None = the default method.
+    features: frozenset[str] | None = None
+    # The paper's protocol: stop at 100 % coverage or at `minutes`, whichever comes first (metrics then taken at
+    # the stop). Off: run the full `minutes`, so every run's map is judged after the same time.
+    stop_when_covered: bool = False
 
 
 def calibrated_camera(motion_set, arena: Arena, nominal: CameraModel) -> CameraModel:
@@ -177,7 +183,7 @@ class Mission:
                          cell_mm=int(round(arena.cell_m * 1000)), start_pose=to_phone_pose(arena.start_pose()),
                          camera=self.phone_camera, tick_us=TICK_US, phone_mhz=cfg.phone_mhz,
                          particles=cfg.particles, policy=cfg.policy, resampler=cfg.resampler, links=cfg.links,
-                         faults=cfg.faults)
+                         faults=cfg.faults, features=cfg.features)
 
     @property
     def time_to_cover_s(self) -> float | None:
@@ -257,7 +263,7 @@ class Mission:
             log.info("mission interrupted at %.2f simulated s", self.clock.now_s)
             self.interrupted = True
             reached_us = max(self.clock.now_us, TICK_US)  # at least one tick: rates divide by the time
-            metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), reached_us / US_PER_S / 60)
+            metrics = self.metrics(reached_us / US_PER_S / 60)
             metrics["sim_seconds"] = self.clock.now_us / US_PER_S
             metrics["interrupted"] = True
             return metrics
@@ -279,7 +285,12 @@ class Mission:
             for s in range(1, seconds + 1):
                 self.clock.run_until(min(s * US_PER_S, end_us))
                 bar.update(1)
-        metrics = self.metrics()
+                if self.cfg.stop_when_covered and self.score.time_to_cover_s is not None:
+                    end_us = s * US_PER_S
+                    break
+        metrics = self.metrics(end_us / (60 * US_PER_S))
+        if self.cfg.stop_when_covered:
+            metrics["stopped_when_covered"] = self.score.time_to_cover_s is not None
         horizon_us = int((self.cfg.cover_minutes or 0) * 60 * US_PER_S)
         if horizon_us > end_us:
             s = end_us // US_PER_S  # on from the last whole second: the sample there may be the first past the end
@@ -290,8 +301,10 @@ class Mission:
             metrics["cover_horizon_s"] = horizon_us / US_PER_S
         return metrics
 
-    def metrics(self) -> dict:
-        metrics = self.score.metrics(self.judged(), mission_settings(self.cfg), self.cfg.minutes)
+    def metrics(self, minutes: float | None = None) -> dict:
+        """metrics.json as of now; `minutes` the simulated time run (default the configured minutes)."""
+        metrics = self.score.metrics(self.judged(), mission_settings(self.cfg),
+                                     self.cfg.minutes if minutes is None else minutes)
         if self.cfg.faults is not None:  # only under faults: a plain run's metrics.json keeps its keys
             metrics["faults"] = self.fault_counters()
         return metrics
@@ -346,8 +359,10 @@ class Mission:
 
 def mission_settings(cfg: MissionConfig) -> dict:
     """The head of metrics.json: what the run was."""
+    features = method.profile(method.MASLAM) if cfg.features is None else cfg.features
     return {"arena": cfg.arena.name, "agents": cfg.agents, "seed": cfg.seed, "phone_mhz": cfg.phone_mhz,
-            "policy": cfg.policy, "resampler": cfg.resampler}
+            "policy": cfg.policy, "resampler": cfg.resampler, "method": method.label(features),
+            "features": [n for n in method.LADDER if n in features]}
 
 
 def coverage_title(cfg: MissionConfig) -> str:
