@@ -12,6 +12,7 @@ import importlib
 import logging
 import sys
 from contextlib import contextmanager
+from pathlib import Path
 
 from tools.errors import MaslamError, UsageError, error_line, exit_code
 
@@ -64,6 +65,152 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, client_help: str) -> No
                              "(mutual TLS: peers without a CA-signed certificate cannot connect; docs/security.md)")
     parser.add_argument("--insecure", action="store_true",
                         help="run without a key: anyone who can reach the endpoints can forge messages")
+
+
+# -- options several subcommands share (each imports what it needs only when called) -------------------------------
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
+    return value
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by `run`, `world` and `experiment`."""
+    from phone_app.budget import PHONE_MHZ
+    from phone_app.localization import PARTICLES
+
+    parser.add_argument("--minutes", type=positive_float, default=5.0, help="simulated minutes (default 5)")
+    parser.add_argument("--phone-mhz", type=positive_float, default=float(PHONE_MHZ),
+                        help=f"phone CPU clock in MHz for the ARM9 cycle budget (default {PHONE_MHZ})")
+    parser.add_argument("--particles", type=positive_int, default=PARTICLES,
+                        help=f"particles per robot (default {PARTICLES})")
+    parser.add_argument("--policy", choices=("paper", "coordinated"), default="paper",
+                        help="frontier target policy (default: the paper's rule)")
+    parser.add_argument("--resampler", choices=("select", "systematic"), default="select",
+                        help="particle resampling: the paper's select-with-replacement (default) or N_eff-gated "
+                             "systematic (more robust: docs/perception.md)")
+    parser.add_argument("--deploy-interval", type=positive_float, default=5.0,
+                        help="seconds between robots entering from the start cell (default 5)")
+    add_method_arguments(parser)
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """--method and its feature switches (phone_app.method), shared by run, experiment and world."""
+    from phone_app import method
+
+    parser.add_argument("--method", choices=method.METHODS, default=method.MASLAM,
+                        help="paper: the paper's pipeline only; maslam (default): with every beyond-paper feature")
+    parser.add_argument("--with", dest="with_features", action="append", default=[], metavar="FEATURE",
+                        choices=method.LADDER,
+                        help=f"add a feature to --method (repeatable): {', '.join(method.LADDER)}")
+    parser.add_argument("--without", dest="without_features", action="append", default=[], metavar="FEATURE",
+                        choices=method.LADDER, help="remove a feature from --method (repeatable)")
+    parser.add_argument("--stop-when-covered", action="store_true",
+                        help="the paper's protocol: stop at 100 %% coverage or at --minutes, whichever is first")
+
+def features_from_args(args: argparse.Namespace) -> frozenset[str]:
+    from phone_app import method
+
+    try:
+        return method.resolve(args.method, args.with_features, args.without_features)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+# run.mcap costs less than 25 % of a run's wall time (docs/foxglove.md has the measurement), so it is on by default
+MCAP_BY_DEFAULT = True
+
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535 (0 = any free port), got {value}")
+    return value
+
+def add_record_arguments(parser: argparse.ArgumentParser, paced: bool = True) -> None:
+    """Foxglove outputs: the recorded run.mcap and the live WebSocket view (docs/foxglove.md). `paced` False: the
+    run keeps the wall clock anyway (`maslam world`), so there is no --live-speed."""
+    parser.add_argument("--mcap", action=argparse.BooleanOptionalAction, default=MCAP_BY_DEFAULT,
+                        help=f"write run.mcap for Foxglove (default {'on' if MCAP_BY_DEFAULT else 'off'})")
+    parser.add_argument("--live", action="store_true",
+                        help="serve the run live to Foxglove over WebSocket on localhost"
+                             + (", paced to real time" if paced else ""))
+    parser.add_argument("--port", type=port_number, default=8765, help="live WebSocket port (default 8765)")
+    if paced:
+        parser.add_argument("--live-speed", type=positive_float, default=1.0,
+                            help="live: simulated seconds per wall second (default 1)")
+
+def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False):
+    """The RunRecorder (WorldRecorder for `maslam world`) the options ask for, or None. A port that cannot be bound
+    is a UsageError."""
+    if not (args.mcap or args.live):
+        return None
+    from sim.record import RecorderError, RunRecorder, WorldRecorder
+
+    try:
+        recorder = (WorldRecorder if world else RunRecorder)(
+            out / "run.mcap" if args.mcap else None, args.port if args.live else None,
+            getattr(args, "live_speed", 1.0))
+    except RecorderError as exc:
+        raise UsageError(str(exc)) from None
+    if recorder.port is not None:
+        print(f"Foxglove live view: ws://127.0.0.1:{recorder.port}", flush=True)
+    return recorder
+
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
+    if not 0.0 <= value <= 0.95:
+        raise argparse.ArgumentTypeError(f"expected a probability 0..0.95, got {text!r}")
+    return value
+
+def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
+    """The arena, the run folder (created) and the MissionConfig the mission options describe: shared by
+    `maslam run` and `maslam world`, so both read the options the same way. Bad input is a UsageError."""
+    from sim.mission import MissionConfig
+    from world.arena import ArenaFormatError, load_arena
+
+    try:
+        arena = load_arena(args.arena, getattr(args, "cell_px", None))
+    except ArenaFormatError as exc:
+        raise UsageError(str(exc)) from None
+    out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}{folder_suffix}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create run folder {out}: {exc}") from None
+    faults = None
+    if getattr(args, "irda_ber", 0) or getattr(args, "irda_burst", 0) or getattr(args, "radio_loss", 0):
+        from sim.assembly import LinkFaults
+
+        try:
+            faults = LinkFaults(args.irda_ber, args.irda_burst, args.radio_loss)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    cfg = MissionConfig(
+        arena=arena, agents=args.agents, minutes=args.minutes, seed=args.seed, phone_mhz=args.phone_mhz,
+        particles=args.particles, policy=args.policy, deploy_interval_s=args.deploy_interval,
+        resampler=args.resampler, video_path=None if args.no_video else out / "map.mp4", faults=faults,
+        links=getattr(args, "links", "memory"), features=features_from_args(args),
+        stop_when_covered=args.stop_when_covered,
+    )
+    return cfg, out
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:

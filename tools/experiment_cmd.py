@@ -10,8 +10,8 @@ from pathlib import Path
 
 from bridge.errors import LinkError
 from phone_app.explore import Policy
+from tools.cli import add_mission_arguments, positive_int
 from tools.errors import UsageError
-from tools.run_cmd import add_mission_arguments, positive_int
 
 POLICIES = tuple(p.value for p in Policy)  # the explorer's target policies
 

@@ -15,8 +15,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tools.cli import add_zenoh_arguments
-    from tools.run_cmd import positive_float
+    from tools.cli import add_zenoh_arguments, positive_float
 
     parser.add_argument("--name", required=True, help="robot name (1-64 of A-Z a-z 0-9 _ . -)")
     parser.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",

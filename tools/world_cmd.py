@@ -17,8 +17,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tools.cli import add_zenoh_arguments
-    from tools.run_cmd import add_mission_arguments, add_record_arguments, positive_float, positive_int
+    from tools.cli import add_mission_arguments, add_record_arguments, add_zenoh_arguments, positive_float, positive_int
 
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                         help="Zenoh endpoint robots connect to (repeatable; required in peer mode), e.g. "
@@ -47,9 +46,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.report import summary_table, write_json
     from sim.signals import StopOnSignals
     from sim.world_proc import NoRobotError, World, WorldOptions
-    from tools.cli import UsageError
+    from tools.cli import UsageError, mission_from_args, recorder_from_args
     from tools.key_cmd import key_from_args
-    from tools.run_cmd import mission_from_args, recorder_from_args
 
     try:
         for endpoint in args.listen + args.connect:
