@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from websockets.sync.client import connect
 
-from helpers import REPO
+from helpers import REPO, with_key
 from sim.mission import Mission, MissionConfig
 from sim.record import RunRecorder
 from world.arena import load_arena
@@ -131,15 +131,17 @@ def test_world_live_and_recorded(tmp_path):
     endpoint = f"unixsock-stream/{sockets / 'w.sock'}"
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
     out = tmp_path / "world"
-    world = subprocess.Popen([*MASLAM, "world", "--listen", endpoint, "--agents", "1", "--minutes", "0.3", "--live",
-                              "--port", "0", "--no-video", "--out", str(out), "--realm", "fox"], cwd=REPO, env=env,
+    world = subprocess.Popen([*MASLAM, *with_key(["world", "--listen", endpoint, "--agents", "1", "--minutes", "0.3",
+                                                 "--live", "--port", "0", "--no-video", "--out", str(out), "--realm",
+                                                 "fox"])], cwd=REPO, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     robot = None
     try:
         line = world.stdout.readline()
         assert line.startswith("Foxglove live view: ws://127.0.0.1:"), line
         assert world.stdout.readline().startswith("unixsock-stream/")
-        robot = subprocess.Popen([*MASLAM, "robot", "--name", "scout", "--connect", endpoint, "--realm", "fox"],
+        robot = subprocess.Popen([*MASLAM, *with_key(["robot", "--name", "scout", "--connect", endpoint, "--realm",
+                                                      "fox"])],
                                  cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         _watch(line.split(": ", 1)[1].strip(), "scout")
         assert world.wait(timeout=120) == 0, world.stderr.read()[-2000:]
