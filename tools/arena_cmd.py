@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tools.cli import UsageError
+from tools.cli import UsageError, number_type
 from world.arena import BUILTIN, ArenaFormatError, load_arena
 
 
@@ -29,14 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     gen.add_argument("--out", type=Path, required=True, help="the .txt file to write")
 
 
-def cell_px_number(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of pixels, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1 pixel, got {value}")
-    return value
+cell_px_number = number_type(int, lambda v: v >= 1, "a whole number of pixels >= 1")
 
 
 def _load(name: str, cell_px: int | None = None):

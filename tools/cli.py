@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import sys
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -35,9 +37,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-
-
 @contextmanager
+
+
 def progress_bar(total: int, desc: str, disabled: bool):
     from tqdm import tqdm
 
@@ -70,23 +72,27 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, client_help: str) -> No
 # -- options several subcommands share (each imports what it needs only when called) -------------------------------
 
 
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
-    return value
+def number_type(convert: Callable[[str], float], ok: Callable[[float], bool], expected: str) -> Callable[[str], float]:
+    """An argparse type: `convert(text)` that `ok` accepts, or one line "expected EXPECTED, got TEXT"."""
 
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return value
+    def parse(text: str) -> float:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    parse.__name__ = expected  # what argparse names in "invalid ... value"
+    return parse
+
+
+positive_int = number_type(int, lambda v: v >= 1, "a whole number >= 1")
+positive_float = number_type(float, lambda v: 0 < v < math.inf, "a positive finite number")
+port_number = number_type(int, lambda v: 0 <= v <= 65535, "a port number 0..65535 (0 = any free port)")
+probability = number_type(float, lambda v: 0.0 <= v <= 0.95, "a probability 0..0.95")
+
 
 def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by `run`, `world` and `experiment`."""
@@ -107,6 +113,7 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds between robots entering from the start cell (default 5)")
     add_method_arguments(parser)
 
+
 def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     """--method and its feature switches (phone_app.method), shared by run, experiment and world."""
     from phone_app import method
@@ -121,6 +128,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-when-covered", action="store_true",
                         help="the paper's protocol: stop at 100 %% coverage or at --minutes, whichever is first")
 
+
 def features_from_args(args: argparse.Namespace) -> frozenset[str]:
     from phone_app import method
 
@@ -129,17 +137,10 @@ def features_from_args(args: argparse.Namespace) -> frozenset[str]:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
+
 # run.mcap costs less than 25 % of a run's wall time (docs/foxglove.md has the measurement), so it is on by default
 MCAP_BY_DEFAULT = True
 
-def port_number(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port number 0..65535 (0 = any free port), got {value}")
-    return value
 
 def add_record_arguments(parser: argparse.ArgumentParser, paced: bool = True) -> None:
     """Foxglove outputs: the recorded run.mcap and the live WebSocket view (docs/foxglove.md). `paced` False: the
@@ -153,6 +154,7 @@ def add_record_arguments(parser: argparse.ArgumentParser, paced: bool = True) ->
     if paced:
         parser.add_argument("--live-speed", type=positive_float, default=1.0,
                             help="live: simulated seconds per wall second (default 1)")
+
 
 def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False):
     """The RunRecorder (WorldRecorder for `maslam world`) the options ask for, or None. A port that cannot be bound
@@ -171,14 +173,6 @@ def recorder_from_args(args: argparse.Namespace, out: Path, world: bool = False)
         print(f"Foxglove live view: ws://127.0.0.1:{recorder.port}", flush=True)
     return recorder
 
-def probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
-    if not 0.0 <= value <= 0.95:
-        raise argparse.ArgumentTypeError(f"expected a probability 0..0.95, got {text!r}")
-    return value
 
 def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     """The arena, the run folder (created) and the MissionConfig the mission options describe: shared by

@@ -7,7 +7,6 @@ resumes and boots the new set. Real subprocesses on a real pty.
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import signal
@@ -16,24 +15,11 @@ import sys
 from pathlib import Path
 
 from firmware_emu import flash as fl
-from firmware_emu.motion.model import MotionPage, MotionSet, MotionStep
-from firmware_emu.motion.project_format import to_document
-from helpers import REPO, Emulator
-from host import deploy as dp
+from helpers import REPO, Emulator, random_motion_file
 
 ROUNDS = 20
 SEED = 20261217
 JOINTS = list(range(1, 19))
-
-
-def _motion_file(tmp: Path, name: str, pages: int, seed: int) -> tuple[Path, bytes]:
-    rng = random.Random(seed)
-    ms = MotionSet(name, JOINTS, {n: MotionPage(n, [MotionStep({j: rng.randrange(1024) for j in JOINTS}, 0, 10)
-                                                     for _ in range(3)], name=f"{name}{n}")
-                                  for n in range(1, pages + 1)}, commands={"stand": 1})
-    path = tmp / f"{name}.json"
-    path.write_text(json.dumps(to_document(ms)))
-    return path, dp.image_sections(ms)[fl.SECTION_MOTION]
 
 
 def _deploy(motions: Path, port: str, *flags: str) -> list[str]:
@@ -52,7 +38,7 @@ def test_a_controller_killed_mid_deploy_gives_exit_3_and_the_rerun_resumes(tmp_p
     rt = tmp_path / "rt"
     env = {**os.environ, "MASLAM_RUNTIME_DIR": str(rt)}
     state = tmp_path / "state"
-    sets = [_motion_file(tmp_path, "old", 20, 1), _motion_file(tmp_path, "new", 40, 2)]
+    sets = [random_motion_file(tmp_path, "old", 20, 1), random_motion_file(tmp_path, "new", 40, 2)]
     rng = random.Random(SEED)
     ctl = Emulator("--no-guard", "--state", str(state), runtime_dir=rt)
     outcomes = {"lost": 0, "finished_first": 0, "tracebacks": 0}

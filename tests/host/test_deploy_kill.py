@@ -8,7 +8,6 @@ are real subprocesses on a real pty.
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import signal
@@ -20,9 +19,7 @@ from pathlib import Path
 from bridge.controller_client import PhonelinkClient, Refused
 from bridge.phonelink import ErrorCode, MsgType
 from firmware_emu import flash as fl
-from firmware_emu.motion.model import MotionPage, MotionSet, MotionStep
-from firmware_emu.motion.project_format import to_document
-from helpers import REPO, Emulator
+from helpers import REPO, Emulator, random_motion_file
 from host import deploy as dp
 
 JOINTS = list(range(1, 19))
@@ -51,17 +48,6 @@ def booted_motion(path: str) -> tuple[bytes, bool]:
         return sections[fl.SECTION_MOTION], playable
 
 
-def motion_file(tmp: Path, name: str, pages: int, seed: int) -> tuple[Path, bytes]:
-    """Random key frames (seeded) so the compressed image still spans tens of blocks."""
-    rng = random.Random(seed)
-    ms = MotionSet(name, JOINTS, {n: MotionPage(n, [MotionStep({j: rng.randrange(1024) for j in JOINTS}, 0, 10)
-                                                     for _ in range(3)], name=f"{name}{n}")
-                                  for n in range(1, pages + 1)}, commands={"stand": 1})
-    path = tmp / f"{name}.json"
-    path.write_text(json.dumps(to_document(ms)))
-    return path, dp.image_sections(ms)[fl.SECTION_MOTION]
-
-
 def deploy_cmd(motions: Path, port: str) -> list[str]:
     return [sys.executable, "-m", "tools.cli", "-v", "deploy", str(motions), "--port", port, "--no-progress",
             "--block-size", str(BLOCK)]
@@ -70,8 +56,8 @@ def deploy_cmd(motions: Path, port: str) -> list[str]:
 def test_killed_deploys_boot_old_or_new_never_a_mix_and_resume(tmp_path) -> None:
     env = {**os.environ, "MASLAM_RUNTIME_DIR": str(tmp_path / "rt")}
     state = tmp_path / "state"
-    old_file, old = motion_file(tmp_path, "old", 20, 300)
-    new_file, new = motion_file(tmp_path, "new", 40, 600)
+    old_file, old = random_motion_file(tmp_path, "old", 20, 300)
+    new_file, new = random_motion_file(tmp_path, "new", 40, 600)
     ctl = controller(state, tmp_path / "rt")
     try:
         done = subprocess.run(deploy_cmd(old_file, ctl.path), cwd=REPO, env=env, capture_output=True, text=True,

@@ -114,3 +114,25 @@ def with_key(args: tuple[str, ...] | list[str]) -> list[str]:
     if args and args[0] in ("world", "robot") and "--key-file" not in args and "--insecure" not in args:
         args += ["--key-file", str(mission_key_file())]
     return args
+
+
+def random_motion_file(folder: Path, name: str, pages: int, seed: int) -> tuple[Path, bytes]:
+    """A motion set of random key frames (seeded), so its compressed flash image spans many blocks: (the project
+    JSON file, the motion section a controller must end up booting)."""
+    import json
+    import random
+
+    from firmware_emu import flash as fl
+    from firmware_emu.motion.model import MotionPage, MotionSet, MotionStep
+    from firmware_emu.motion.project_format import to_document
+    from host import deploy as dp
+
+    joints = list(range(1, 19))
+    rng = random.Random(seed)
+    ms = MotionSet(name, joints, {n: MotionPage(n, [MotionStep({j: rng.randrange(1024) for j in joints}, 0, 10)
+                                                     for _ in range(3)], name=f"{name}{n}")
+                                  for n in range(1, pages + 1)}, commands={"stand": 1})
+    path = folder / f"{name}.json"
+    path.write_text(json.dumps(to_document(ms)))
+    return path, dp.image_sections(ms)[fl.SECTION_MOTION]
+
