@@ -42,6 +42,25 @@ DEFAULT_BLOCK = 512
 
 
 # ---------------------------------------------------------------------------------------------- image building
+
+
+def prepare_image(motions: str, config_path: str | None, block_size: int) -> tuple[MotionSet, dict, bytes, str]:
+    """(motion set, sections, image, one-line summary) for a motion file and an optional controller configuration;
+    a bad file is a ValueError (MotionFormatError or FileFormatError) that names it."""
+    from firmware_emu.motion.loader import load_motion_file
+
+    motion_set, warnings = load_motion_file(motions)
+    for w in warnings:
+        log.warning("%s: %s", motions, w)
+    config = load_config(config_path) if config_path else None
+    sections = image_sections(motion_set, config)
+    image = build_image(sections)
+    blocks = -(-len(image) // block_size)
+    summary = (f"{motions}: motion set {motion_set.name!r}, {len(motion_set.pages)} pages"
+               f"{', with controller config' if config is not None else ''}: image {len(image)} bytes, "
+               f"{blocks} blocks of {block_size}")
+    return motion_set, sections, image, summary
+
 CONFIG_KEYS = {"name": str, "alarm_policy": str, "tick_us": int, "offsets": dict}
 
 

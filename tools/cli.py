@@ -94,6 +94,16 @@ port_number = number_type(int, lambda v: 0 <= v <= 65535, "a port number 0..6553
 probability = number_type(float, lambda v: 0.0 <= v <= 0.95, "a probability 0..0.95")
 
 
+def int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected numbers >= 1, got {text!r}")
+    return values
+
+
 def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by `run`, `world` and `experiment`."""
     from phone_app.budget import PHONE_MHZ

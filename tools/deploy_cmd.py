@@ -63,24 +63,14 @@ def run(args: argparse.Namespace) -> int:
 
 def deploy_motions(args: argparse.Namespace) -> int:
     from bridge.controller_client import PhonelinkClient
-    from firmware_emu.motion.loader import load_motion_file
-    from firmware_emu.motion.model import MotionFormatError
 
     if not 1 <= args.block_size <= dp.WRITE_MAX:
         raise UsageError(f"--block-size {args.block_size}: must be 1..{dp.WRITE_MAX}")
     try:
-        motion_set, warnings = load_motion_file(args.motions)
-        config = dp.load_config(args.config) if args.config else None
-        sections = dp.image_sections(motion_set, config)
-        image = dp.build_image(sections)
-    except (MotionFormatError, ValueError) as exc:
+        motion_set, sections, image, summary = dp.prepare_image(args.motions, args.config, args.block_size)
+    except ValueError as exc:
         raise UsageError(str(exc)) from None
-    for w in warnings:
-        log.warning("%s: %s", args.motions, w)
     blocks = -(-len(image) // args.block_size)
-    summary = (f"{args.motions}: motion set {motion_set.name!r}, {len(motion_set.pages)} pages"
-               f"{', with controller config' if config is not None else ''}: image {len(image)} bytes, "
-               f"{blocks} blocks of {args.block_size}")
     try:
         port_name = resolve_port(args.port)
     except NoDevice:

@@ -10,20 +10,10 @@ from pathlib import Path
 
 from bridge.errors import LinkError
 from phone_app.explore import Policy
-from tools.cli import add_mission_arguments, positive_int
+from tools.cli import add_mission_arguments, int_list, positive_int
 from tools.errors import UsageError
 
 POLICIES = tuple(p.value for p in Policy)  # the explorer's target policies
-
-
-def int_list(text: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected numbers >= 1, got {text!r}")
-    return values
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
