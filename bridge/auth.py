@@ -54,6 +54,20 @@ class KeyFileError(UsageError):
     """A key file that is missing, readable by others, or not a key."""
 
 
+def check_private_file(path: Path, what: str, error: type[UsageError] = UsageError) -> os.stat_result:
+    """Refuse a secret file (a key, a password) that group or others may read or write, as ssh does with a private
+    key: a secret others can read authenticates nothing. Returns its stat for further checks."""
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise error(f"{what} {path}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{what} {path}: not a regular file")
+    if st.st_mode & 0o077:
+        raise error(f"{what} {path}: mode {stat.S_IMODE(st.st_mode):04o} lets others read it; run chmod 600 {path}")
+    return st
+
+
 def _key_id(key: bytes) -> bytes:
     return hashlib.sha256(b"maslam key id" + key).digest()[:KEY_ID_BYTES]
 
@@ -84,15 +98,7 @@ class MissionKey:
         """A key file: 64 hex digits on one line. Refused if group or others may read or write it (like ssh does
         with a private key): a key others can read authenticates nothing."""
         p = Path(path)
-        try:
-            st = p.stat()
-        except OSError as exc:
-            raise KeyFileError(f"key file {p}: {exc.strerror or exc}") from None
-        if not stat.S_ISREG(st.st_mode):
-            raise KeyFileError(f"key file {p}: not a regular file")
-        if st.st_mode & 0o077:
-            raise KeyFileError(f"key file {p}: mode {stat.S_IMODE(st.st_mode):04o} lets others read it; "
-                               f"run chmod 600 {p}")
+        st = check_private_file(p, "key file", KeyFileError)
         if st.st_size > 1024:
             raise KeyFileError(f"key file {p}: {st.st_size} bytes, a key file is one line of {2 * KEY_BYTES} hex "
                                "digits")

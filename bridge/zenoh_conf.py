@@ -103,6 +103,68 @@ class TlsFiles:
         conf.insert_json5(f"{base}/enable_mtls", "true" if self.mutual else "false")
 
 
+MAX_USERS = 1024  # lines in a users file: a dictionary of a team's processes, not a user database
+
+
+def _credentials(path: Path, what: str, max_lines: int) -> list[tuple[str, str]]:
+    """`user:password` lines of a private file, each checked, so a typo is one located line and not a silent
+    refusal by the peer (Zenoh says nothing to the side it refuses)."""
+    from bridge.auth import check_private_file
+
+    st = check_private_file(path, what, EndpointError)
+    if st.st_size > 64 * max_lines + 64:
+        raise EndpointError(f"{what} {path}: {st.st_size} bytes, too big for {max_lines} user:password lines")
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise EndpointError(f"{what} {path}: not UTF-8 text ({exc})") from None
+    pairs = []
+    for number, line in enumerate(lines, 1):
+        user, sep, password = line.partition(":")  # no comments or blank lines: Zenoh refuses the file
+        if not sep or not user or not password or any(c.isspace() for c in user):
+            raise EndpointError(f"{what} {path}: line {number}: expected USER:PASSWORD (a user without spaces)")
+        pairs.append((user, password))
+    if not pairs:
+        raise EndpointError(f"{what} {path}: no USER:PASSWORD line")
+    if len(pairs) > max_lines:
+        raise EndpointError(f"{what} {path}: {len(pairs)} users, at most {max_lines}")
+    return pairs
+
+
+@dataclass(frozen=True)
+class Login:
+    """Zenoh's user/password authentication, from private files (mode 600). `login` holds this process's one
+    `USER:PASSWORD` line, presented to every peer or router it connects to. `users`, for a process others connect
+    to (the world, a router), lists the `USER:PASSWORD` lines it admits; a peer that presents none of them is refused
+    at the handshake, before any message. Why beside the mission key and TLS: it keeps a stranger's session off a
+    router that is reachable from a network, without a certificate authority; like the key, anyone who can read the
+    file can use it, so the files are refused when group or others may read them."""
+
+    user: str
+    password: str
+    users: str | None = None
+
+    def __repr__(self) -> str:  # never print the password (logs, tracebacks)
+        return f"Login(user={self.user!r}, users={self.users!r})"
+
+    @classmethod
+    def from_files(cls, login: str | None, users: str | None = None) -> Login:
+        if login is None:
+            raise EndpointError("--users needs --login: a process that admits users also presents its own")
+        [(user, password)] = _credentials(Path(login), "login file", 1)
+        if users is not None:
+            _credentials(Path(users), "users file", MAX_USERS)
+            users = str(Path(users).resolve())
+        return cls(user, password, users)
+
+    def apply(self, conf: zenoh.Config) -> None:
+        base = "transport/auth/usrpwd"
+        conf.insert_json5(f"{base}/user", json.dumps(self.user))
+        conf.insert_json5(f"{base}/password", json.dumps(self.password))
+        if self.users is not None:
+            conf.insert_json5(f"{base}/dictionary_file", json.dumps(self.users))
+
+
 def loopback_config(
     listen: str | Sequence[str] | None = None,
     connect: str | Sequence[str] | None = None,
@@ -110,6 +172,7 @@ def loopback_config(
     allow_remote: bool = False,
     lease_ms: int | None = None,
     tls: TlsFiles | None = None,
+    login: Login | None = None,
 ) -> zenoh.Config:
     """A Zenoh config with explicit endpoints and no scouting.
 
@@ -136,6 +199,8 @@ def loopback_config(
         conf.insert_json5("transport/link/tx/lease", str(lease_ms))
     if tls is not None:
         tls.apply(conf)
+    if login is not None:
+        login.apply(conf)
     return conf
 
 
@@ -182,9 +247,10 @@ def open_session(
     allow_remote: bool = False,
     lease_ms: int | None = None,
     tls: TlsFiles | None = None,
+    login: Login | None = None,
 ) -> Iterator[zenoh.Session]:
     """Open a session with `loopback_config` and always close it: an unclosed session hangs interpreter exit."""
-    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote, lease_ms, tls))
+    session = zenoh.open(loopback_config(listen, connect, mode, allow_remote, lease_ms, tls, login))
     try:
         yield session
     finally:

@@ -62,11 +62,29 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, client_help: str) -> No
     parser.add_argument("--key-file", default=None, metavar="PATH",
                         help="the mission key (`maslam key PATH` writes one; mode 600): every world-link and radio "
                              "message is authenticated with it (docs/security.md)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="run without a key: anyone who can reach the endpoints can forge messages")
+    add_zenoh_access_arguments(parser)
+
+
+def add_zenoh_access_arguments(parser: argparse.ArgumentParser) -> None:
+    """Who may open a Zenoh link to this process at all (TLS certificates, user/password): world, robot, router."""
     parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"), default=None,
                         help="PEM files for tls/HOST:PORT endpoints: the CA, this process's certificate and key "
                              "(mutual TLS: peers without a CA-signed certificate cannot connect; docs/security.md)")
-    parser.add_argument("--insecure", action="store_true",
-                        help="run without a key: anyone who can reach the endpoints can forge messages")
+    parser.add_argument("--login", default=None, metavar="FILE",
+                        help="Zenoh user/password: a mode-600 file with this process's USER:PASSWORD line")
+    parser.add_argument("--users", default=None, metavar="FILE",
+                        help="Zenoh user/password: a mode-600 file of the USER:PASSWORD lines this process admits "
+                             "(needs --login); peers presenting none of them are refused at the handshake")
+
+
+def zenoh_access_from_args(args: argparse.Namespace) -> dict:
+    """`tls=` and `login=` for `bridge.zenoh_conf.open_session`, from the options above (bad files: exit 2)."""
+    from bridge.zenoh_conf import Login, TlsFiles
+
+    login = Login.from_files(args.login, args.users) if args.login or args.users else None
+    return {"tls": TlsFiles(*args.tls) if args.tls else None, "login": login}
 
 
 # -- options several subcommands share (each imports what it needs only when called) -------------------------------

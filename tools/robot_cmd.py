@@ -32,10 +32,10 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridge import world_link as wl
-    from bridge.zenoh_conf import EndpointError, TlsFiles, check_endpoint, open_session
+    from bridge.zenoh_conf import EndpointError, check_endpoint, open_session
     from sim.robot_proc import JoinError, RobotProcess
     from sim.signals import StopOnSignals
-    from tools.cli import UsageError
+    from tools.cli import UsageError, zenoh_access_from_args
     from tools.key_cmd import key_from_args
 
     listen = args.listen
@@ -53,12 +53,13 @@ def run(args: argparse.Namespace) -> int:
     except (EndpointError, wl.WireError) as exc:
         raise UsageError(str(exc)) from None
     key = key_from_args(args)
+    access = zenoh_access_from_args(args)
     stopper = StopOnSignals().__enter__()  # SIGINT/SIGTERM: BYE, radio off, sessions closed, exit 130/143
     stop = stopper.event
     try:
         with open_session(listen=listen, connect=args.connect, mode=args.mode,
                           allow_remote=args.allow_remote, lease_ms=args.lease_ms,
-                          tls=TlsFiles(*args.tls) if args.tls else None) as session:
+                          **access) as session:
             robot = RobotProcess(session, args.name, realm=args.realm, seed=args.seed, stop=stop,
                                  join_timeout_s=args.join_timeout, key=key)
             try:

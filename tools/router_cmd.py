@@ -29,21 +29,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="another router to link with (repeatable)")
     parser.add_argument("--allow-remote", action="store_true",
                         help="allow non-loopback endpoints (the default refuses them)")
+    from tools.cli import add_zenoh_access_arguments
+
+    add_zenoh_access_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.cli import zenoh_access_from_args
     from tools.errors import UsageError
 
     listen = args.listen or [DEFAULT_LISTEN]
     try:
         for endpoint in listen + args.connect:
             check_endpoint(endpoint, allow_remote=args.allow_remote)
+        access = zenoh_access_from_args(args)
     except EndpointError as exc:
         raise UsageError(str(exc)) from None
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return _serve(listen, args, stop)
+        return _serve(listen, args, stop, access)
     except zenoh.ZError as exc:
         print(f"maslam router: error: cannot open a router on {', '.join(listen)}: {exc}", file=sys.stderr)
         return 1
@@ -52,8 +57,9 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
 
 
-def _serve(listen: list[str], args: argparse.Namespace, stop: threading.Event) -> int:
-    with open_session(listen=listen, connect=args.connect, mode="router", allow_remote=args.allow_remote) as s:
+def _serve(listen: list[str], args: argparse.Namespace, stop: threading.Event, access: dict) -> int:
+    with open_session(listen=listen, connect=args.connect, mode="router", allow_remote=args.allow_remote,
+                      **access) as s:
         for locator in listening_locators(s):
             print(locator, flush=True)
         log.info("router %s running", s.info.zid())

@@ -42,11 +42,11 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from bridge import world_link as wl
-    from bridge.zenoh_conf import EndpointError, TlsFiles, check_endpoint, listening_locators, open_session
+    from bridge.zenoh_conf import EndpointError, check_endpoint, listening_locators, open_session
     from sim.report import summary_table, write_json
     from sim.signals import StopOnSignals
     from sim.world_proc import NoRobotError, World, WorldOptions
-    from tools.cli import UsageError, mission_from_args, recorder_from_args
+    from tools.cli import UsageError, mission_from_args, recorder_from_args, zenoh_access_from_args
     from tools.key_cmd import key_from_args
 
     try:
@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if args.particles > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
     key = key_from_args(args)
+    access = zenoh_access_from_args(args)
     cfg, out = mission_from_args(args, "-world")
     cfg.recorder = recorder_from_args(args, out, world=True)
     options = WorldOptions(realm=args.realm, frame_encoding=wl.FrameEncoding.PNG if args.frames == "png"
@@ -76,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with open_session(listen=args.listen, connect=args.connect, mode=args.mode,
                           allow_remote=args.allow_remote, lease_ms=args.lease_ms,
-                          tls=TlsFiles(*args.tls) if args.tls else None) as session:
+                          **access) as session:
             for locator in listening_locators(session):
                 print(locator, flush=True)
             world = World(cfg, session, options, stop)
