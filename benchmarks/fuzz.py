@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import struct
 import sys
 import time
@@ -42,36 +43,42 @@ class Row:
     kinds: dict[str, int] = field(default_factory=dict)
 
 
-def _mutate(rng: np.random.Generator, seeds: list[bytes]) -> bytes:
+def _mutate(rng: random.Random, seeds: list[bytes]) -> bytes:
+    """One mutated input. Python's own generator: each input takes a dozen scalar draws, where numpy's per-call
+    overhead cost more than most targets' parsing."""
+    randrange = rng.randrange
     if rng.random() < 0.125:
-        return rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
-    data = bytearray(seeds[int(rng.integers(len(seeds)))])
-    for _ in range(int(rng.integers(1, 5))):
-        op = int(rng.integers(7))
+        return rng.randbytes(randrange(300))
+    data = bytearray(seeds[randrange(len(seeds))])
+    for _ in range(randrange(1, 5)):
+        op = randrange(7)
         n = len(data)
         if op == 0 and n:  # flip bits
-            for _ in range(int(rng.integers(1, 4))):
-                pos = int(rng.integers(n * 8))
+            for _ in range(randrange(1, 4)):
+                pos = randrange(n * 8)
                 data[pos >> 3] ^= 1 << (pos & 7)
         elif op == 1 and n:  # a boundary byte
-            data[int(rng.integers(n))] = int(rng.choice([0x00, 0x01, 0x7F, 0x80, 0xFE, 0xFF]))
+            data[randrange(n)] = _BOUNDARY[randrange(len(_BOUNDARY))]
         elif op == 2:  # insert bytes
-            pos = int(rng.integers(n + 1))
-            data[pos:pos] = rng.integers(0, 256, int(rng.integers(1, 9)), dtype=np.uint8).tobytes()
+            pos = randrange(n + 1)
+            data[pos:pos] = rng.randbytes(randrange(1, 9))
         elif op == 3 and n:  # delete bytes
-            pos = int(rng.integers(n))
-            del data[pos:pos + int(rng.integers(1, 9))]
+            pos = randrange(n)
+            del data[pos:pos + randrange(1, 9)]
         elif op == 4 and n:  # truncate
-            del data[int(rng.integers(n)):]
+            del data[randrange(n):]
         elif op == 5 and n:  # duplicate a chunk
-            a = int(rng.integers(n))
-            b = min(n, a + int(rng.integers(1, 33)))
+            a = randrange(n)
+            b = min(n, a + randrange(1, 33))
             data[a:a] = data[a:b]
         elif op == 6:  # splice with another seed
-            other = seeds[int(rng.integers(len(seeds)))]
-            cut = int(rng.integers(len(data) + 1))
-            data = data[:cut] + other[int(rng.integers(len(other) + 1)):]
+            other = seeds[randrange(len(seeds))]
+            cut = randrange(len(data) + 1)
+            data = data[:cut] + other[randrange(len(other) + 1):]
     return bytes(data)
+
+
+_BOUNDARY = (0x00, 0x01, 0x7F, 0x80, 0xFE, 0xFF)
 
 
 # -- targets: (valid inputs to mutate, the function under test) ------------------------------------------------
@@ -269,15 +276,94 @@ def _servo_config() -> tuple[list[bytes], Target]:
     return [json.dumps(doc).encode()], lambda d: parse_servo_config(loads_json(d, "fuzz.json"), "fuzz.json")
 
 
+def _team_node() -> tuple[list[bytes], Target]:
+    """The team engine behind the codec: acks, teammates, landmark merges into a real map."""
+    from bridge import crc
+    from phone_app import team
+
+    seeds, _ = _team()
+    node = team.TeamNode(0, 16, 16)
+    grid = np.zeros((16, 16), np.int16)
+    kind = np.zeros((16, 16), np.uint8)
+    seen = np.zeros((16, 16), bool)
+    clock = [0]
+
+    def target(d: bytes) -> object:
+        if len(d) > 2 and d[-1] & 1:
+            d = d[:-2] + struct.pack("<H", crc.x25(d[:-2]))
+        clock[0] += 40_000
+        return node.receive(d, clock[0], grid=grid, kind=kind, seen=seen)
+    return seeds, target
+
+
+def _irlap() -> tuple[list[bytes], Target]:
+    """Both IrLAP stations fed frames: the seeds are every frame of a real discovery, connection, data exchange and
+    disconnection between a Primary and a Secondary, so mutations land in every state's handlers."""
+    from bridge.irda import irlap
+
+    def pair() -> tuple[irlap.Primary, irlap.Secondary]:
+        return (irlap.Primary(0x1234ABCD, "phone", irlap.Qos.station()),
+                irlap.Secondary(0x0BADF00D, "chip", irlap.Qos.station(data_size=64)))
+
+    pri, sec = pair()
+    seeds: list[bytes] = []
+    to_sec: list[bytes] = []
+    to_pri: list[bytes] = []
+    for step in range(400):
+        now = step * 5_000
+        if step == 60:
+            pri.send(b"play motion 3" * 8)
+            sec.send(b"motion done" * 6)
+        if step == 300:
+            pri.disconnect()
+        out_pri = [f for raw in to_pri for f in pri.feed(raw, now)] + pri.tick(now)
+        out_sec = [f for raw in to_sec for f in sec.feed(raw, now)] + sec.tick(now)
+        seeds += out_pri + out_sec
+        to_sec, to_pri = out_pri, out_sec
+    if len(seeds) < 10:
+        raise RuntimeError(f"irlap: the stations exchanged only {len(seeds)} frames; no seeds to mutate")
+    stations = list(pair())
+    clock = [0]
+
+    def target(d: bytes) -> object:
+        clock[0] += 3_000
+        station = stations[clock[0] // 3_000 % 2]
+        station.feed(d, clock[0])
+        station.recv()
+        return station.pop_events()
+    return seeds, target
+
+
+def _host_mux() -> tuple[list[bytes], Target]:
+    from bridge import dynamixel as dx
+    from bridge import phonelink as pl
+    from firmware_emu.controller import HostMux
+
+    seeds = [dx.read(3, 36, 2) + pl.play(1, 3, 1).encode(), pl.hello(2).encode() + dx.instruction(1, dx.PING),
+             dx.sync_write(30, 2, {i: b"\x00\x02" for i in range(1, 19)}),
+             pl.flash_write(3, 64, b"\x55" * 40).encode()]
+    mux = HostMux()
+    clock = [0]
+
+    def target(d: bytes) -> object:
+        clock[0] += 1_000
+        return mux.feed(d, clock[0])
+    return seeds, target
+
+
 TARGETS: dict[str, Callable[[], tuple[list[bytes], Target]]] = {
     "team": _team, "world_link": _world_link, "auth": _auth, "l2cap": _l2cap, "phonelink": _phonelink,
     "dynamixel": _dynamixel, "bus": _bus, "sir": _sir, "flash": _flash, "arena_text": _arena_text,
     "arena_png": _arena_png, "mtn": _mtn, "motion512": _motion512, "project": _project, "servo_config": _servo_config,
+    "team_node": _team_node, "irlap": _irlap, "host_mux": _host_mux,
 }
 
 
-def fuzz(name: str, count: int, seed: int = 0, hang_s: float = 1.0) -> Row:
-    """Feed `count` inputs to one target; a non-MaslamError exception is a crash, a slow input a hang."""
+CHUNK = 50_000  # inputs per job: a target's inputs are the same whatever --jobs is
+
+
+def fuzz_chunk(name: str, chunk: int, count: int, seed: int = 0, hang_s: float = 1.0) -> Row:
+    """Feed `count` inputs, chunk `chunk` of one target's campaign, to a fresh target."""
     seeds, target = TARGETS[name]()
     accepted = 0
     for s in seeds:  # valid inputs must go through: otherwise the mutations test nothing
@@ -288,7 +374,7 @@ def fuzz(name: str, count: int, seed: int = 0, hang_s: float = 1.0) -> Row:
             pass
     if not accepted:
         raise RuntimeError(f"{name}: no seed input is accepted; the fuzzer would test only the first check")
-    rng = np.random.default_rng([seed, list(TARGETS).index(name)])
+    rng = random.Random(f"{seed}/{name}/{chunk}")
     row = Row(name)
     started = time.perf_counter()
     for _ in range(count):
@@ -303,9 +389,10 @@ def fuzz(name: str, count: int, seed: int = 0, hang_s: float = 1.0) -> Row:
             kind = f"crash {type(exc).__name__}"
             row.crashes += 1
             if not row.first_crash:
-                row.first_crash = f"{type(exc).__name__}: {exc} <- {data[:64].hex()}"
+                row.first_crash = f"{type(exc).__name__}: {exc} <- chunk {chunk}: {data[:64].hex()}"
         took = time.perf_counter() - t0
-        row.slowest_s = max(row.slowest_s, took)
+        if took > row.slowest_s:
+            row.slowest_s = took
         row.hangs += took > hang_s
         row.kinds[kind] = row.kinds.get(kind, 0) + 1
         row.inputs += 1
@@ -313,24 +400,69 @@ def fuzz(name: str, count: int, seed: int = 0, hang_s: float = 1.0) -> Row:
     return row
 
 
+def _chunks(count: int) -> list[tuple[int, int]]:
+    return [(i, min(CHUNK, count - i * CHUNK)) for i in range((count + CHUNK - 1) // CHUNK)]
+
+
+def merge(rows: list[Row]) -> Row:
+    """One target's chunks as one row (inputs/s is then per core: the chunks' own seconds summed)."""
+    out = Row(rows[0].name)
+    for r in rows:
+        out.inputs += r.inputs
+        out.seconds += r.seconds
+        out.crashes += r.crashes
+        out.hangs += r.hangs
+        out.slowest_s = max(out.slowest_s, r.slowest_s)
+        out.first_crash = out.first_crash or r.first_crash
+        for k, v in r.kinds.items():
+            out.kinds[k] = out.kinds.get(k, 0) + v
+    return out
+
+
+def fuzz(name: str, count: int, seed: int = 0, hang_s: float = 1.0) -> Row:
+    """Feed `count` inputs to one target; a non-MaslamError exception is a crash, a slow input a hang."""
+    return merge([fuzz_chunk(name, chunk, n, seed, hang_s) for chunk, n in _chunks(count)])
+
+
+def _quiet() -> None:
+    """The engines log what they refuse (a warning each); a million refusals would bury the table."""
+    import logging
+
+    logging.disable(logging.WARNING)
+
+
 def main(argv: list[str] | None = None) -> int:
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
     parser = argparse.ArgumentParser(prog="python -m benchmarks.fuzz", description=__doc__.split("\n")[0])
     parser.add_argument("--count", type=int, default=10_000, help="inputs per target (default 10000)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only", default="", help="comma-separated targets (default all): " + ", ".join(TARGETS))
     parser.add_argument("--hang-s", type=float, default=1.0, help="an input slower than this is a hang (default 1)")
+    parser.add_argument("--jobs", type=int, default=1, help=f"processes; each runs chunks of {CHUNK:,} inputs "
+                        "(the same inputs whatever the number)")
     parser.add_argument("--json", default=None, help="also write the rows to this file")
     args = parser.parse_args(argv)
     names = [n.strip() for n in args.only.split(",") if n.strip()] or list(TARGETS)
     unknown = [n for n in names if n not in TARGETS]
     if unknown:
         parser.error(f"unknown target(s) {unknown}; choose from {', '.join(TARGETS)}")
+    if args.count < 1 or args.jobs < 1:
+        parser.error("--count and --jobs must be at least 1")
+    jobs = [(name, chunk, n) for name in names for chunk, n in _chunks(args.count)]
+    done: dict[str, list[Row]] = {name: [] for name in names}
+    with ProcessPoolExecutor(args.jobs, initializer=_quiet) as pool, \
+            tqdm(total=len(names) * args.count, unit="input", unit_scale=True, file=sys.stderr, leave=False) as bar:
+        futures = [pool.submit(fuzz_chunk, name, chunk, n, args.seed, args.hang_s) for name, chunk, n in jobs]
+        for (name, _, n), future in zip(jobs, futures, strict=True):
+            done[name].append(future.result())
+            bar.update(n)
     print(f"{'target':<13} {'inputs':>10} {'inputs/s':>10} {'refused %':>9} {'crashes':>7} {'hangs':>5} "
           f"{'slowest ms':>10}")
-    rows = []
-    for name in names:
-        row = fuzz(name, args.count, args.seed, args.hang_s)
-        rows.append(row)
+    rows = [merge(done[name]) for name in names]
+    for row in rows:
         refused = 100 * row.kinds.get("refused", 0) / max(row.inputs, 1)
         print(f"{row.name:<13} {row.inputs:>10,} {row.inputs / max(row.seconds, 1e-9):>10,.0f} {refused:>9.1f} "
               f"{row.crashes:>7} {row.hangs:>5} {row.slowest_s * 1000:>10.1f}", flush=True)

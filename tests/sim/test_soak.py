@@ -1,0 +1,55 @@
+"""The soak's watcher (`python -m benchmarks.soak`): it must see what it is for — a counter that falls, a buffer
+that keeps growing — and a short real mission must show neither."""
+
+from __future__ import annotations
+
+from benchmarks.soak import Sample, Watcher, findings, walk
+from sim.mission import Mission, MissionConfig
+from world.arena import load_arena
+
+
+def _samples(sizes: list[dict[str, int]], counters: list[dict[str, int]]) -> list[Sample]:
+    return [Sample(minute=i + 1.0, rss_mib=100.0 + i, sizes=s, counters=c)
+            for i, (s, c) in enumerate(zip(sizes, counters, strict=True))]
+
+
+def test_findings_flag_a_falling_counter_a_huge_one_and_a_growing_buffer_but_not_a_bounded_one():
+    sizes = [{"R.queue": 10 * i, "R.cache": min(40, 10 * i), "R.embodiment.pose_errors": 60 * i} for i in range(8)]
+    counters = [{"R.counters.sent": 5 * i, "R.counters.seq": 7 - i if i > 4 else i, "R.counters.big": i << 31}
+                for i in range(8)]
+    out = findings(_samples(sizes, counters))
+    assert [g["path"] for g in out["containers_growing"]] == ["R.queue"]
+    assert [g["path"] for g in out["records_growing_by_design"]] == ["R.embodiment.pose_errors"]
+    assert out["counters_that_fell"] == ["R.counters.seq"]
+    assert out["counters_over_int32"] == ["R.counters.big"]
+    assert out["rss_mib_at_5"] == 104.0 and out["rss_growth_5_to_end_mib"] == 3.0
+
+
+def test_walk_finds_counters_and_buffers_by_path():
+    class Counters:
+        def __init__(self) -> None:
+            self.sent = 3
+
+    class Node:
+        def __init__(self) -> None:
+            self.counters = Counters()
+            self.inbox = [b"a", b"b"]
+            self.mission = object()  # a back-reference: not followed
+
+    sizes, counters = walk(Node(), "N")
+    assert counters == {"N.counters.sent": 3}
+    assert sizes["N.inbox"] == 2 and not any(p.startswith("N.mission") for p in sizes)
+
+
+def test_a_short_two_robot_mission_keeps_its_counters_rising_and_its_state_bounded():
+    watcher = Watcher(every_s=5)
+    mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=2, minutes=0.5, seed=1, recorder=watcher))
+    try:
+        mission.run()
+    finally:
+        mission.close()
+    assert len(watcher.samples) == 6
+    out = findings(watcher.samples)
+    assert out["counters_watched"] > 100 and out["containers_watched"] > 100
+    assert out["counters_that_fell"] == [] and out["counters_over_int32"] == []
+    assert out["largest_counter"][1] > 0
