@@ -4,9 +4,10 @@ Why: issue 18 found a traceback in 14 of 121 bad files by hand; a parser is only
 make it do anything but return a result or raise its own error (a `MaslamError`: the kind the command line turns
 into one line). For each target this feeds `--count` inputs, each a seeded mutation of a valid input (bit flips,
 byte inserts and deletions, truncation, duplicated or spliced chunks, boundary bytes) or, one in eight, random
-bytes; a *crash* is any other exception, a *hang* an input that takes longer than `--hang-s`. It prints one row per
-target: inputs, inputs/s, crashes, hangs, and the first crashing input (hex) to reproduce it. Seeded: the same
-`--seed` and `--count` feed the same inputs. No coverage-guided fuzzer is used (none installs cleanly here); the
+bytes; a *crash* is any other exception, a *hang* an input that takes more than `--hang-s` of CPU time (wall time
+on a shared machine measures the neighbours: at load 20 a 10 ms input can wait a second). It prints one row per
+target: inputs, inputs/s (per core), crashes, hangs, and the first crashing input (hex) to reproduce it. Seeded: the
+same `--seed` and `--count` feed the same inputs. No coverage-guided fuzzer is used (none installs cleanly here); the
 mutations start from real messages and files, which is what reaches deep into these small parsers.
 
     python -m benchmarks.fuzz --count 100000          # every target
@@ -40,6 +41,7 @@ class Row:
     hangs: int = 0
     slowest_s: float = 0.0
     first_crash: str = ""
+    slowest_input: str = ""  # chunk and hex (first 64 bytes) of the slowest input, to time it alone
     kinds: dict[str, int] = field(default_factory=dict)
 
 
@@ -376,10 +378,10 @@ def fuzz_chunk(name: str, chunk: int, count: int, seed: int = 0, hang_s: float =
         raise RuntimeError(f"{name}: no seed input is accepted; the fuzzer would test only the first check")
     rng = random.Random(f"{seed}/{name}/{chunk}")
     row = Row(name)
-    started = time.perf_counter()
+    started = time.process_time()
     for _ in range(count):
         data = _mutate(rng, seeds)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             target(data)
             kind = "ok"
@@ -390,13 +392,14 @@ def fuzz_chunk(name: str, chunk: int, count: int, seed: int = 0, hang_s: float =
             row.crashes += 1
             if not row.first_crash:
                 row.first_crash = f"{type(exc).__name__}: {exc} <- chunk {chunk}: {data[:64].hex()}"
-        took = time.perf_counter() - t0
+        took = time.process_time() - t0
         if took > row.slowest_s:
             row.slowest_s = took
+            row.slowest_input = f"chunk {chunk}: {data[:64].hex()}"
         row.hangs += took > hang_s
         row.kinds[kind] = row.kinds.get(kind, 0) + 1
         row.inputs += 1
-    row.seconds = time.perf_counter() - started
+    row.seconds = time.process_time() - started  # CPU seconds: inputs/s is per core
     return row
 
 
@@ -412,7 +415,8 @@ def merge(rows: list[Row]) -> Row:
         out.seconds += r.seconds
         out.crashes += r.crashes
         out.hangs += r.hangs
-        out.slowest_s = max(out.slowest_s, r.slowest_s)
+        if r.slowest_s >= out.slowest_s:
+            out.slowest_s, out.slowest_input = r.slowest_s, r.slowest_input
         out.first_crash = out.first_crash or r.first_crash
         for k, v in r.kinds.items():
             out.kinds[k] = out.kinds.get(k, 0) + v
@@ -440,7 +444,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--count", type=int, default=10_000, help="inputs per target (default 10000)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only", default="", help="comma-separated targets (default all): " + ", ".join(TARGETS))
-    parser.add_argument("--hang-s", type=float, default=1.0, help="an input slower than this is a hang (default 1)")
+    parser.add_argument("--hang-s", type=float, default=1.0,
+                        help="an input taking more CPU seconds than this is a hang (default 1)")
     parser.add_argument("--jobs", type=int, default=1, help=f"processes; each runs chunks of {CHUNK:,} inputs "
                         "(the same inputs whatever the number)")
     parser.add_argument("--json", default=None, help="also write the rows to this file")
