@@ -143,14 +143,15 @@ class AssembledRobot:
         self._radio_seed = streams.int_seed("radio")
 
     def switch_radio_on(self, session, realm: str, distance_m: Callable[[str, str], float], clock=None,
-                        key: MissionKey | None = None) -> None:
+                        key: MissionKey | None = None, windowed=None) -> None:  # noqa: ANN001
         """At deployment the phone joins the team: radio on, presence announced (`clock` None = wall time).
-        With the mission `key` every radio frame is sealed and checked (bridge.auth); None is `--insecure`."""
+        With the mission `key` every radio frame is sealed and checked (bridge.auth); None is `--insecure`.
+        `windowed` (a `bridge.l2cap.windowed.WindowedNetwork`): the lockstep team radio of `sim.mission`."""
         faults = self.spec.faults
         self.radio = BluetoothDevice(self.name, self.addr, session, clock=clock, distance_m=distance_m,
                                      seed=self._radio_seed, realm=realm,
                                      link_model=faults.link_model() if faults is not None else None,
-                                     auth=None if key is None else Authenticator(key))
+                                     auth=None if key is None else Authenticator(key), windowed=windowed)
         self.phone.attach_radio(self.radio)
 
     def tick_hardware(self, now_us: int) -> None:

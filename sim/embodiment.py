@@ -99,7 +99,11 @@ class Embodiment:
 
     def frame(self, camera: CameraModel, others: Sequence[Embodiment]) -> np.ndarray:
         """What the phone's camera sees now (the other robots painted in their colours)."""
-        painted = [(o.body.pose[0], o.body.pose[1], body_colour(o.index)) for o in others]
+        return self.frame_painted(camera, [(o.body.pose[0], o.body.pose[1], body_colour(o.index)) for o in others])
+
+    def frame_painted(self, camera: CameraModel, painted: Sequence[tuple[float, float, tuple[int, int, int]]],
+                      ) -> np.ndarray:
+        """`frame` with the other robots given as (x, y, paint): where a lockstep run last saw them."""
         x, y, z, yaw, pitch, roll = self.body.camera_pose()
         pose = (x, y, z, yaw, camera.pitch_rad + pitch, roll)  # mounting pitch + gait sway
         blur = min(1.0, self.body.camera_rate() * BLUR_PER_RAD_S)

@@ -20,7 +20,9 @@ from tqdm import tqdm
 
 from bridge import phonelink, zenoh_conf
 from bridge.auth import MissionKey
+from bridge.l2cap.windowed import WindowedNetwork
 from bridge.stream import memory_pair
+from bridge.world_link import robot_bdaddr
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.motion.playback import DEFAULT_TICK_US
@@ -31,7 +33,7 @@ from phone_app import method
 from phone_app.budget import PHONE_MHZ
 from phone_app.localization import PARTICLES
 from sim.assembly import SERVOS, LinkFaults, RobotSpec, build_robot
-from sim.embodiment import Embodied, Embodiment, StepTap
+from sim.embodiment import Embodied, Embodiment, StepTap, body_colour
 from sim.metrics import Judged, Scoreboard
 from sim.phone_units import to_phone_pose
 from sim.streams import calibration_generator
@@ -45,6 +47,11 @@ log = logging.getLogger(__name__)
 TICK_US = DEFAULT_TICK_US  # the controller's tick: everything mechanical and electronic advances in these steps
 ACCEL_PERIOD_US = 10_000  # the LIS302DL's 100 Hz output rate
 SAMPLE_PERIOD_US = 1_000_000  # scoring, pose errors and the video: once a simulated second
+# The lockstep window (docs/speed.md): robots meet only at its boundaries. A robot's camera and collisions see the
+# others where they were at the last boundary, a radio frame or presence change reaches a teammate at the next
+# boundary at the earliest, and deployments are decided there. The same in one process and in `--procs N`, so
+# both give the same metrics. Five ticks: 1 s (the sample period) is a whole number of windows.
+WINDOW_US = 5 * TICK_US
 
 
 @dataclass
@@ -120,8 +127,9 @@ class Robot(Embodied):
         self.hw = build_robot(spec, mission.motion_set, bus_tap, irda_tap)
         self.phone, self.addr = self.hw.phone, self.hw.addr
         self.bus, self.controller, self.ir_wire_ends = self.hw.bus, self.hw.controller, self.hw.ir_wire_ends
-        self.session = mission.stack.enter_context(zenoh_conf.open_session(listen=mission.endpoint_for(index),
-                                                                           connect=mission.connect_for(index)))
+        self.session = mission.stack.enter_context(zenoh_conf.open_session(
+            listen=mission.endpoint_for(index), connect=mission.connect_for(index),
+            allow_remote=mission.allow_remote))
         self.embodiment = Embodiment(index, self.name, cfg.arena, spec.streams, cfg.step_tap)
 
     @property
@@ -131,9 +139,10 @@ class Robot(Embodied):
     def deploy(self, now_us: int) -> None:
         self.embodiment.deploy(now_us)
         self.hw.switch_radio_on(self.session, self.mission.realm, self.mission.distance_between,
-                                clock=self.mission.clock, key=self.mission.key)
+                                clock=self.mission.clock, key=self.mission.key, windowed=self.mission.network)
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
+        """One tick; `others` are the other robots' positions at the last window boundary."""
         self.hw.tick_hardware(now_us)
         self.embodiment.move(now_us, self.hw.joint_positions(), others)
         torques = self.body.joint_torques()
@@ -151,13 +160,47 @@ class _Halt(Exception):
     """Raised by the stop check (a clock event) to leave the clock's loop at a tick boundary."""
 
 
+@dataclass
+class Seen:
+    """A robot as every robot of the run saw it at the last window boundary."""
+
+    deployed: bool = False
+    gone: bool = False
+    x: float = 0.0
+    y: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.deployed and not self.gone
+
+
+class LocalExchange:
+    """The window exchange of a run in one process: its own report is everyone's."""
+
+    def gather(self, report: dict) -> list[dict]:
+        return [report]
+
+    def release(self, reports: list[dict], next_boundary_us: int, records: bool) -> None:
+        return None
+
+    def finish(self, reports: list[dict]) -> list[dict]:
+        return []
+
+
 class Mission:
     interrupted = False
 
-    def __init__(self, cfg: MissionConfig) -> None:
+    def __init__(self, cfg: MissionConfig, local: list[int] | None = None, exchange=None,  # noqa: ANN001
+                 placement=None, key: MissionKey | None = None) -> None:
+        """`local`: the robots this process runs (default all); `exchange` and `placement` come from
+        `sim.lockstep` for a run over several processes (default: one process, robots on unix sockets)."""
         if cfg.agents < 1:
             raise ValueError(f"agents must be >= 1, got {cfg.agents}")
         self.cfg = cfg
+        self.local = list(range(cfg.agents)) if local is None else sorted(local)
+        self.exchange = exchange if exchange is not None else LocalExchange()
+        self.placement = placement
+        self.allow_remote = bool(getattr(placement, "allow_remote", False))
         self.clock = VirtualClock()
         self.motion_set, _warnings = load_project(default_motion_path())
         self.camera = CameraModel()
@@ -167,10 +210,20 @@ class Mission:
         self.realm = f"run{cfg.seed}"
         # A fresh random key per run (never from the seeded streams): it changes only the radio's trailer bytes,
         # so the same seed still gives the same metrics (tests/sim/test_security.py).
-        self.key = MissionKey.generate()
+        self.key = key if key is not None else MissionKey.generate()
+        self.network = WindowedNetwork(self.realm, {robot_bdaddr(i): i for i in range(cfg.agents)}, WINDOW_US)
+        self.seen = [Seen() for _ in range(cfg.agents)]
+        self._deploy_at: dict[int, int] = {}
         self.robots: list[Robot] = []
-        for i in range(cfg.agents):
+        for i in self.local:
             self.robots.append(Robot(self, i))
+        # Robots run by other processes, as the scoring sees them (sim.lockstep.RemoteRobot); none in one process.
+        self.remote: dict[int, object] = {}
+        if len(self.local) < cfg.agents:
+            from sim.lockstep import RemoteRobot
+
+            self.remote = {i: RemoteRobot(self.spec_for(i)) for i in range(cfg.agents) if i not in self.local}
+        self.remote_faults: list[dict] = []
         self.score = Scoreboard(cfg.arena, cfg.video_path)
         self.frames_rendered = 0
         self.recorder = cfg.recorder
@@ -195,34 +248,36 @@ class Mission:
 
     # -- Zenoh endpoints: robot 0 listens on a unix socket; the others connect to it and listen on their own
     def endpoint_for(self, index: int) -> str:
+        if self.placement is not None:
+            return self.placement.listen_for(index)
         return f"unixsock-stream/{self._dir / f'robot{index}.sock'}"
 
     def connect_for(self, index: int) -> list[str]:
+        if self.placement is not None:
+            return self.placement.connect_for(index)
         return [self.endpoint_for(j) for j in range(index)]
 
     def distance_between(self, addr_a: str, addr_b: str) -> float:
-        bodies = {r.addr: r.body for r in self.robots if r.active}
-        a, b = bodies.get(addr_a), bodies.get(addr_b)
-        if a is None or b is None:
+        """How far apart two radios are, where the robots were at the last window boundary (1e9: not out)."""
+        a, b = self.network.robot_of.get(addr_a), self.network.robot_of.get(addr_b)
+        if a is None or b is None or not self.seen[a].active or not self.seen[b].active:
             return 1e9
-        return math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1])
+        return math.hypot(self.seen[a].x - self.seen[b].x, self.seen[a].y - self.seen[b].y)
 
     # -- scheduling
     def _tick(self) -> None:
         now = self.clock.now_us
         for robot in self.robots:
-            if robot.body is None and not robot.embodiment.gone:
-                due = robot.index * self.cfg.deploy_interval_s * US_PER_S
-                if now >= due and start_cell_free(self.cfg.arena, [r.embodiment for r in self.robots]):
-                    robot.deploy(now)
+            if robot.body is None and not robot.embodiment.gone and self._deploy_at.get(robot.index) == now:
+                robot.deploy(now)
             leave = self.cfg.leave.get(robot.name)
             if robot.active and leave is not None and now >= leave * US_PER_S:
                 robot.embodiment.gone = True
                 robot.hw.radio.close()
-        active = [r for r in self.robots if r.active]
-        for robot in active:
-            others = [o.embodiment.xy for o in active if o is not robot]
-            robot.tick(now, others)
+        seen = [(i, s.x, s.y) for i, s in enumerate(self.seen) if s.active]
+        for robot in self.robots:
+            if robot.active:
+                robot.tick(now, [(x, y) for i, x, y in seen if i != robot.index])
         if self.recorder is not None:
             self.recorder.tick(now)
 
@@ -240,18 +295,58 @@ class Mission:
             if not phone.ready_for_frame(now):
                 phone.frame_not_taken(now)
                 continue
-            others = [o.embodiment for o in self.robots if o.active and o is not robot]
-            frame = robot.embodiment.frame(self.camera, others)
+            painted = [(s.x, s.y, body_colour(i)) for i, s in enumerate(self.seen) if s.active and i != robot.index]
+            frame = robot.embodiment.frame_painted(self.camera, painted)
             self.frames_rendered += 1
             phone.on_frame(now, frame)
 
     def judged(self) -> list[Judged]:
-        return [r.judged() for r in self.robots]
+        """Every robot of the run in index order: this process's as they are, the others' from their reports."""
+        local = {r.index: r for r in self.robots}
+        return [local[i].judged() if i in local else self.remote[i].judged() for i in range(self.cfg.agents)]
 
     def _sample(self) -> None:
         self.score.sample(self.clock.now_s, self.judged())
         if self.recorder is not None:
             self.recorder.sample(self.clock.now_us)
+
+    # -- the window exchange (the same in one process and over several: sim.lockstep)
+    def start_clock(self) -> None:
+        """The periodic work of this process's robots, on its clock, and the first deployment (at time 0)."""
+        self.apply_window([], self.clock.now_us)
+        self.clock.every(TICK_US, self._tick)
+        self.clock.every(ACCEL_PERIOD_US, self._accel_tick, start_us=ACCEL_PERIOD_US // 2)
+        self.clock.every(self.robots[0].phone.cfg.frame_period_us, self._frame_tick, start_us=1000)
+
+    def window_report(self, records: bool) -> dict:
+        """What this process's robots did in the window just run: where they are, what their radios did, and
+        (`records`) what scoring needs of them."""
+        report = {"robots": [[r.index, r.body is not None, r.embodiment.gone, *(r.embodiment.xy if r.body else
+                                                                                (0.0, 0.0))] for r in self.robots],
+                  "radio": self.network.take_outbox()}
+        if records:
+            from sim.lockstep import robot_record
+
+            report["records"] = [robot_record(r) for r in self.robots]
+        return report
+
+    def apply_window(self, reports: list[dict], boundary_us: int) -> None:
+        """At a window boundary, every process's reports: where everyone is, the radio releases due from the
+        boundary on, and whether the next robot enters the arena now."""
+        for report in reports:
+            for index, deployed, gone, x, y in report["robots"]:
+                self.seen[index] = Seen(deployed, gone, x, y)
+            for index, record in ((rec["index"], rec) for rec in report.get("records", ())):
+                if index in self.remote:
+                    self.remote[index].update(record)
+        self.network.apply([item for report in reports for item in report["radio"]], boundary_us)
+        for i, seen in enumerate(self.seen):  # sequential deployment: robot i after robot i-1
+            if seen.deployed or seen.gone or i in self._deploy_at:
+                continue
+            if boundary_us >= i * self.cfg.deploy_interval_s * US_PER_S and start_cell_free_at(
+                    self.cfg.arena, [(s.x, s.y) for s in self.seen if s.active]):
+                self._deploy_at[i] = boundary_us
+            break
 
     def run(self, progress: bool = False, stop=None) -> dict:  # noqa: ANN001 - a threading.Event or StopOnSignals
         """The mission to `cfg.minutes` (and on to `cover_minutes` for the time to cover only). With `stop` (an
@@ -270,36 +365,64 @@ class Mission:
 
     def _run(self, progress: bool, stop) -> dict:  # noqa: ANN001
         end_us = int(self.cfg.minutes * 60 * US_PER_S)
-        if stop is not None:
-            def check_stop() -> None:
-                if stop.is_set():
-                    raise _Halt
-
-            self.clock.every(TICK_US, check_stop)
-        self.clock.every(TICK_US, self._tick)
-        self.clock.every(ACCEL_PERIOD_US, self._accel_tick, start_us=ACCEL_PERIOD_US // 2)
-        self.clock.every(self.robots[0].phone.cfg.frame_period_us, self._frame_tick, start_us=1000)
-        self.clock.every(SAMPLE_PERIOD_US, self._sample, start_us=SAMPLE_PERIOD_US)
-        seconds = int(math.ceil(end_us / US_PER_S))
-        with tqdm(total=seconds, unit="sim s", disable=not progress, leave=False, desc="mission") as bar:
-            for s in range(1, seconds + 1):
-                self.clock.run_until(min(s * US_PER_S, end_us))
-                bar.update(1)
-                if self.cfg.stop_when_covered and self.score.time_to_cover_s is not None:
-                    end_us = s * US_PER_S
-                    break
-        metrics = self.metrics(end_us / (60 * US_PER_S))
-        if self.cfg.stop_when_covered:
-            metrics["stopped_when_covered"] = self.score.time_to_cover_s is not None
         horizon_us = int((self.cfg.cover_minutes or 0) * 60 * US_PER_S)
+        self.start_clock()
+        metrics = None
+        phase_end = end_us
+        boundary = 0
+        records = True
+        with tqdm(total=int(math.ceil(end_us / US_PER_S)), unit="sim s", disable=not progress, leave=False,
+                  desc="mission") as bar:
+            while True:
+                boundary = min(boundary + WINDOW_US, phase_end)
+                self.clock.run_before(boundary)
+                reports = self.exchange.gather(self.window_report(records))
+                self.apply_window(reports, boundary)
+                if boundary % SAMPLE_PERIOD_US == 0:
+                    self._sample()
+                    if metrics is None:
+                        bar.update(1)
+                covered = self.score.time_to_cover_s is not None
+                if stop is not None and stop.is_set():
+                    self._finish(reports)
+                    raise _Halt
+                if metrics is None and (boundary >= end_us or (self.cfg.stop_when_covered and covered
+                                                                and boundary % SAMPLE_PERIOD_US == 0)):
+                    end_us = boundary
+                    metrics = self.metrics(end_us / (60 * US_PER_S))
+                    if self.cfg.stop_when_covered:
+                        metrics["stopped_when_covered"] = covered
+                    if horizon_us <= end_us:
+                        break
+                    phase_end = horizon_us
+                elif metrics is not None and (covered or boundary >= horizon_us):
+                    break
+                nxt = min(boundary + WINDOW_US, phase_end)
+                records = nxt % SAMPLE_PERIOD_US == 0 or nxt == phase_end
+                self.exchange.release(reports, nxt, records)
+        self._finish(reports)
+        if self.cfg.faults is not None:
+            metrics["faults"] = self.fault_counters()
         if horizon_us > end_us:
-            s = end_us // US_PER_S  # on from the last whole second: the sample there may be the first past the end
-            while self.score.time_to_cover_s is None and s * US_PER_S < horizon_us:
-                s += 1
-                self.clock.run_until(min(s * US_PER_S, horizon_us))
             metrics["time_to_cover_s"] = self.score.time_to_cover_s
             metrics["cover_horizon_s"] = horizon_us / US_PER_S
         return metrics
+
+    def _finish(self, reports: list[dict]) -> None:
+        """The run ends at this boundary: the other processes' last word (their robots' records and fault
+        counters), before the metrics are taken."""
+        for final in self.exchange.finish(reports):
+            for record in final.get("records", ()):
+                self.remote[record["index"]].update(record)
+            if final.get("faults") is not None:
+                self.remote_faults.append(final["faults"])
+
+    def final_report(self) -> dict:
+        """A worker's last word (sim.lockstep): its robots' records and its share of the fault counters."""
+        from sim.lockstep import robot_record
+
+        return {"records": [robot_record(r) for r in self.robots],
+                "faults": self.fault_counters() if self.cfg.faults is not None else None}
 
     def metrics(self, minutes: float | None = None) -> dict:
         """metrics.json as of now; `minutes` the simulated time run (default the configured minutes)."""
@@ -307,6 +430,10 @@ class Mission:
                                      self.cfg.minutes if minutes is None else minutes)
         if self.cfg.faults is not None:  # only under faults: a plain run's metrics.json keeps its keys
             metrics["faults"] = self.fault_counters()
+            for part in self.remote_faults:
+                for name, value in part.items():
+                    if name not in ("irda_ber", "irda_burst_rate", "radio_loss"):
+                        metrics["faults"][name] = metrics["faults"].get(name, 0) + value
         return metrics
 
     def fault_counters(self) -> dict:
@@ -371,5 +498,10 @@ def coverage_title(cfg: MissionConfig) -> str:
 
 def start_cell_free(arena: Arena, robots: list[Embodiment]) -> bool:
     """Sequential deployment: the next robot enters only when no active robot is within 0.3 m of the start."""
+    return start_cell_free_at(arena, [r.xy for r in robots if r.active])
+
+
+def start_cell_free_at(arena: Arena, positions: list[tuple[float, float]]) -> bool:
+    """`start_cell_free` from the active robots' positions."""
     sx, sy, _ = arena.start_pose()
-    return all(math.hypot(r.body.pose[0] - sx, r.body.pose[1] - sy) > 0.3 for r in robots if r.active)
+    return all(math.hypot(x - sx, y - sy) > 0.3 for x, y in positions)

@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "deploy": ("tools.deploy_cmd", "flash-like deploy of a motion set or servo configuration"),
     "conformance": ("tools.conformance_cmd", "Dynamixel Protocol 1.0 conformance checks against any port"),
     "arena": ("tools.arena_cmd", "check, convert and show arena files"),
+    "worker": ("tools.worker_cmd", "one process of a lockstep run (`maslam run --procs N`), on this host or another"),
     "key": ("tools.key_cmd", "write a new mission key file for `maslam world` and `maslam robot` (--key-file)"),
 }
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 import time
@@ -18,6 +19,7 @@ from tools.cli import (
     probability,
     recorder_from_args,
 )
+from tools.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +47,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="probability per byte that a burst of 2-16 garbage bytes starts on the infrared wire")
     faults.add_argument("--radio-loss", type=probability, default=0.0, metavar="P",
                         help="probability that a Bluetooth baseband packet is lost (and retransmitted), e.g. 0.3")
+    lockstep = parser.add_argument_group("lockstep over processes (docs/speed.md): the same metrics as one process")
+    lockstep.add_argument("--procs", type=positive_int, default=1,
+                          help="run the robots in N processes (one core each) meeting every 40 ms over Zenoh")
+    lockstep.add_argument("--lockstep-listen", default=None, metavar="ENDPOINT",
+                          help="--procs: where this process listens for its workers (default tcp/127.0.0.1:0)")
+    lockstep.add_argument("--workers-by-hand", action="store_true",
+                          help="--procs: start no workers; wait for `maslam worker` processes (other hosts)")
+    lockstep.add_argument("--key-file", default=None,
+                          help="--workers-by-hand: the mission key (maslam key) the workers are given too")
+    lockstep.add_argument("--allow-remote", action="store_true", help="--procs: allow non-loopback endpoints")
     add_mission_arguments(parser)
     add_record_arguments(parser)
 
@@ -68,25 +80,56 @@ def run_lidar(args: argparse.Namespace) -> int:
     return 0
 
 
-def run(args: argparse.Namespace) -> int:
+@contextlib.contextmanager
+def _mission(cfg, args: argparse.Namespace):  # noqa: ANN001, ANN202 - MissionConfig -> Mission
+    """One process's mission, or (`--procs`) the coordinator's of a lockstep run; closed on the way out."""
+    from bridge.auth import MissionKey
+    from bridge.zenoh_conf import DEFAULT_LISTEN, EndpointError, check_endpoint
     from sim.mission import Mission
+
+    if args.procs == 1:
+        mission = Mission(cfg)
+        try:
+            yield mission
+        finally:
+            mission.close()
+        return
+    from sim import lockstep
+
+    listen = args.lockstep_listen or DEFAULT_LISTEN
+    try:
+        check_endpoint(listen, allow_remote=args.allow_remote)
+    except EndpointError as exc:
+        raise UsageError(str(exc)) from None
+    if args.workers_by_hand and not args.key_file:
+        raise UsageError("--workers-by-hand: give --key-file (the same key file to every `maslam worker`)")
+    key = MissionKey.from_file(args.key_file) if args.key_file else MissionKey.generate()
+    with lockstep.coordinator(cfg, args.procs, key, listen=listen, allow_remote=args.allow_remote,
+                              spawn=not args.workers_by_hand) as mission:
+        yield mission
+
+
+def run(args: argparse.Namespace) -> int:
     from sim.report import summary_table
     from sim.signals import StopOnSignals
 
     if args.robot == "lidar":
         return run_lidar(args)
     cfg, out = mission_from_args(args)
+    if args.procs > 1:
+        if args.live:
+            raise UsageError("--live reads every robot in one process: not with --procs")
+        if args.mcap:
+            log.warning("--procs: no run.mcap (the recorder reads every robot in one process)")
+            args.mcap = False
     cfg.recorder = recorder_from_args(args, out)
     started = time.monotonic()
     # SIGINT/SIGTERM stop the mission at the next tick; it is scored as far as it got, the video is finished and
     # every Zenoh session and socket folder is closed by the normal path below (sim/signals.py).
     try:
         with StopOnSignals() as stop:
-            mission = Mission(cfg)
-            try:
+            with _mission(cfg, args) as mission:
                 metrics = mission.run(progress=not args.no_progress, stop=stop)
-            finally:
-                mission.close()
             metrics["wall_seconds"] = round(time.monotonic() - started, 3)
             mission.write_outputs(out, metrics)
     except BaseException:

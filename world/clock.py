@@ -83,6 +83,18 @@ class VirtualClock:
             heapq.heappop(self._queue)
         return self._queue[0].time_us if self._queue else None
 
+    def run_before(self, end_us: int) -> None:
+        """Run every event due before `end_us`, then set the clock to `end_us` (a lockstep window's end: what is
+        due at `end_us` itself runs in the next window, after the window exchange)."""
+        while True:
+            nxt = self.next_time_us()
+            if nxt is None or nxt >= end_us:
+                break
+            event = heapq.heappop(self._queue)
+            self._now = event.time_us
+            event.callback()
+        self._now = max(self._now, int(end_us))
+
     def run_until(self, end_us: int) -> None:
         """Run every event due at or before `end_us`, then set the clock to `end_us`."""
         while True:

@@ -100,6 +100,7 @@ class BluetoothDevice(ChannelSignalling):
         realm: str = "default",
         release_timeout_s: float = RELEASE_TIMEOUT_S,
         auth: Authenticator | None = None,
+        windowed=None,
     ) -> None:
         if not isinstance(name, str) or not _NAME_RE.match(name):
             raise L2capError(c.KErrArgument, f"device name {name!r}: use 1-64 of A-Z a-z 0-9 _ . -")
@@ -148,7 +149,15 @@ class BluetoothDevice(ChannelSignalling):
 
         self._network: dict | None = None
         self._locals: set = set()
-        if clock is not None:
+        # A lockstep run (bridge.l2cap.windowed.WindowedNetwork): the team's frames and presence are released by
+        # the window exchange, whichever process the peer runs in, so the run does not depend on who runs where.
+        self._windowed = windowed
+        if windowed is not None:
+            if clock is None:
+                raise L2capError(c.KErrArgument, "a windowed (lockstep) device needs the run's virtual clock")
+            self._sequence = itertools.count()
+            self._locals = windowed.team
+        elif clock is not None:
             self._network = _VIRTUAL_NETWORKS.setdefault(clock, {})
             self._sequence = _VIRTUAL_SEQUENCES.setdefault(clock, itertools.count())
             self._locals = _VIRTUAL_LOCALS.setdefault(clock, set())
@@ -161,7 +170,9 @@ class BluetoothDevice(ChannelSignalling):
             f"{self._prefix}/dev/**", self._on_liveliness, history=True
         )
         self._token = session.liveliness().declare_token(f"{self._prefix}/dev/{hexaddr}/{name}")
-        if self._network is not None:
+        if self._windowed is not None:
+            self._windowed.appeared(self)
+        elif self._network is not None:
             now = self.timeline.now_us()
             for other in self._network.values():
                 if other.realm == realm:
@@ -248,7 +259,9 @@ class BluetoothDevice(ChannelSignalling):
                 entity.undeclare()
             except zenoh.ZError as exc:  # the session was closed first: nothing left to undeclare
                 log.debug("undeclare on %s: %s", self.addr, exc)
-        if self._network is not None:
+        if self._windowed is not None:
+            self._windowed.left(self, self.now_us() + VIRTUAL_PRESENCE_LOSS_US, dict(self._last_scheduled_us))
+        elif self._network is not None:
             self._network.pop((self.realm, self.addr), None)
             for other in list(self._network.values()):
                 if other.realm == self.realm:
@@ -401,7 +414,7 @@ class BluetoothDevice(ChannelSignalling):
     def _put(self, peer: str, kind: int, body: bytes, delay_us: int) -> None:
         if self.closed and kind != f.KIND_RADIO:
             return
-        if self._network is not None:
+        if self._network is not None or self._windowed is not None:
             seq = next(self._sequence) & 0xFFFFFFFF
         else:
             seq = self._tx_seq.get(peer, 0)
@@ -411,7 +424,11 @@ class BluetoothDevice(ChannelSignalling):
         self.session.put(
             f"{self._prefix}/rx/{peer.replace(':', '')}", data, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        if self._network is not None:
+        if self._windowed is not None:
+            at = max(self.now_us() + delay_us, self._windowed.earliest_us(self.now_us()))
+            self._last_scheduled_us[peer] = max(at, self._last_scheduled_us.get(peer, 0))
+            self._windowed.sent(self, peer, seq, at)
+        elif self._network is not None:
             target = self._network.get((self.realm, peer))
             if target is not None:
                 at = self.now_us() + delay_us
