@@ -43,6 +43,7 @@ from world.arena import load_arena
 TICK_US = 8_000
 DEFAULT_SECONDS = 60.0
 AGENTS = (1, 2, 4, 8)
+PROCS = ((2, 2), (8, 2), (8, 4))  # (robots, processes) of the lockstep rows
 SPLIT_AGENTS = 2
 US_PER_S = 1_000_000
 
@@ -55,6 +56,29 @@ def _config(agents: int, seconds: float, seed: int = 0) -> MissionConfig:
 def _robot_ticks(mission: Mission) -> int:
     """Controller ticks of the mission's robots: one per deployed robot per 8 ms tick."""
     return sum(r.controller.counters.ticks for r in mission.robots)
+
+
+def measure_procs(agents: int, procs: int, seconds: float) -> dict:
+    """One lockstep mission over `procs` processes (`maslam run --procs`): wall seconds of `run()` in the
+    coordinator, and CPU seconds of the coordinator during `run()` plus its workers' whole lives (start-up
+    included: a worker's CPU is only known once it has ended)."""
+    import resource
+
+    from bridge.auth import MissionKey
+    from sim import lockstep
+
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    with lockstep.coordinator(_config(agents, seconds), procs, MissionKey.generate()) as mission:
+        setup_s = time.perf_counter() - t0
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        mission.run()
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        robot_s = sum(len(r.embodiment.pose_errors) for r in mission.judged())  # one judged pose per robot-second
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    workers_cpu = (children.ru_utime - children0.ru_utime) + (children.ru_stime - children0.ru_stime)
+    return {"agents": agents, "procs": procs, "seconds": seconds, "wall_s": wall, "cpu_s": cpu + workers_cpu,
+            "setup_s": setup_s, "robot_s": robot_s}
 
 
 def measure_rtf(agents: int, seconds: float) -> dict:
@@ -188,7 +212,8 @@ def measure_split(agents: int, seconds: float) -> dict:
 
 def rtf_rows(result: dict) -> list[dict]:
     n, secs = result["agents"], result["seconds"]
-    label = f"mission {n} robot{'s' if n > 1 else ''}, {secs:g} s ({result['robot_s']:.0f} robot-s)"
+    procs = f", --procs {result['procs']}" if result.get("procs") else ""
+    label = f"mission {n} robot{'s' if n > 1 else ''}{procs}, {secs:g} s ({result['robot_s']:.0f} robot-s)"
     wall_x, cpu_x = secs / result["wall_s"], secs / result["cpu_s"]
     return [
         {"name": f"{label}: virtual s / wall s", "value": round(wall_x, 2), "unit": "x real time",
@@ -217,13 +242,16 @@ def split_rows(result: dict) -> list[dict]:
 
 
 def run(seconds: float | None = None, agents: Sequence[int] = AGENTS,
-        split_agents: int | None = SPLIT_AGENTS) -> list[dict]:
-    """The benchmark's rows: real-time factors for each robot count, then the per-subsystem split."""
+        split_agents: int | None = SPLIT_AGENTS, procs: Sequence[tuple[int, int]] = PROCS) -> list[dict]:
+    """The benchmark's rows: real-time factors for each robot count, in one process and over processes (the
+    CPU figure of a lockstep run includes its workers' start-up), then the per-subsystem split."""
     if seconds is None:
         seconds = float(os.environ.get("MASLAM_BENCH_MISSION_SECONDS", DEFAULT_SECONDS))
     rows: list[dict] = []
     for n in agents:
         rows.extend(rtf_rows(measure_rtf(n, seconds)))
+    for n, p in procs:
+        rows.extend(rtf_rows(measure_procs(n, p, seconds)))
     if split_agents:
         rows.extend(split_rows(measure_split(split_agents, seconds)))
     return rows
@@ -234,11 +262,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=None, help=f"simulated seconds (default {DEFAULT_SECONDS:g})")
     parser.add_argument("--agents", default=",".join(map(str, AGENTS)), help="robot counts, comma-separated")
     parser.add_argument("--split", type=int, default=SPLIT_AGENTS, help="robots in the instrumented run (0 = none)")
+    parser.add_argument("--procs", default=",".join(f"{n}x{p}" for n, p in PROCS),
+                        help="lockstep rows as ROBOTSxPROCS, comma-separated (empty: none)")
     args = parser.parse_args(argv)
     from benchmarks.__main__ import format_table
 
     agents = [int(a) for a in args.agents.split(",") if a]
-    print(format_table(run(args.seconds, agents, args.split)))
+    procs = [tuple(int(x) for x in item.split("x")) for item in args.procs.split(",") if item]
+    print(format_table(run(args.seconds, agents, args.split, procs)))
     return 0
 
 

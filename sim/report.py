@@ -46,6 +46,21 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 def _panel(arena: Arena, title: str) -> np.ndarray:
+    img = _static_panel(arena).copy()
+    cv2.putText(img, title, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1, cv2.LINE_AA)
+    return img
+
+
+_STATIC_PANELS: dict[tuple, np.ndarray] = {}  # the arena's grid drawn once (a video draws it every frame)
+
+
+def _static_panel(arena: Arena, truth: bool = False) -> np.ndarray:
+    """A panel's untitled background: the arena's cells, and (`truth`) its true obstacles filled grey. Drawn once
+    per arena and kept (read-only): the video would otherwise redraw the same few hundred rectangles each frame."""
+    key = (arena.grid.shape, arena.grid.tobytes(), truth)
+    img = _STATIC_PANELS.get(key)
+    if img is not None:
+        return img
     h, w = arena.rows * CELL_PX, arena.cols * CELL_PX
     img = np.full((h + 22, w, 3), 40, np.uint8)
     for r in range(arena.rows):
@@ -56,8 +71,23 @@ def _panel(arena: Arena, title: str) -> np.ndarray:
             cv2.rectangle(img, (x0, y0), (x0 + CELL_PX - 1, y0 + CELL_PX - 1), edge, 1 if kind else 1)
             if kind:
                 cv2.line(img, (x0 + 3, y0 + 3), (x0 + CELL_PX - 4, y0 + CELL_PX - 4), edge, 1)
-    cv2.putText(img, title, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1, cv2.LINE_AA)
+    if truth:
+        _fill_boxes(img, arena.occupied(), np.array(ERROR_COLOURS["truth"], np.uint8))
+    img.flags.writeable = False
+    if len(_STATIC_PANELS) > 64:
+        _STATIC_PANELS.clear()
+    _STATIC_PANELS[key] = img
     return img
+
+
+def _fill_boxes(img: np.ndarray, cells: np.ndarray, colours: np.ndarray) -> None:
+    """Fill the inner box (2 px inside the edge) of every cell where `cells` is true with its colour (`colours`:
+    one BGR, or one per cell as rows x cols x 3): the same pixels as a filled cv2.rectangle per cell, one slice
+    assignment per mapped cell."""
+    lo, hi = 2, CELL_PX - 2
+    for r, c in np.argwhere(cells):
+        y0, x0 = 22 + int(r) * CELL_PX, int(c) * CELL_PX
+        img[y0 + lo:y0 + hi, x0 + lo:x0 + hi] = colours if colours.ndim == 1 else colours[r, c]
 
 
 def _to_px(arena: Arena, x_m: float, y_m: float) -> tuple[int, int]:
@@ -66,16 +96,16 @@ def _to_px(arena: Arena, x_m: float, y_m: float) -> tuple[int, int]:
 
 def _fill_cells(img: np.ndarray, grid: np.ndarray, colour: tuple[int, int, int],
                 mask: np.ndarray | None = None) -> None:
-    rows, cols = grid.shape
-    for r in range(rows):
-        for c in range(cols):
-            v = int(grid[r, c])
-            if v <= 0 or (mask is not None and not mask[r, c]):
-                continue
-            k = 0.35 + 0.65 * v / 255.0  # brightness by recency
-            col = tuple(int(ch * k) for ch in colour)
-            y0, x0 = 22 + r * CELL_PX, c * CELL_PX
-            cv2.rectangle(img, (x0 + 2, y0 + 2), (x0 + CELL_PX - 3, y0 + CELL_PX - 3), col, -1)
+    """Every mapped cell in `colour`, brighter the fresher it is (by recency)."""
+    grid = np.asarray(grid)
+    cells = grid > 0
+    if mask is not None:
+        cells &= mask
+    if not cells.any():
+        return
+    k = 0.35 + 0.65 * grid.astype(np.float64) / 255.0  # brightness by recency, as int(ch * k) per channel
+    colours = (np.asarray(colour, np.float64)[None, None, :] * k[:, :, None]).astype(np.uint8)
+    _fill_boxes(img, cells, colours)
 
 
 def _arrow(img: np.ndarray, arena: Arena, pose: tuple[float, float, float], colour, thick: int) -> None:
@@ -103,11 +133,11 @@ def render_maps(arena: Arena, robots: list[dict]) -> np.ndarray:
         _decorate(merged, arena, rb)
     panels.append(merged)
     panels.append(error_panel(arena, best))
-    gap = np.full((panels[0].shape[0], 8, 3), 20, np.uint8)
-    row = []
-    for p in panels:
-        row += [p, gap]
-    return np.hstack(row[:-1])
+    h, w = panels[0].shape[:2]
+    out = np.full((h, len(panels) * (w + 8) - 8, 3), 20, np.uint8)  # the panels side by side, 8 px gaps
+    for i, p in enumerate(panels):
+        out[:, i * (w + 8): i * (w + 8) + w] = p
+    return out
 
 
 ERROR_COLOURS = {"truth": (120, 120, 120), "false_touching": (0, 150, 255), "false_alone": (40, 40, 255),
@@ -121,21 +151,20 @@ def error_panel(arena: Arena, grid: np.ndarray) -> np.ndarray:
 
     truth = arena.occupied()
     split = wrong_cells(np.asarray(grid) > 0, truth)
-    img = _panel(arena, f"errors: {int(split['false_touching'].sum())} fat, {int(split['false_alone'].sum())} "
-                        f"alone, {int(split['missed'].sum())} missed")
-    for r in range(arena.rows):
-        for c in range(arena.cols):
-            y0, x0 = 22 + r * CELL_PX, c * CELL_PX
-            box = ((x0 + 2, y0 + 2), (x0 + CELL_PX - 3, y0 + CELL_PX - 3))
-            if truth[r, c]:
-                cv2.rectangle(img, *box, ERROR_COLOURS["truth"], -1)
-            if split["missed"][r, c]:
-                cv2.rectangle(img, *box, ERROR_COLOURS["missed"], 2)
-            for key in ("false_touching", "false_alone"):
-                if split[key][r, c]:
-                    cv2.line(img, box[0], box[1], ERROR_COLOURS[key], 2, cv2.LINE_AA)
-                    cv2.line(img, (box[0][0], box[1][1]), (box[1][0], box[0][1]), ERROR_COLOURS[key], 2,
-                             cv2.LINE_AA)
+    img = _static_panel(arena, truth=True).copy()  # the true obstacles, grey, drawn once per arena
+    cv2.putText(img, f"errors: {int(split['false_touching'].sum())} fat, {int(split['false_alone'].sum())} "
+                     f"alone, {int(split['missed'].sum())} missed", (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (230, 230, 230), 1, cv2.LINE_AA)
+    marked = split["missed"] | split["false_touching"] | split["false_alone"]
+    for r, c in np.argwhere(marked):
+        y0, x0 = 22 + int(r) * CELL_PX, int(c) * CELL_PX
+        box = ((x0 + 2, y0 + 2), (x0 + CELL_PX - 3, y0 + CELL_PX - 3))
+        if split["missed"][r, c]:
+            cv2.rectangle(img, *box, ERROR_COLOURS["missed"], 2)
+        for key in ("false_touching", "false_alone"):
+            if split[key][r, c]:
+                cv2.line(img, box[0], box[1], ERROR_COLOURS[key], 2, cv2.LINE_AA)
+                cv2.line(img, (box[0][0], box[1][1]), (box[1][0], box[0][1]), ERROR_COLOURS[key], 2, cv2.LINE_AA)
     return img
 
 
@@ -211,6 +240,7 @@ def coverage_plot(curves: dict[str, list[tuple[float, float]]], title: str, widt
 
 # H.264 encoders in the order tried: browsers and web pages play H.264 in yuv420p, not MPEG-4 Part 2
 H264_ENCODERS = ("libx264", "libopenh264", "h264")
+X264_PRESET = "veryfast"  # docs/speed.md: 18.9 -> 9.5 ms CPU a frame against x264's default ("medium")
 
 
 def h264_encoder() -> str | None:
@@ -253,6 +283,8 @@ class MapVideo:
             self.stream = self.container.add_stream(encoder, rate=self.fps)
             self.stream.width, self.stream.height = self.size
             self.stream.pix_fmt = "yuv420p"
+            if encoder == "libx264":  # maps change little between frames: half the CPU of the default, smaller files
+                self.stream.options = {"preset": X264_PRESET}
             return
         log.warning("no H.264 encoder in this FFmpeg build: %s is MPEG-4 Part 2, which browsers may not play",
                     self.path)
