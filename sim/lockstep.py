@@ -25,6 +25,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -282,9 +283,11 @@ def config_from_message(message: dict):  # noqa: ANN201 - sim.mission.MissionCon
 
 @contextlib.contextmanager
 def coordinator(cfg, procs: int, key: MissionKey, listen: str = zenoh_conf.DEFAULT_LISTEN,  # noqa: ANN001
-                allow_remote: bool = False, spawn: bool = True, run: str | None = None):
+                allow_remote: bool = False, spawn: bool = True, run: str | None = None,
+                announce: Callable[[str, str], None] | None = None):
     """The coordinator's mission (process 0's robots), ready to `run()`: opens the barrier session on `listen`,
-    starts `procs - 1` local workers (`spawn`; otherwise waits for workers started by hand with `maslam worker`),
+    starts `procs - 1` local workers (`spawn`; otherwise waits for workers started by hand with `maslam worker`,
+    telling `announce(endpoint, run)` what they must connect to),
     sends them the settings and waits until every robot's radio session sees every other one. Yields the
     Mission; every worker is ended and every session closed on the way out."""
     from sim.mission import Mission
@@ -308,9 +311,8 @@ def coordinator(cfg, procs: int, key: MissionKey, listen: str = zenoh_conf.DEFAU
                     [sys.executable, "-m", "tools.cli", "worker", "--connect", hub, "--run", run,
                      "--proc", str(p), "--key-file", str(key_file)], stdin=subprocess.DEVNULL))
             stack.callback(_reap, workers)
-        else:
-            log.warning("lockstep: waiting for %d worker(s): maslam worker --connect %s --run %s --proc P "
-                        "--key-file KEY", procs - 1, hub, run)
+        elif announce is not None:
+            announce(hub, run)
 
         def check_workers() -> None:
             for w in workers:

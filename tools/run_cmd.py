@@ -105,8 +105,14 @@ def _mission(cfg, args: argparse.Namespace):  # noqa: ANN001, ANN202 - MissionCo
         raise UsageError("--workers-by-hand: give --key-file (the same key file to every `maslam worker`)")
     key = MissionKey.from_file(args.key_file) if args.key_file else MissionKey.generate()
     with lockstep.coordinator(cfg, args.procs, key, listen=listen, allow_remote=args.allow_remote,
-                              spawn=not args.workers_by_hand) as mission:
+                              spawn=not args.workers_by_hand, announce=_announce) as mission:
         yield mission
+
+
+def _announce(endpoint: str, run: str) -> None:
+    print(f"maslam run: waiting for the workers: on each host, maslam worker --connect {endpoint} --run {run} "
+          "--proc P --key-file KEY (P = 1..N-1; --listen and --allow-remote for other hosts)", file=sys.stderr,
+          flush=True)
 
 
 def run(args: argparse.Namespace) -> int:

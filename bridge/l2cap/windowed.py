@@ -5,7 +5,8 @@ boundaries, so a frame sent in one window can reach a robot in another process a
 earliest. For the run to be the same whichever process hosts which robot, every robot pair, in the same process
 or not, gets those semantics: each device reports what it did (appeared, sent frame `seq` due at `at`, left) to
 this network, the reports of every process are merged in robot order at the boundary, and `apply` schedules the
-releases on the local devices' clock, never before the boundary. The frames themselves still travel on Zenoh
+releases on the local devices' clock, never before the boundary (a radio switched on hears at once who was
+present at the last boundary: that is known alike everywhere). The frames themselves still travel on Zenoh
 (the receiver waits, bounded, for the physical frame at its release, as in a single-clock run); only the
 schedule crosses the window exchange.
 
@@ -31,6 +32,7 @@ class WindowedNetwork:
         self.local: dict[str, object] = {}  # bdaddr -> BluetoothDevice of this process
         self.present: dict[str, str] = {}  # bdaddr -> name of every device switched on anywhere, in order
         self.outbox: list[list] = []
+        self._heard_at_start: dict[str, set[str]] = {}  # local bdaddr -> who it heard when it was switched on
 
     def earliest_us(self, now_us: int) -> int:
         """The next window boundary after `now_us`: nothing sent now reaches anyone before it."""
@@ -38,7 +40,13 @@ class WindowedNetwork:
 
     # -- reports from local devices (their own thread: the run's)
     def appeared(self, device) -> None:  # noqa: ANN001 - bridge.l2cap.BluetoothDevice
+        """A radio switched on: it hears at once who was present at the last boundary (that is known alike in
+        every process); they hear it at the next boundary."""
         self.local[device.addr] = device
+        self._heard_at_start[device.addr] = set(self.present)
+        now = device.timeline.now_us()
+        for addr, name in self.present.items():
+            device.timeline.call_at(now, lambda d=device, a=addr, n=name: d._release_presence(a, n, True))
         self.outbox.append(["appear", self.robot_of[device.addr], device.addr, device.name])
 
     def sent(self, device, peer: str, seq: int, at_us: int) -> None:  # noqa: ANN001
@@ -62,12 +70,13 @@ class WindowedNetwork:
             if kind == "appear":
                 _k, _robot, addr, name = report
                 new = self.local.get(addr)
+                heard = self._heard_at_start.pop(addr, set())
                 for other_addr, other_name in self.present.items():
                     other = self.local.get(other_addr)
                     if other is not None:
                         other.timeline.call_at(boundary_us, lambda o=other, a=addr, n=name:
                                                o._release_presence(a, n, True))
-                    if new is not None:
+                    if new is not None and other_addr not in heard:  # switched on in the same window
                         new.timeline.call_at(boundary_us, lambda d=new, a=other_addr, n=other_name:
                                              d._release_presence(a, n, True))
                 self.present[addr] = name
@@ -81,10 +90,8 @@ class WindowedNetwork:
                 _k, _robot, addr, name, loss_at_us, last_release = report
                 self.present.pop(addr, None)
                 self.local.pop(addr, None)
-                for other_addr in self.present:
-                    other = self.local.get(other_addr)
-                    if other is not None:
-                        at = max(loss_at_us, int(last_release.get(other_addr, 0)), boundary_us)
-                        other.timeline.call_at(at, lambda o=other, a=addr, n=name: o._release_presence(a, n, False))
+                for other_addr, other in self.local.items():  # every local radio, heard of the leaver or not
+                    at = max(loss_at_us, int(last_release.get(other_addr, 0)), boundary_us)
+                    other.timeline.call_at(at, lambda o=other, a=addr, n=name: o._release_presence(a, n, False))
             else:
                 raise ValueError(f"radio report of unknown kind {kind!r}")

@@ -1,6 +1,8 @@
 """`maslam run --procs N`: the lockstep run over processes gives the single-process run's metrics.json."""
 
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -25,8 +27,12 @@ def _one_process(cfg: MissionConfig) -> dict:
         mission.close()
 
 
-def test_two_processes_give_the_single_process_metrics():
-    single = _one_process(_config())
+@pytest.fixture(scope="module")
+def single() -> dict:
+    return _one_process(_config())
+
+
+def test_two_processes_give_the_single_process_metrics(single):
     with lockstep.coordinator(_config(), 2, MissionKey.generate()) as mission:
         assert [r.index for r in mission.robots] == [0]  # robot 1 runs in the worker
         split = mission.run()
@@ -50,3 +56,54 @@ def test_a_settings_message_round_trips():
     assert back.arena.to_text() == cfg.arena.to_text()
     for name in ("agents", "minutes", "seed", "leave", "features", "cover_minutes", "deploy_interval_s", "faults"):
         assert getattr(back, name) == getattr(cfg, name)
+
+
+def test_a_worker_started_by_hand_joins_through_the_announced_endpoint(single, tmp_path):
+    """Other hosts: the run waits for `maslam worker` processes started by hand with its endpoint and key file
+    (here on loopback, with the endpoint the run announces)."""
+    key = MissionKey.generate()
+    key_file = key.write(tmp_path / "mission.key")
+    workers = []
+
+    def start_worker(endpoint: str, run: str) -> None:
+        assert endpoint.startswith("tcp/127.0.0.1:")
+        workers.append(subprocess.Popen([sys.executable, "-m", "tools.cli", "worker", "--connect", endpoint,
+                                         "--run", run, "--proc", "1", "--key-file", str(key_file)]))
+
+    try:
+        with lockstep.coordinator(_config(), 2, key, spawn=False, announce=start_worker) as mission:
+            split = mission.run()
+        assert workers[0].wait(timeout=60) == 0
+    finally:
+        for w in workers:
+            if w.poll() is None:
+                w.kill()
+                w.wait()
+    assert json.dumps(split, sort_keys=True) == json.dumps(single, sort_keys=True)
+
+
+def test_barrier_messages_under_another_key_are_dropped_and_counted():
+    """Barrier messages are sealed under the run's key: one sealed under another key never reaches the inbox."""
+    from bridge import zenoh_conf
+
+    with zenoh_conf.linked_sessions(2) as (a, b):
+        ours, theirs = MissionKey.generate(), MissionKey.generate()
+        receiver = lockstep._Channel(a, "t", ours)
+        receiver.subscribe("up/*", lockstep._up_key)
+        bad, good = lockstep._Channel(b, "t", theirs), lockstep._Channel(b, "t", ours)
+        for _ in range(100):  # until the subscription has reached the other session (as a worker's hello does)
+            bad.put("up/1", {"kind": "hello", "proc": 1})
+            good.put("up/2", {"kind": "hello", "proc": 2})
+            with receiver.inbox.cond:
+                if receiver.inbox.cond.wait_for(lambda: ("hello", 2) in receiver.inbox.items, 0.1):
+                    break
+        assert ("hello", 2) in receiver.inbox.items
+        assert ("hello", 1) not in receiver.inbox.items and receiver.auth.counters.wrong_key >= 1
+        receiver.close()
+
+
+def test_a_worker_number_below_one_is_a_usage_error(tmp_path):
+    key_file = MissionKey.generate().write(tmp_path / "k")
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", "worker", "--connect", "tcp/127.0.0.1:9", "--run",
+                           "x", "--proc", "0", "--key-file", str(key_file)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--proc" in proc.stderr and "Traceback" not in proc.stderr
