@@ -307,9 +307,12 @@ def coordinator(cfg, procs: int, key: MissionKey, listen: str = zenoh_conf.DEFAU
             key_dir = stack.enter_context(zenoh_conf.unix_socket_dir())
             key_file = key.write(Path(key_dir) / "mission.key")
             for p in range(1, procs):
+                # -P: not the current folder first on sys.path (another checkout's `tools` would be imported);
+                # a new session: Ctrl-C in a terminal reaches the coordinator only, which ends the workers.
                 workers.append(subprocess.Popen(
-                    [sys.executable, "-m", "tools.cli", "worker", "--connect", hub, "--run", run,
-                     "--proc", str(p), "--key-file", str(key_file)], stdin=subprocess.DEVNULL))
+                    [sys.executable, "-P", "-m", "tools.cli", "worker", "--connect", hub, "--run", run,
+                     "--proc", str(p), "--key-file", str(key_file)], stdin=subprocess.DEVNULL,
+                    start_new_session=True))
             stack.callback(_reap, workers)
         elif announce is not None:
             announce(hub, run)

@@ -120,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.signals import StopOnSignals
 
     if args.robot == "lidar":
+        if args.procs > 1:
+            raise UsageError("--procs: the humanoids only (the LiDAR robots run in one process)")
         return run_lidar(args)
     cfg, out = mission_from_args(args)
     if args.procs > 1:

@@ -71,7 +71,8 @@ def test_mcap_counts_follow_the_run_and_time_is_simulated(run):
         name = rb["name"]
         deployed_us = int(round(rb["deployed_at_s"] * 1e6))
         first = -(-deployed_us // POSE_PERIOD_US)
-        want = [k * POSE_PERIOD_US * 1000 for k in range(first, end_us // POSE_PERIOD_US + 1)]
+        # every 80 ms tick before the end (the run ends at its last window boundary, before the tick due there)
+        want = [k * POSE_PERIOD_US * 1000 for k in range(first, -(-end_us // POSE_PERIOD_US))]
         for topic in ("pose/true", "pose/estimate", "particles", "servos"):
             assert times[f"/{name}/{topic}"] == want, f"{name} {topic}: one per 80 ms while deployed"
         images = len(times[f"/{name}/camera"])
@@ -79,7 +80,7 @@ def test_mcap_counts_follow_the_run_and_time_is_simulated(run):
         assert rb["frames_processed"] <= images <= rb["frames_processed"] + 1
         assert len(times[f"/{name}/detections"]) == images
         assert len(times[f"/{name}/map"]) == len(metrics["coverage_curve"]), "one map per scoring sample"
-    assert len(times["/tf"]) == len(range(0, end_us // POSE_PERIOD_US + 1))
+    assert len(times["/tf"]) == len(range(0, -(-end_us // POSE_PERIOD_US)))
 
 
 def test_mcap_messages_decode_and_agree_with_metrics(run):
