@@ -401,7 +401,7 @@ class Mission:
                 records = nxt % SAMPLE_PERIOD_US == 0 or nxt == phase_end
                 self.exchange.release(reports, nxt, records)
         self._finish(reports)
-        if self.cfg.faults is not None:
+        if self.cfg.faults is not None:  # with the other processes' shares, which come with their last word
             metrics["faults"] = self.fault_counters()
         if horizon_us > end_us:
             metrics["time_to_cover_s"] = self.score.time_to_cover_s
@@ -430,10 +430,6 @@ class Mission:
                                      self.cfg.minutes if minutes is None else minutes)
         if self.cfg.faults is not None:  # only under faults: a plain run's metrics.json keeps its keys
             metrics["faults"] = self.fault_counters()
-            for part in self.remote_faults:
-                for name, value in part.items():
-                    if name not in ("irda_ber", "irda_burst_rate", "radio_loss"):
-                        metrics["faults"][name] = metrics["faults"].get(name, 0) + value
         return metrics
 
     def fault_counters(self) -> dict:
@@ -463,6 +459,10 @@ class Mission:
             if phone.mesh is not None:
                 out["radio_reconnects"] += phone.mesh.retries
                 out["radio_link_drops"] += phone.mesh.links_lost
+        for part in self.remote_faults:  # the other processes' robots (sim.lockstep), summed the same way
+            for name, value in part.items():
+                if name not in ("irda_ber", "irda_burst_rate", "radio_loss"):
+                    out[name] = out.get(name, 0) + value
         return out
 
     def write_outputs(self, out: Path, metrics: dict) -> None:

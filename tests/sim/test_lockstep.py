@@ -41,6 +41,17 @@ def test_two_processes_give_the_single_process_metrics(single):
     assert json.dumps(split, sort_keys=True) == json.dumps(single, sort_keys=True)
 
 
+def test_under_link_faults_the_counters_add_up_over_the_processes():
+    from sim.assembly import LinkFaults
+
+    faults = LinkFaults(irda_ber=2e-4, radio_loss=0.2)
+    single = _one_process(_config(minutes=0.15, faults=faults))
+    with lockstep.coordinator(_config(minutes=0.15, faults=faults), 2, MissionKey.generate()) as mission:
+        split = mission.run()
+    assert single["faults"]["irda_bits_flipped"] > 0 and single["faults"]["radio_air_us"] > 0
+    assert json.dumps(split, sort_keys=True) == json.dumps(single, sort_keys=True)
+
+
 def test_more_processes_than_robots_is_refused():
     with pytest.raises(UsageError, match="--procs 3"), lockstep.coordinator(_config(), 3, MissionKey.generate()):
         pass
