@@ -353,7 +353,8 @@ def serve(connect: str, run: str, proc: int, key: MissionKey, listen: str = zeno
           allow_remote: bool = False) -> int:
     """A worker: joins the coordinator at `connect`, runs the robots it is given, window by window, until the
     coordinator ends the run. Returns the exit code."""
-    from sim.mission import Mission
+    from sim.mission import WINDOW_US, Mission
+    from world.clock import US_PER_S
 
     with contextlib.ExitStack() as stack:
         session = stack.enter_context(zenoh_conf.open_session(listen=[], connect=connect, allow_remote=allow_remote))
@@ -383,7 +384,7 @@ def serve(connect: str, run: str, proc: int, key: MissionKey, listen: str = zeno
         channel.put(f"up/{proc}", {"kind": "linked", "proc": proc})
         channel.inbox.take([("down", 0, "go")], "the start")
         mission.start_clock()
-        boundary = min(WINDOW(), int(cfg.minutes * 60 * 1_000_000))
+        boundary = min(WINDOW_US, int(cfg.minutes * 60 * US_PER_S))  # as Mission._run's first window
         records = True
         window = 0
         while True:
@@ -398,9 +399,3 @@ def serve(connect: str, run: str, proc: int, key: MissionKey, listen: str = zeno
             mission.apply_window(down["reports"], boundary)
             boundary, records = int(down["next"]), bool(down["records"])
     return 0
-
-
-def WINDOW() -> int:  # noqa: N802 - the window's one home is sim.mission
-    from sim.mission import WINDOW_US
-
-    return WINDOW_US
