@@ -336,7 +336,14 @@ def coordinator(cfg, procs: int, key: MissionKey, listen: str = zenoh_conf.DEFAU
         wait_sees([r.session for r in mission.robots], zids)
         channel.inbox.take([("linked", p) for p in range(1, procs)], "the workers' links", alive=check_workers)
         channel.put("down", {"window": 0, "go": True})
-        yield mission
+        try:
+            yield mission
+        except BaseException:
+            # The run failed here (or was stopped before its end): the workers waiting at the barrier are told
+            # to end now rather than waiting out their timeout.
+            with contextlib.suppress(Exception):
+                channel.put("down", {"window": exchange.window, "end": True})
+            raise
 
 
 def _reap(workers: list[subprocess.Popen]) -> None:
