@@ -5,6 +5,9 @@ Each row is one measurement of this run beside a physical reference:
 - real-time factor for 1, 2, 4 and 8 robots (arena1, seed 0, no video): virtual seconds ÷ host wall seconds and
   ÷ host CPU seconds (the process's, Zenoh's threads included); the reference is 1 (real time: a virtual second
   per host second), so the ratio is the factor itself;
+- the same for a lockstep mission over processes (`maslam run --procs`: 2 robots on 2 processes, 8 on 2 and
+  on 4): wall seconds of the coordinator's `run()`, CPU seconds of the coordinator's `run()` plus its workers'
+  whole lives (start-up included: a child's CPU is only known once it has ended);
 - the share of time per subsystem, from a second, instrumented two-robot run: host CPU microseconds (of the
   mission's thread) per deployed robot per 8 ms tick, beside the 8 ms tick itself (the budget a robot would have
   if it ran in real time); the ratio is that subsystem's share of the thread's CPU time. CPU rather than wall
@@ -23,7 +26,7 @@ separate, uninstrumented runs. On a busy host "off CPU" is mostly time the proce
 Robots deploy one every 5 s (sequential deployment), so a short run has fewer robot-seconds than robots × seconds;
 each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 60, long enough for
 all eight robots to be out) sets the simulated duration; `python -m benchmarks.bench_mission --seconds 120
---agents 1,2` runs it on its own.
+--agents 1,2 --procs 2x2` runs it on its own.
 """
 
 from __future__ import annotations
