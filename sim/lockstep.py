@@ -232,7 +232,9 @@ class ZenohExchange:
         return [report] + others
 
     def release(self, reports: list[dict], next_boundary_us: int, records: bool) -> None:
-        self.channel.put("down", {"window": self.window, "reports": reports, "next": next_boundary_us,
+        # Positions and radio reports go back to every worker; the records are for the coordinator's scoring only.
+        merged = [{k: v for k, v in r.items() if k != "records"} for r in reports]
+        self.channel.put("down", {"window": self.window, "reports": merged, "next": next_boundary_us,
                                   "records": records})
 
     def finish(self, reports: list[dict]) -> list[dict]:
