@@ -10,22 +10,24 @@ tests/lidar/test_ekf_slam.py runs the same experiment and asserts on it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import numpy as np
 
-from lidar_app.ekf_slam import EkfParams, EkfSlam, Observation, UpdateMode, wrap
+from lidar_app.ekf_slam import DISSERTATION, EkfParams, EkfSlam, Observation, wrap
 from world.diff_drive import OdometryNoise, arc
 from world.lidar_truth import chi2_bounds, observe_segments
 
 ROOM = [((0, 0), (0, 3)), ((4, 3), (4, 0)), ((4, 0), (0, 0)), ((0, 3), (4, 3)), ((1.7, 1.5), (2.3, 1.5))]
 
 
-def mean_nees(update: UpdateMode, runs: int = 50, steps: int = 120, sigma: float = 0.01,
+def mean_nees(params: EkfParams, runs: int = 50, steps: int = 120, sigma: float = 0.01,
               seed: int = 16) -> tuple[np.ndarray, list[int]]:
-    """(mean pose NEES at each step over the runs, walls each run ended with)."""
+    """(mean pose NEES at each step over the runs, walls each run ended with); `params` with its Q set to the
+    observer's noise `sigma`."""
     noise = OdometryNoise()
-    params = EkfParams(sigma_r_m=sigma, sigma_phi_rad=sigma, update=update)
+    params = dataclasses.replace(params, sigma_r_m=sigma, sigma_phi_rad=sigma)
     nees = np.zeros((runs, steps))
     walls = []
     for k in range(runs):
@@ -54,11 +56,12 @@ def main(argv: list[str] | None = None) -> int:
     lo, hi = chi2_bounds(3 * args.runs)
     print(f"{args.runs} runs x {args.steps} steps; 95 % bounds of the mean NEES: [{lo / args.runs:.3f}, "
           f"{hi / args.runs:.3f}] (expected 3)")
-    print("update       mean NEES  steps inside bounds  walls (expected 5)")
-    for mode in UpdateMode:
-        m, walls = mean_nees(mode, args.runs, args.steps)
+    print("EKF (update)              mean NEES  steps inside bounds  walls (expected 5)")
+    for label, params in (("default", EkfParams()), ("dissertation", DISSERTATION)):
+        m, walls = mean_nees(params, args.runs, args.steps)
         inside = float(((m >= lo / args.runs) & (m <= hi / args.runs)).mean())
-        print(f"{mode.value:11s} {m.mean():10.3f}  {inside:19.2f}  mean {np.mean(walls):.2f}, max {max(walls)}")
+        name = f"{label} ({params.update.value})"
+        print(f"{name:25s} {m.mean():10.3f}  {inside:19.2f}  mean {np.mean(walls):.2f}, max {max(walls)}")
     return 0
 
 

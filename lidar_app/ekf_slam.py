@@ -12,9 +12,12 @@ in the controls) so the filter trusts the encoders as much as they deserve.
 
 Update (lines 6-19): for each observed wall the predicted measurement is r̂ = ρ − (x cos α + y sin α),
 φ̂ = α − θ (flipped to r̂ >= 0, φ̂ + π when the robot is on the far side of the line through the origin); H is its
-Jacobian in (x, y, θ, ρ_j, α_j); K = Σ̄ H^T (H Σ̄ H^T + Q)^−1; and, as in lines 18-19, every gain is computed from
-the same Σ̄ and the corrections are summed (`update="summed"`). `update="sequential"` (beyond the dissertation)
-applies them one after another, re-linearising each time, which is exact when several walls share the pose error.
+Jacobian in (x, y, θ, ρ_j, α_j); K = Σ̄ H^T (H Σ̄ H^T + Q)^−1. As printed (lines 18-19) every gain is computed
+from the same Σ̄ and the corrections are summed (`update="summed"`, kept as the reproduction: `DISSERTATION`).
+That counts the shared pose error once per wall seen in the scan and makes the filter over-confident (mean pose
+NEES 4.25 against the 95 % bounds [2.36, 3.72], benchmarks/lidar_nees.py), so the default is
+`update="sequential"` (beyond the dissertation): one observation after another, re-linearising each time, which
+is the exact Bayesian update when the observations' noises are independent (NEES 3.21, inside the bounds).
 
 A new wall (lines 8-10) is initialised from its first observation and the pose, with its covariance and its
 cross-covariance with everything else carried through the Jacobians of that inverse observation. Thrun's
@@ -78,7 +81,11 @@ class EkfParams:
     assoc_max_gap_m: float | None = None
     association: Association = Association.ENDPOINTS
     gate_chi2: float | None = GATE_CHI2
-    update: UpdateMode = UpdateMode.SUMMED
+    update: UpdateMode = UpdateMode.SEQUENTIAL  # beyond: the dissertation's summed update is over-confident
+
+
+# Algorithm 4 exactly as the dissertation prints it (the reproduction): gains from one prior, corrections summed.
+DISSERTATION = EkfParams(update=UpdateMode.SUMMED)
 
 
 @dataclass(frozen=True)

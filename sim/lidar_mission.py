@@ -250,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--minutes", type=float, default=5.0)
     parser.add_argument("--explore", default="frontier", choices=[s.value for s in Strategy])
-    parser.add_argument("--update", default=UpdateMode.SUMMED.value, choices=[m.value for m in UpdateMode])
+    parser.add_argument("--update", default=EkfParams().update.value, choices=[m.value for m in UpdateMode])
     parser.add_argument("--gate", type=float, default=None, help="Mahalanobis gate (chi2, 2 dof); default off")
     args = parser.parse_args(argv)
     config = LidarRobotConfig(explore=Strategy(args.explore),

@@ -2,8 +2,8 @@
 
 The synthetic observer (world.lidar_truth.observe_segments) sees every wall segment at 0.3-2 m perpendicular
 distance and reports the part of it within range, so walls come into and go out of view as the robot moves.
-The χ² bounds use the Wilson-Hilferty approximation (scipy is not a dependency). benchmarks/lidar_nees.py
-runs the same NEES experiment and prints the numbers docs/lidar.md quotes.
+The χ² bounds use the Wilson-Hilferty approximation (scipy is not a dependency). The NEES experiment is
+benchmarks/lidar_nees.mean_nees (one home), which also prints the numbers docs/lidar.md quotes.
 """
 
 import math
@@ -11,12 +11,12 @@ import math
 import numpy as np
 import pytest
 
-from lidar_app.ekf_slam import Association, EkfParams, EkfSlam, Observation, UpdateMode, motion, wrap
+from benchmarks.lidar_nees import mean_nees
+from lidar_app.ekf_slam import DISSERTATION, Association, EkfParams, EkfSlam, Observation, UpdateMode, motion, wrap
 from world.diff_drive import OdometryNoise, arc
 from world.lidar_truth import chi2_bounds, observe_segments
 
 # a square ring corridor: outer walls 0..6 (facing in), inner block 2..4 (facing out)
-ROOM = [((0, 0), (0, 3)), ((4, 3), (4, 0)), ((4, 0), (0, 0)), ((0, 3), (4, 3)), ((1.7, 1.5), (2.3, 1.5))]
 RING = [((0, 0), (0, 6)), ((0, 6), (6, 6)), ((6, 6), (6, 0)), ((6, 0), (0, 0)),
         ((2, 2), (4, 2)), ((4, 2), (4, 4)), ((4, 4), (2, 4)), ((2, 4), (2, 2))]
 
@@ -25,55 +25,32 @@ def observe(segments, pose, rng, sigma_r, sigma_phi, max_range=2.0, two_sided=Tr
     return [Observation(*o) for o in observe_segments(segments, pose, rng, sigma_r, sigma_phi, max_range, two_sided)]
 
 
-def _drive(ekf, truth, v, w, dt, rng, noise):
-    truth = arc(truth, v, w, dt)
-    sv, sw = noise.sigmas(v, w)
-    ekf.predict(v + rng.normal(0, sv), w + rng.normal(0, sw), dt)
-    return truth
-
-
 def _pose_error(truth, ekf):
     e = np.array(truth) - ekf.mu[:3]
     e[2] = wrap(e[2])
     return e
 
 
-def mean_nees(update, runs=50, steps=120, sigma=0.01):
-    """Mean pose NEES per step over `runs` runs on a known 1 m circle; walls each run ended with."""
-    noise = OdometryNoise()
-    params = EkfParams(sigma_r_m=sigma, sigma_phi_rad=sigma, update=update)
-    nees = np.zeros((runs, steps))
-    walls = []
-    for k in range(runs):
-        rng = np.random.default_rng([16, k])
-        truth = (2.0, 0.5, 0.0)
-        ekf = EkfSlam(truth, params, noise.sigmas)
-        for t in range(steps):
-            truth = _drive(ekf, truth, 0.2, 0.2, 0.1, rng, noise)
-            if t % 2 == 0:
-                ekf.observe(observe(ROOM, truth, rng, sigma, sigma, max_range=2.5))
-            e = _pose_error(truth, ekf)
-            nees[k, t] = e @ np.linalg.solve(ekf.sigma[:3, :3], e)
-        walls.append(ekf.n_walls)
-    return nees.mean(axis=0), walls
-
-
-def test_nees_within_95_percent_bounds_sequential():
+def test_default_ekf_nees_within_95_percent_bounds_over_50_runs():
+    """The default filter (sequential update) on a known 1 m circle, 50 Monte-Carlo runs: the mean pose NEES over
+    the runs lies inside the two-sided 95 % bounds of chi2(150)/50, overall and at (nearly) every step."""
+    assert EkfParams().update is UpdateMode.SEQUENTIAL
     runs = 50
     lo, hi = chi2_bounds(3 * runs)
-    m, walls = mean_nees(UpdateMode.SEQUENTIAL, runs)
+    m, walls = mean_nees(EkfParams(), runs)
     inside = ((m >= lo / runs) & (m <= hi / runs)).mean()
     assert inside >= 0.9, (inside, m.mean())
     assert lo / runs <= m.mean() <= hi / runs
     assert sum(n != 5 for n in walls) <= 2  # every wall once, in (nearly) every run
 
 
-def test_summed_update_of_algorithm_4_is_overconfident():
+def test_dissertation_summed_update_of_algorithm_4_is_overconfident():
     """Lines 18-19 add gains computed from the same prior: with several walls per scan sharing the pose error,
     the filter believes more than it knows. Measured here so the docs' number is checked."""
+    assert DISSERTATION.update is UpdateMode.SUMMED
     runs = 50
     _, hi = chi2_bounds(3 * runs)
-    m, _ = mean_nees(UpdateMode.SUMMED, runs, steps=100)
+    m, _ = mean_nees(DISSERTATION, runs, steps=100)
     assert m.mean() > hi / runs
 
 
@@ -93,7 +70,7 @@ def test_loop_closes():
     noise = OdometryNoise(v_frac=0.08, w_frac=0.08, w_per_v=0.15)
     rng = np.random.default_rng(3)
     truth = (1.0, 1.0, 0.0)
-    ekf = EkfSlam(truth, EkfParams(update=UpdateMode.SEQUENTIAL, sigma_r_m=0.01, sigma_phi_rad=0.01),
+    ekf = EkfSlam(truth, EkfParams(sigma_r_m=0.01, sigma_phi_rad=0.01),
                   noise.sigmas)
     dead = EkfSlam(truth, EkfParams(), noise.sigmas)  # the same odometry, never corrected
     trace, errors = [], []
