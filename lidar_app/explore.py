@@ -21,7 +21,6 @@ All three look at the scan's front sector for safety: nothing drives into a wall
 from __future__ import annotations
 
 import enum
-import heapq
 import logging
 import math
 from collections.abc import Sequence
@@ -29,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lidar_app import plan_kernel
 from phone_app.explore import frontier_mask
 
 log = logging.getLogger(__name__)
@@ -124,30 +124,9 @@ class FrontierCounters:
 
 def plan(passable: np.ndarray, start: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """8-connected Dijkstra from `start` over passable cells; a diagonal step needs both side cells passable.
-    Returns (cost in cells, parent index as row * cols + col, -1 at the start and unreached)."""
-    rows, cols = passable.shape
-    dist = np.full((rows, cols), np.inf)
-    parent = np.full((rows, cols), -1, dtype=np.int64)
-    dist[start] = 0.0
-    heap = [(0.0, start[0], start[1])]
-    steps = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
-             (-1, -1, math.sqrt(2)), (-1, 1, math.sqrt(2)), (1, -1, math.sqrt(2)), (1, 1, math.sqrt(2))]
-    while heap:
-        d, r, c = heapq.heappop(heap)
-        if d > dist[r, c]:
-            continue
-        for dr, dc, w in steps:
-            rr, cc = r + dr, c + dc
-            if not (0 <= rr < rows and 0 <= cc < cols) or not passable[rr, cc]:
-                continue
-            if dr and dc and not (passable[r + dr, c] and passable[r, c + dc]):
-                continue
-            nd = d + w
-            if nd < dist[rr, cc]:
-                dist[rr, cc] = nd
-                parent[rr, cc] = r * cols + c
-                heapq.heappush(heap, (nd, rr, cc))
-    return dist, parent
+    Returns (cost in cells, parent index as row * cols + col, -1 at the start and unreached). Compiled
+    (`lidar_app.plan_kernel`)."""
+    return plan_kernel.dijkstra(np.ascontiguousarray(passable, dtype=np.bool_), int(start[0]), int(start[1]))
 
 
 class FrontierExplorer:

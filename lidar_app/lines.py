@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lidar_app import srg_kernel
+
 # Parameters. The dissertation names them but prints no values; these are chosen for a 25 cm grid arena, a 0.5 %
 # range-noise LiDAR at 1 degree resolution and ranges up to 3 m (docs/lidar.md). P_min and L_min are set so a
 # single 25 cm cell face is not a line: such short fits pick up the corner points of the next face and are biased
@@ -199,7 +201,21 @@ def project(point: np.ndarray, r: float, alpha: float) -> tuple[float, float]:
 
 
 def extract_lines(points: np.ndarray, params: SrgParams = SrgParams()) -> list[Line]:
-    """Every segment in one sweep's points (in ray order, out-of-range rays already dropped)."""
+    """Every segment in one sweep's points (in ray order, out-of-range rays already dropped): the compiled
+    kernel (`lidar_app.srg_kernel`), which returns what `extract_lines_reference` returns."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) < params.p_min:
+        return []
+    xs, ys = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    gap = srg_kernel.NO_GAP if params.max_gap_m is None else float(params.max_gap_m)
+    rows = srg_kernel.extract(xs, ys, float(params.epsilon_m), float(params.delta_m), int(params.s_num),
+                              int(params.p_min), float(params.l_min_m), gap)
+    return [Line(float(r), float(a), (float(x0), float(y0)), (float(x1), float(y1)), int(f), int(la))
+            for r, a, x0, y0, x1, y1, f, la in rows.tolist()]
+
+
+def extract_lines_reference(points: np.ndarray, params: SrgParams = SrgParams()) -> list[Line]:
+    """Algorithms 2 and 3 in plain Python, step by step: the reference the compiled kernel is checked against."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     xy = (pts[:, 0].tolist(), pts[:, 1].tolist())
     lines: list[Line] = []
