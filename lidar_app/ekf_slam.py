@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lidar_app import ekf_kernel
 from lidar_app.lines import Line
 
 log = logging.getLogger(__name__)
@@ -316,14 +317,10 @@ class EkfSlam:
         """The EKF correction with given correspondences (the known-correspondence form of Algorithm 4)."""
         if not zs:
             return
-        if self.params.update is UpdateMode.SEQUENTIAL:
-            for z, j in zip(zs, ids, strict=True):
-                nu, h5 = self._innovation(z, j)
-                h = self._full_h(j, h5)
-                k = self._gain(h)
-                self.mu += k @ nu
-                self.sigma = (np.eye(len(self.mu)) - k @ h) @ self.sigma
-                self._tidy()
+        if self.params.update is UpdateMode.SEQUENTIAL:  # compiled: lidar_app.ekf_kernel
+            ekf_kernel.update_sequential(self.mu, self.sigma, np.array([z.r for z in zs]),
+                                         np.array([z.phi for z in zs]), np.array(ids, dtype=np.int64),
+                                         float(self._q[0, 0]), float(self._q[1, 1]))
         else:
             corr = np.zeros(len(self.mu))
             kh = np.zeros_like(self.sigma)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 L_OCC = 0.9            # log-odds added by a return in a cell
 L_FREE = -0.4          # log-odds added by a ray passing through a cell
@@ -26,6 +27,28 @@ HIT_PUSH_M = 0.01      # m: how far past the measured range the hit is counted
 FREE_MARGIN_M = 0.10   # m: free votes stop this short of a return (a long noisy return on a grazing ray would
                        # otherwise put the last free sample inside the wall it hit)
 SAMPLE_FRAC = 0.3      # of a cell: step of the free-space samples along a ray
+
+
+@njit(cache=True)
+def _votes(x0, y0, c, s, r, hit, free_len, step, n, rows, cols, cell_m, push):
+    """Per cell, the free-space samples of every ray (samples past a ray's free length repeat its end point) and
+    the returns counted `push` beyond the range; points outside the arena are dropped. Compiled (numba): one
+    loop instead of (rays x samples) arrays, with the same arithmetic."""
+    samples = np.zeros((rows, cols), np.int64)
+    hits = np.zeros((rows, cols), np.int64)
+    width, height = cols * cell_m, rows * cell_m
+    for i in range(c.shape[0]):
+        for k in range(n):
+            t = min(k * step, free_len[i])
+            x, y = x0 + t * c[i], y0 + t * s[i]
+            if x >= 0 and y >= 0 and x < width and y < height:
+                samples[rows - 1 - int(math.floor(y / cell_m)), int(math.floor(x / cell_m))] += 1
+        if hit[i]:
+            d = r[i] + push
+            x, y = x0 + d * c[i], y0 + d * s[i]
+            if x >= 0 and y >= 0 and x < width and y < height:
+                hits[rows - 1 - int(math.floor(y / cell_m)), int(math.floor(x / cell_m))] += 1
+    return samples, hits
 
 
 class OccupancyGrid:
@@ -53,16 +76,10 @@ class OccupancyGrid:
         free_len = np.maximum(np.where(hit, r, max_range_m) - FREE_MARGIN_M, 0.0)
         step = SAMPLE_FRAC * self.cell_m
         n = int(math.ceil(max_range_m / step)) + 1
-        t = np.arange(n) * step
-        t_all = np.minimum(t[None, :], free_len[:, None])  # samples past the end repeat the end point
-        c, s = np.cos(a), np.sin(a)
-        size = self.rows * self.cols
-        fr, fc, _ = self._cells(x0 + t_all * c[:, None], y0 + t_all * s[:, None])
+        samples, hits = _votes(x0, y0, np.cos(a), np.sin(a), r, hit, free_len, step, n, self.rows, self.cols,
+                               self.cell_m, HIT_PUSH_M)
         # samples per cell, in rays: a ray crossing a cell leaves about 1 / SAMPLE_FRAC samples in it
-        passes = np.bincount(fr * self.cols + fc, minlength=size).reshape(self.rows, self.cols) * SAMPLE_FRAC
-        push = r[hit] + HIT_PUSH_M
-        hr, hc, _ = self._cells(x0 + push * c[hit], y0 + push * s[hit])
-        hits = np.bincount(hr * self.cols + hc, minlength=size).reshape(self.rows, self.cols)
+        passes = samples * SAMPLE_FRAC
         occ = (hits > 0) & (hits >= passes)
         free = (passes > 0) & ~occ
         self.logodds[free] += L_FREE

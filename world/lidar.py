@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from world.arena import GATE, WALL, Arena
 
@@ -98,35 +99,52 @@ def cast_rays(padded: np.ndarray, pad: int, cell_m: float, x: float, y: float, d
               max_range_m: float) -> np.ndarray:
     """Exact distance (m) along each direction (rad, world frame) to the first obstacle cell, inf beyond range.
 
-    A ray can only enter a new cell where it crosses a grid line, so every crossing of a vertical line and every
-    crossing of a horizontal line within range is computed at once, and the first crossing whose entered cell is
-    an obstacle is the hit: a grid traversal as (rays x crossings) array operations instead of a loop per ray.
+    A ray can only enter a new cell where it crosses a grid line, so only the crossings of the vertical and of the
+    horizontal grid lines within range are tested, and the first crossing whose entered cell is an obstacle is the
+    hit: an exact grid traversal (`_first_crossings`, compiled), not the dissertation's fixed steps.
     `padded` comes from `obstacle_grid` with `pad >= ring_for(cell_m, max_range_m)`."""
     u, w = x / cell_m + pad, y / cell_m + pad  # position in cells, in the padded grid
     ix0, iy0 = math.floor(u), math.floor(w)
     rows, cols = padded.shape
     if not (0 <= iy0 < rows and 0 <= ix0 < cols) or padded[iy0, ix0]:
         return np.zeros(len(directions))  # the sensor is inside an obstacle: everything touches it
-    flat = padded.ravel()
     n = int(math.ceil(max_range_m / cell_m)) + 1
-    k = np.arange(n, dtype=float)
-    t_cap = n + 1.0  # beyond the range; keeps the indices of near-parallel rays inside the ring
-    best = np.full(len(directions), np.inf)
-    c, s_ = np.cos(directions), np.sin(directions)
-    for along, across, i0, origin, other, stride_along, stride_across in ((c, s_, ix0, u, w, 1, cols),
-                                                                       (s_, c, iy0, w, u, cols, 1)):
-        # Crossings of the grid lines perpendicular to `along`: the ray enters cell i0 + sign*(k+1) at parameter
-        # t_k = t_0 + k / |along| (in cells), and is at `other + t_k * across` on the other axis there.
-        pos = along >= 0
-        sign = np.where(pos, 1.0, -1.0)
-        mag = np.maximum(np.abs(along), 1e-12)
-        t = np.minimum(((i0 + pos - origin) * sign / mag)[:, None] + k / mag[:, None], t_cap)
-        cell_along = (i0 + sign[:, None] * (k + 1.0)).astype(np.intp)
-        cell_across = (other + t * across[:, None]).astype(np.intp)
-        hit = flat[cell_along * stride_along + cell_across * stride_across]
-        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
+    best = _first_crossings(padded, np.cos(directions), np.sin(directions), ix0, iy0, u, w, n)
     best *= cell_m
     best[best > max_range_m] = np.inf
+    return best
+
+
+@njit(cache=True)
+def _first_crossings(padded, c, s_, ix0, iy0, u, w, n):
+    """The first obstacle crossing of each ray, in cells (inf when none within n crossings per axis). Compiled
+    (numba): a loop per ray that stops at its first hit does a tenth of the work of the whole (rays x crossings)
+    arrays, with the same arithmetic, so the same distances. `c`, `s_` come from numpy's cos and sin."""
+    rows, cols = padded.shape
+    t_cap = n + 1.0  # beyond the range; keeps the indices of near-parallel rays inside the ring
+    best = np.full(c.shape[0], np.inf)
+    for i in range(c.shape[0]):
+        for axis in range(2):
+            if axis == 0:
+                along, across, i0, origin, other = c[i], s_[i], ix0, u, w
+            else:
+                along, across, i0, origin, other = s_[i], c[i], iy0, w, u
+            # Crossings of the grid lines perpendicular to `along`: the ray enters cell i0 + sign*(k+1) at
+            # parameter t_k = t_0 + k / |along| (in cells), and is at `other + t_k * across` on the other axis.
+            pos = 1 if along >= 0 else 0
+            sign = 1.0 if along >= 0 else -1.0
+            mag = max(abs(along), 1e-12)
+            t0 = (i0 + pos - origin) * sign / mag
+            for k in range(n):
+                t = min(t0 + k / mag, t_cap)
+                if t >= best[i]:
+                    break
+                cell_along = int(i0 + sign * (k + 1.0))
+                cell_across = int(other + t * across)
+                hit = padded[cell_across, cell_along] if axis == 0 else padded[cell_along, cell_across]
+                if hit:
+                    best[i] = t
+                    break
     return best
 
 

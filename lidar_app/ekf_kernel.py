@@ -1,0 +1,73 @@
+"""The EKF's sequential correction compiled (numba): one wall observation after another, in place.
+
+Why: with NumPy each observation of a scan is a dozen small array operations on the whole n x n covariance, and
+the update was the largest part of a LiDAR robot's tick once lines and planning were compiled. The steps are
+`EkfSlam.predicted` and the gain and correction of `EkfSlam.update_known` (lidar_app/ekf_slam.py), written on
+the five state entries an observation touches: with P = Σ Hᵀ (n x 2, from the pose's and wall j's columns),
+S = H P[idx] + Q, K = P S⁻¹, μ += K ν and Σ −= K Pᵀ, which is (I − K H) Σ without forming I − K H.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def update_sequential(mu, sigma, zr, zphi, ids, q_r, q_phi):
+    """Correct `mu` and `sigma` in place with observations (zr[k], zphi[k]) of walls ids[k]."""
+    n = mu.shape[0]
+    h = np.zeros((2, 5))
+    idx = np.zeros(5, np.int64)
+    ph = np.zeros((n, 2))
+    for k in range(ids.shape[0]):
+        j = ids[k]
+        x, y, th = mu[0], mu[1], mu[2]
+        rho, alpha = mu[3 + 2 * j], mu[4 + 2 * j]
+        c, s = math.cos(alpha), math.sin(alpha)
+        r_hat = rho - (x * c + y * s)
+        phi_hat = alpha - th
+        h[0, 0], h[0, 1], h[0, 2], h[0, 3], h[0, 4] = -c, -s, 0.0, 1.0, x * s - y * c
+        h[1, 0], h[1, 1], h[1, 2], h[1, 3], h[1, 4] = 0.0, 0.0, -1.0, 0.0, 1.0
+        if r_hat < 0:
+            r_hat, phi_hat = -r_hat, phi_hat + math.pi
+            for m in range(5):
+                h[0, m] = -h[0, m]
+        nu0 = zr[k] - r_hat
+        nu1 = _wrap(zphi[k] - _wrap(phi_hat))
+        idx[0], idx[1], idx[2], idx[3], idx[4] = 0, 1, 2, 3 + 2 * j, 4 + 2 * j
+        for row in range(n):
+            a0 = 0.0
+            a1 = 0.0
+            for m in range(5):
+                v = sigma[row, idx[m]]
+                a0 += v * h[0, m]
+                a1 += v * h[1, m]
+            ph[row, 0], ph[row, 1] = a0, a1
+        s00, s01, s10, s11 = q_r, 0.0, 0.0, q_phi
+        for m in range(5):
+            s00 += h[0, m] * ph[idx[m], 0]
+            s01 += h[0, m] * ph[idx[m], 1]
+            s10 += h[1, m] * ph[idx[m], 0]
+            s11 += h[1, m] * ph[idx[m], 1]
+        det = s00 * s11 - s01 * s10
+        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+        for row in range(n):
+            k0 = ph[row, 0] * i00 + ph[row, 1] * i10
+            k1 = ph[row, 0] * i01 + ph[row, 1] * i11
+            mu[row] += k0 * nu0 + k1 * nu1
+            for col in range(n):
+                sigma[row, col] -= k0 * ph[col, 0] + k1 * ph[col, 1]
+        mu[2] = _wrap(mu[2])
+        for row in range(n):
+            for col in range(row + 1, n):
+                v = 0.5 * (sigma[row, col] + sigma[col, row])
+                sigma[row, col] = v
+                sigma[col, row] = v
