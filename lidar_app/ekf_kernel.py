@@ -71,3 +71,30 @@ def update_sequential(mu, sigma, zr, zphi, ids, q_r, q_phi):
                 v = 0.5 * (sigma[row, col] + sigma[col, row])
                 sigma[row, col] = v
                 sigma[col, row] = v
+
+
+@njit(cache=True)
+def wall_terms(mu, p0x, p0y, p1x, p1y, zr, zphi):
+    """For one observed segment (endpoints in the robot frame, line (zr, zphi)) against every known wall j:
+    the perpendicular distances of its two world-frame endpoints from the wall's line, their positions along
+    the wall (sorted), and the innovation (ν_r, ν_φ) — the per-wall quantities `EkfSlam.associate` tests."""
+    n = (mu.shape[0] - 3) // 2
+    out = np.empty((n, 6))
+    x, y, th = mu[0], mu[1], mu[2]
+    c, s = math.cos(th), math.sin(th)
+    q0x, q0y = x + c * p0x - s * p0y, y + s * p0x + c * p0y
+    q1x, q1y = x + c * p1x - s * p1y, y + s * p1x + c * p1y
+    for j in range(n):
+        rho, alpha = mu[3 + 2 * j], mu[4 + 2 * j]
+        nx, ny = math.cos(alpha), math.sin(alpha)
+        out[j, 0] = abs(q0x * nx + q0y * ny - rho)
+        out[j, 1] = abs(q1x * nx + q1y * ny - rho)
+        a, b = -q0x * ny + q0y * nx, -q1x * ny + q1y * nx
+        out[j, 2], out[j, 3] = min(a, b), max(a, b)
+        r_hat = rho - (x * nx + y * ny)
+        phi_hat = alpha - th
+        if r_hat < 0:
+            r_hat, phi_hat = -r_hat, phi_hat + math.pi
+        out[j, 4] = zr - r_hat
+        out[j, 5] = _wrap(zphi - _wrap(phi_hat))
+    return out

@@ -246,14 +246,17 @@ class EkfSlam:
         return tuple(np.array([x + c * p[0] - s * p[1], y + s * p[0] + c * p[1]]) for p in (z.p0, z.p1))
 
     def associate(self, z: Observation) -> tuple[int | None, bool]:
-        """(wall index or None for a new wall, rejected-by-gate). Uses the current (predicted) state."""
+        """(wall index or None for a new wall, rejected-by-gate). Uses the current (predicted) state; the
+        per-wall distances and innovations come from `ekf_kernel.wall_terms` (compiled)."""
         if self.n_walls == 0:
             return None, False
-        q0, q1 = self._world_endpoints(z)
         p = self.params
-        rho, alpha = self.mu[3::2], self.mu[4::2]
-        nx, ny = np.cos(alpha), np.sin(alpha)
+        terms = ekf_kernel.wall_terms(self.mu, float(z.p0[0]), float(z.p0[1]), float(z.p1[0]), float(z.p1[1]),
+                                      float(z.r), float(z.phi))
         if p.association is Association.ENDPOINT_PAIRS:
+            q0, q1 = self._world_endpoints(z)
+            rho, alpha = self.mu[3::2], self.mu[4::2]
+            nx, ny = np.cos(alpha), np.sin(alpha)
             lo = np.array([e.s_min for e in self.extents])
             hi = np.array([e.s_max for e in self.extents])
             w0 = np.stack((rho * nx - lo * ny, rho * ny + lo * nx), axis=1)
@@ -263,25 +266,23 @@ class EkfSlam:
             costs = 0.5 * np.minimum(same, swapped)
             candidates = np.flatnonzero(costs < p.assoc_dist_m)
         else:
-            e0 = np.abs(q0[0] * nx + q0[1] * ny - rho)
-            e1 = np.abs(q1[0] * nx + q1[1] * ny - rho)
+            e0, e1 = terms[:, 0], terms[:, 1]
             costs = 0.5 * (e0 + e1)
             candidates = np.flatnonzero(np.maximum(e0, e1) < p.assoc_dist_m)
         best, best_cost, gated = None, math.inf, False
-        for j in (int(c) for c in candidates):
+        for j in candidates.tolist():
             cost = float(costs[j])
+            _, _, a, b, nu_r, nu_phi = terms[j].tolist()
             if p.association is Association.ENDPOINTS:
-                d = np.array([-ny[j], nx[j]])
-                a, b = sorted((float(q0 @ d), float(q1 @ d)))
                 gap = self.extents[j].gap_to(a, b)
                 if p.assoc_max_gap_m is not None and gap > p.assoc_max_gap_m:
                     continue
                 cost += gap
-            nu, h5 = self._innovation(z, j)
-            if abs(nu[1]) > p.assoc_angle_rad:
+            if abs(nu_phi) > p.assoc_angle_rad:
                 continue  # the other face, or a different wall through the same points
             if p.gate_chi2 is not None:
-                h = self._full_h(j, h5)
+                nu = np.array([nu_r, nu_phi])
+                h = self._full_h(j, self.predicted(j)[1])
                 s_cov = h @ self.sigma @ h.T + self._q
                 m2 = float(nu @ np.linalg.solve(s_cov, nu))
                 if m2 > p.gate_chi2:
