@@ -98,3 +98,40 @@ def wall_terms(mu, p0x, p0y, p1x, p1y, zr, zphi):
         out[j, 4] = zr - r_hat
         out[j, 5] = _wrap(zphi - _wrap(phi_hat))
     return out
+
+
+@njit(cache=True)
+def predict(mu, sigma, v, omega, dt, var_v, var_w, floor):
+    """Algorithm 4's lines 1-4 in place: `lidar_app.ekf_slam.motion`'s pose change and Jacobians (the ω = 0 case
+    a straight line), Σ's pose rows and columns through G, and R = V diag(var_v, var_w) Vᵀ + floor·I."""
+    th = mu[2]
+    s0, c0 = math.sin(th), math.cos(th)
+    if abs(omega) < 1e-9:
+        dx, dy, dth = v * dt * c0, v * dt * s0, 0.0
+        g02, g12 = -v * dt * s0, v * dt * c0
+        v00, v01 = dt * c0, -0.5 * v * dt * dt * s0
+        v10, v11 = dt * s0, 0.5 * v * dt * dt * c0
+    else:
+        th1 = th + omega * dt
+        s1, c1 = math.sin(th1), math.cos(th1)
+        q = v / omega
+        dx, dy, dth = -q * s0 + q * s1, q * c0 - q * c1, omega * dt
+        g02, g12 = -q * c0 + q * c1, -q * s0 + q * s1
+        v00, v01 = (s1 - s0) / omega, v * (s0 - s1) / omega ** 2 + q * c1 * dt
+        v10, v11 = (c0 - c1) / omega, -v * (c0 - c1) / omega ** 2 + q * s1 * dt
+    v20, v21 = 0.0, dt
+    mu[0] += dx
+    mu[1] += dy
+    mu[2] = _wrap(mu[2] + dth)
+    n = mu.shape[0]
+    # G = I + g (only entries (0, 2) and (1, 2)): rows 0 and 1 gain g·row 2, then columns 0 and 1 gain g·column 2
+    for col in range(n):
+        sigma[0, col] += g02 * sigma[2, col]
+        sigma[1, col] += g12 * sigma[2, col]
+    for row in range(n):
+        sigma[row, 0] += g02 * sigma[row, 2]
+        sigma[row, 1] += g12 * sigma[row, 2]
+    vj = ((v00, v01), (v10, v11), (v20, v21))
+    for a in range(3):
+        for b in range(3):
+            sigma[a, b] += vj[a][0] * var_v * vj[b][0] + vj[a][1] * var_w * vj[b][1] + (floor if a == b else 0.0)

@@ -199,17 +199,10 @@ class EkfSlam:
     # -- prediction: Algorithm 4, lines 1-4 --
 
     def predict(self, v: float, omega: float, dt: float) -> None:
-        delta, g3, vj = motion(self.mu, v, omega, dt)
-        self.mu[:3] += delta
-        self.mu[2] = wrap(self.mu[2])
+        """Lines 1-4: the pose moves by `motion`, Σ = G Σ Gᵀ + R_t (compiled: `ekf_kernel.predict`)."""
         sv, sw = self.odometry_sigmas(v, omega)
-        r_t = vj @ np.diag([sv * sv, sw * sw]) @ vj.T + POSE_NOISE_FLOOR * np.eye(3)
-        # G = I + F_x^T g F_x touches only the pose rows; G Σ G^T done blockwise
-        gp = np.eye(3) + g3
-        s = self.sigma
-        s[:3, :] = gp @ s[:3, :]
-        s[:, :3] = s[:, :3] @ gp.T
-        s[:3, :3] += r_t
+        ekf_kernel.predict(self.mu, self.sigma, float(v), float(omega), float(dt), float(sv * sv), float(sw * sw),
+                           POSE_NOISE_FLOOR)
 
     # -- measurement model --
 
@@ -374,10 +367,13 @@ class EkfSlam:
 
     def _extend(self, j: int, z: Observation) -> None:
         """More of a wall seen: its known extent grows to cover the observed endpoints (with the updated pose)."""
-        alpha = self.wall(j)[1]
+        x, y, th = self.mu[:3].tolist()
+        alpha = float(self.mu[4 + 2 * j])
+        c, s = math.cos(th), math.sin(th)
+        na, ca = math.sin(alpha), math.cos(alpha)
+        along = [-(x + c * p[0] - s * p[1]) * na + (y + s * p[0] + c * p[1]) * ca for p in (z.p0, z.p1)]
         ext = self.extents[j]
-        a, b = sorted(self._along(p, alpha) for p in self._world_endpoints(z))
-        ext.add(a, b, self.params.assoc_dist_m)
+        ext.add(min(along), max(along), self.params.assoc_dist_m)
         ext.seen += 1
 
     def wall_segments(self, j: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:

@@ -13,7 +13,7 @@ robot's own occupancy map (a seen free cell with an unseen 4-neighbour, phone_ap
 distance to every other robot exceeds the sensor's range; if no frontier satisfies that, the rule is relaxed.
 Paths are 8-connected Dijkstra over cells the map knows are free (no corner cutting past an occupied cell).
 This robot's state is float metres and radians; it is not integer-only like the phone. With no frontier left it
-falls back to wall tracking.
+falls back to wall tracking and looks for a frontier again every REPLAN_S.
 
 All three look at the scan's front sector for safety: nothing drives into a wall it can see.
 """
@@ -142,6 +142,7 @@ class FrontierExplorer:
         self.path: list[tuple[int, int]] = []
         self._target_since_s = 0.0
         self._planned_s = -math.inf
+        self._none_left = False  # the last choice found no frontier at all
         self.counters = FrontierCounters()
         self.fallback = WallTracker(v_max, omega_max)
 
@@ -162,6 +163,7 @@ class FrontierExplorer:
         frontiers = frontier_mask(grid, seen | occupied, self.visited) & passable & np.isfinite(dist)
         cells = [(int(r), int(c)) for r, c in np.argwhere(frontiers)
                  if (int(r), int(c)) not in self.blacklist and (int(r), int(c)) != here]
+        self._none_left = not cells
         if not cells:
             self.target = None
             self.counters.no_frontier += 1
@@ -198,6 +200,8 @@ class FrontierExplorer:
                 self.blacklist.add(self.target)
                 self.counters.timeouts += 1
                 self.target = None
+        if self.target is None and self._none_left and now_s - self._planned_s < REPLAN_S:
+            return self.fallback.command(angles, ranges)  # no frontier at the last look: look again in REPLAN_S
         if self.target is None or here not in self.path or now_s - self._planned_s >= REPLAN_S:
             previous = self.target
             parent = self._choose(now_s, occupied, seen, free, here, others)

@@ -39,10 +39,15 @@ def _votes(x0, y0, c, s, r, hit, free_len, step, n, rows, cols, cell_m, push):
     width, height = cols * cell_m, rows * cell_m
     for i in range(c.shape[0]):
         for k in range(n):
-            t = min(k * step, free_len[i])
+            t = k * step
+            last = t >= free_len[i]
+            if last:
+                t = free_len[i]  # this sample and every later one are the ray's end point
             x, y = x0 + t * c[i], y0 + t * s[i]
             if x >= 0 and y >= 0 and x < width and y < height:
-                samples[rows - 1 - int(math.floor(y / cell_m)), int(math.floor(x / cell_m))] += 1
+                samples[rows - 1 - int(math.floor(y / cell_m)), int(math.floor(x / cell_m))] += (n - k) if last else 1
+            if last:
+                break
         if hit[i]:
             d = r[i] + push
             x, y = x0 + d * c[i], y0 + d * s[i]
