@@ -19,6 +19,7 @@ from lidar_app.ekf_slam import EkfParams, EkfSlam
 from lidar_app.explore import FrontierExplorer, RandomWalk, Strategy, WallTracker, open_side
 from lidar_app.lines import SrgParams, extract_lines
 from lidar_app.occupancy import OccupancyGrid
+from lidar_app.team import Segment, TeamWalls, oriented, rasterise
 
 if TYPE_CHECKING:  # the closed loop below drives the world's body and sensor; the brain never imports them
     pass
@@ -26,6 +27,7 @@ if TYPE_CHECKING:  # the closed loop below drives the world's body and sensor; t
 log = logging.getLogger(__name__)
 
 CONTROL_PERIOD_US = 100_000  # us: one scan and one command every 100 ms (10 Hz, a typical 2D LiDAR)
+TEAM_LEVEL = 64              # map value of a cell only a teammate's wall says is occupied (own evidence: 1..255)
 STALL_FRAC = 0.3             # the wheels did less than this of the commanded speed: stalled against something
 UNSTICK_S = 0.6              # s: then turn on the spot towards the open side this long
 
@@ -54,6 +56,8 @@ class LidarRobot:
         self.wall = WallTracker(config.v_max, config.omega_max)
         self.random = RandomWalk(config.v_max, config.omega_max, rng)
         self.frontier = FrontierExplorer(rows, cols, cell_m, config.v_max, config.omega_max, config.sensor_range_m)
+        self.team = TeamWalls(config.ekf.assoc_dist_m, config.ekf.assoc_angle_rad)
+        self._team_cells: np.ndarray | None = None  # teammates' walls rasterised, refreshed when they change
         self.lines_seen = 0
         self.stalls = 0
         self._last_v = 0.0
@@ -95,9 +99,28 @@ class LidarRobot:
         self._last_v = command[0]
         return command
 
+    def own_segments(self) -> list[Segment]:
+        """Every stretch of every wall in the EKF, world frame, obstacle on the right (what the robot shares)."""
+        return [oriented(*self.ekf.wall(j), a, b) for j in range(self.ekf.n_walls)
+                for a, b in self.ekf.extents[j].stretches]
+
+    def receive(self, sender: int, segments: Sequence[Segment]) -> None:
+        """A teammate's walls (same world frame: sequential deployment from one start cell), merged."""
+        before = len(self.team.walls), self.team.extended
+        self.team.merge(sender, segments, [self.ekf.wall(j) for j in range(self.ekf.n_walls)])
+        if (len(self.team.walls), self.team.extended) != before:
+            self._team_cells = None
+
     def map(self) -> np.ndarray:
-        """The robot's map as world.score.score_map reads it."""
-        return self.grid.scoreable()
+        """The robot's map as world.score.score_map reads it: its own occupancy evidence, plus the teammates'
+        walls in cells its own scans have not seen free."""
+        own = self.grid.scoreable()
+        if not self.team.walls:
+            return own
+        if self._team_cells is None:
+            self._team_cells = rasterise(self.team.segments(), self.grid.rows, self.grid.cols, self.grid.cell_m)
+        add = self._team_cells & (own == 0) & ~self.grid.free()
+        return np.where(add, np.uint8(TEAM_LEVEL), own).astype(np.uint8)
 
 
 def _points(angles: np.ndarray, ranges: np.ndarray) -> np.ndarray:

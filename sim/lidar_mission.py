@@ -3,13 +3,20 @@
 Each robot is a differential-drive body (`world.diff_drive`) carrying a 360-degree LiDAR (`world.lidar`) and its
 computer (`lidar_app.robot.LidarRobot`: lines, EKF-SLAM, map, exploration), ticked every 100 ms on one
 `VirtualClock`. They enter from the start cell one after another, like the humanoids, so their maps share one
-origin; each draws from its own streams (`sim.streams`). They do not yet share landmarks over the radio: the team
-map is the merge of their own maps, scored like the humanoids' (`world.score`).
+origin; each draws from its own streams (`sim.streams`). Their disc bodies cannot pass through each other (the
+humanoids' rule: a step that would bring two closer than touching is cut short).
+
+At deployment each robot's radio comes on: a `BluetoothDevice` on its own Zenoh session (unix sockets, like the
+humanoids' in `sim.mission`), every envelope sealed under the mission key (`bridge.auth`), one channel per
+teammate (`MeshLinks`) on the LiDAR team PSM. Once a second a robot sends the walls of its EKF
+(`lidar_app.team`), and merges what it receives into its map. The team map is the merge of their maps, scored
+like the humanoids' (`world.score`). `share_walls=False` keeps the radios off (the measured gain of sharing).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import sys
@@ -20,6 +27,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from bridge import zenoh_conf
+from bridge.auth import Authenticator, MissionKey
+from bridge.l2cap import BluetoothDevice, SduReceived
+from bridge.l2cap.mesh import MeshLinks
+from bridge.world_link import robot_bdaddr
+from lidar_app import team
 from lidar_app.ekf_slam import EkfParams, UpdateMode, motion, wrap
 from lidar_app.explore import Strategy
 from lidar_app.robot import CONTROL_PERIOD_US, LidarRobot, LidarRobotConfig
@@ -31,6 +44,8 @@ from world.clock import US_PER_S, VirtualClock
 from world.diff_drive import DiffDrive
 from world.lidar import Lidar, LidarConfig
 from world.score import score_map, team_map
+
+log = logging.getLogger(__name__)
 
 SAMPLE_PERIOD_US = 1_000_000
 START_CLEAR_M = 0.3  # the next robot enters once every robot is this far from the start cell's centre
@@ -47,13 +62,19 @@ class LidarRobotState:
     dead_reckoning: np.ndarray | None = None
     pose_errors: list[float] = field(default_factory=list)
     dr_errors: list[float] = field(default_factory=list)
+    radio: BluetoothDevice | None = None
+    mesh: MeshLinks | None = None
+    sent: int = 0          # wall messages sent (SDUs, one per teammate channel)
+    received: int = 0      # wall messages received and decoded
+    bad: int = 0           # received SDUs that were not wall messages (dropped)
 
 
 class LidarMission:
     """`agents` LiDAR robots for `minutes` of simulated time; `run()` returns metrics.json's dict."""
 
     def __init__(self, arena: Arena, agents: int = 2, minutes: float = 5.0, seed: int = 0,
-                 deploy_interval_s: float = 5.0, config: LidarRobotConfig | None = None) -> None:
+                 deploy_interval_s: float = 5.0, config: LidarRobotConfig | None = None,
+                 share_walls: bool = True) -> None:
         if agents < 1:
             raise ValueError(f"agents must be >= 1, got {agents}")
         self.arena, self.agents, self.minutes, self.seed = arena, agents, minutes, seed
@@ -65,6 +86,56 @@ class LidarMission:
         self._sensor_rngs = [robot_streams(seed, i).generator("lidar") for i in range(agents)]
         self.coverage_curve: list[tuple[float, float]] = []
         self.time_to_cover_s: float | None = None
+        self.share_walls = share_walls and agents > 1
+        self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order (close())
+        self._dir: Path | None = None
+        self.realm = f"lidar{seed}"
+        # A fresh random key per run (never from the seeded streams): it changes only the envelopes' trailers.
+        self.key = MissionKey.generate()
+
+    # -- the radio: robot 0 listens on a unix socket, each later one connects to those before it (sim.mission)
+    def _switch_radio_on(self, r: LidarRobotState) -> None:
+        if self._dir is None:
+            self._dir = self.stack.enter_context(zenoh_conf.unix_socket_dir())
+        endpoint = f"unixsock-stream/{self._dir / f'lidar{r.index}.sock'}"
+        connect = [f"unixsock-stream/{self._dir / f'lidar{j}.sock'}" for j in range(r.index)]
+        session = self.stack.enter_context(zenoh_conf.open_session(listen=endpoint, connect=connect))
+        r.radio = BluetoothDevice(r.name, robot_bdaddr(r.index), session, clock=self.clock,
+                                  distance_m=self._distance, seed=robot_streams(self.seed, r.index).int_seed("radio"),
+                                  realm=self.realm, auth=Authenticator(self.key))
+        r.mesh = MeshLinks(r.radio, psm=team.TEAM_PSM)
+
+    def _distance(self, addr_a: str, addr_b: str) -> float:
+        bodies = {robot_bdaddr(r.index): r.body for r in self.robots if r.body is not None}
+        a, b = bodies.get(addr_a), bodies.get(addr_b)
+        if a is None or b is None:
+            return 1e9
+        return math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1])
+
+    def _radio_tick(self, r: LidarRobotState, now_us: int) -> None:
+        """Teammates' walls in (merged into the map), and once a second this robot's walls out."""
+        for ev in r.mesh.poll():
+            if isinstance(ev, SduReceived):
+                try:
+                    msg = team.decode(ev.data)
+                except team.WallMessageError as exc:
+                    r.bad += 1
+                    log.warning("%s: dropped a message from %s: %s", r.name, ev.channel.peer, exc)
+                    continue
+                r.received += 1
+                r.brain.receive(msg.sender, msg.segments)
+        if (now_us - r.deployed_at_us) % team.SHARE_PERIOD_US == 0 and r.mesh.open_channels:
+            for sdu in team.encode(r.index, r.sent, r.brain.own_segments()):
+                r.sent += r.mesh.broadcast(sdu)
+
+    def close(self) -> None:
+        """Radios off, every Zenoh session closed, the socket folder removed (also after a failed run)."""
+        for r in self.robots:
+            if r.radio is not None:
+                with contextlib.suppress(Exception):
+                    r.radio.close()
+                r.radio = r.mesh = None
+        self.stack.close()
 
     def _deploy(self, r: LidarRobotState, now_us: int) -> None:
         streams = robot_streams(self.seed, r.index)
@@ -74,6 +145,8 @@ class LidarMission:
                              streams.generator("lidar_computer"), r.body.noise.sigmas)
         r.deployed_at_us = now_us
         r.dead_reckoning = np.array(r.body.pose)
+        if self.share_walls:
+            self._switch_radio_on(r)
 
     def _start_free(self) -> bool:
         sx, sy, _ = self.arena.start_pose()
@@ -91,7 +164,9 @@ class LidarMission:
             others = [(o.body.pose[0], o.body.pose[1]) for o in active if o is not r]
             v_odo, w_odo, dt_us = r.odometry
             v, w = r.brain.tick(now, v_odo, w_odo, dt_us, scan.angles, scan.ranges, others)
-            odo = r.body.step(CONTROL_PERIOD_US, v, w)
+            if r.mesh is not None:
+                self._radio_tick(r, now)
+            odo = r.body.step(CONTROL_PERIOD_US, v, w, others)
             r.odometry = (odo.v, odo.omega, odo.dt_us)
             r.dead_reckoning = _dead_reckon(r.dead_reckoning, odo.v, odo.omega, odo.dt_us)
 
@@ -115,10 +190,13 @@ class LidarMission:
         self.clock.every(CONTROL_PERIOD_US, self._tick)
         self.clock.every(SAMPLE_PERIOD_US, self._sample, start_us=SAMPLE_PERIOD_US)
         seconds = int(math.ceil(end_us / US_PER_S))
-        with tqdm(total=seconds, unit="sim s", disable=not progress, leave=False, desc="lidar mission") as bar:
-            for s in range(1, seconds + 1):
-                self.clock.run_until(min(s * US_PER_S, end_us))
-                bar.update(1)
+        try:
+            with tqdm(total=seconds, unit="sim s", disable=not progress, leave=False, desc="lidar mission") as bar:
+                for s in range(1, seconds + 1):
+                    self.clock.run_until(min(s * US_PER_S, end_us))
+                    bar.update(1)
+        finally:
+            self.close()
         return self.metrics()
 
     def grid(self, r: LidarRobotState) -> np.ndarray:
@@ -141,10 +219,13 @@ class LidarMission:
                 "walls": r.brain.ekf.n_walls if r.brain is not None else 0,
                 "bumps": r.body.bumps if r.body is not None else 0,
                 "stalls": r.brain.stalls if r.brain is not None else 0,
+                "wall_messages_sent": r.sent, "wall_messages_received": r.received, "wall_messages_bad": r.bad,
+                "teammate_walls": len(r.brain.team.walls) if r.brain is not None else 0,
             })
         return {
             "arena": self.arena.name, "agents": self.agents, "seed": self.seed, "robot": "lidar",
-            "explore": str(self.config.explore.value), "sim_seconds": self.minutes * 60, "wall_seconds": None,
+            "explore": str(self.config.explore.value), "share_walls": self.share_walls,
+            "sim_seconds": self.minutes * 60, "wall_seconds": None,
             **team.as_dict(), "time_to_cover_s": self.time_to_cover_s, "cover_horizon_s": self.minutes * 60,
             "coverage_curve": [[t, round(c, 4)] for t, c in self.coverage_curve], "per_robot": per_robot,
         }

@@ -15,6 +15,7 @@ Time steps are integer microseconds, like `world.clock`. Independent of the huma
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,8 +112,22 @@ class DiffDrive:
                     return True
         return False
 
-    def step(self, dt_us: int, v: float, omega: float) -> Odometry:
-        """Drive for dt_us with the commanded speeds (capped); returns the noisy encoder report."""
+    def _blocked(self, x: float, y: float, start: tuple[float, float, float],
+                 others: Sequence[tuple[float, float]]) -> bool:
+        """A wall, gate or the border overlaps the disc at (x, y), or it is nearer than two radii to another robot
+        (the same disc) and nearer than it was at `start`: the humanoids' rule (world.body), moving apart is free."""
+        if self.collides(x, y):
+            return True
+        reach = 2.0 * self.radius_m
+        for px, py in others:
+            d_new = math.hypot(x - px, y - py)
+            if d_new < reach and d_new < math.hypot(start[0] - px, start[1] - py):
+                return True
+        return False
+
+    def step(self, dt_us: int, v: float, omega: float, others: Sequence[tuple[float, float]] = ()) -> Odometry:
+        """Drive for dt_us with the commanded speeds (capped); returns the noisy encoder report. `others` are the
+        other robots' centres: the disc stops where it would touch one (the step is cut short like at a wall)."""
         if dt_us <= 0:
             raise ValueError(f"dt_us must be positive, got {dt_us}")
         dt = dt_us / 1e6
@@ -123,12 +138,12 @@ class DiffDrive:
         for i in range(1, n + 1):
             frac = i / n
             x, y, _ = arc(start, v, omega, dt * frac)
-            if self.collides(x, y):
+            if self._blocked(x, y, start, others):
                 lo, hi = done, frac
                 for _ in range(_BISECT):
                     mid = 0.5 * (lo + hi)
                     mx, my, _ = arc(start, v, omega, dt * mid)
-                    if self.collides(mx, my):
+                    if self._blocked(mx, my, start, others):
                         hi = mid
                     else:
                         lo = mid

@@ -90,3 +90,23 @@ def test_deploys_at_start_pose():
     arena = load_arena("arena2")
     bot = DiffDrive(arena, np.random.default_rng(0))
     assert bot.pose == pytest.approx(arena.start_pose())
+
+
+def test_two_discs_driving_at_each_other_stop_touching_and_may_part():
+    arena = parse_arena_text(OPEN, "open.txt")
+    a = DiffDrive(arena, np.random.default_rng(0), (0.5, 0.5, 0.0), noise=NO_ODOMETRY_NOISE)
+    b = DiffDrive(arena, np.random.default_rng(1), (1.5, 0.5, math.pi), noise=NO_ODOMETRY_NOISE)
+    for _ in range(60):  # 0.2 m/s each for 6 s: without the rule they would cross at x = 1
+        a.step(100_000, 0.2, 0.0, [b.pose[:2]])
+        b.step(100_000, 0.2, 0.0, [a.pose[:2]])
+    gap = math.dist(a.pose[:2], b.pose[:2])
+    assert 2 * a.radius_m - 1e-3 <= gap <= 2 * a.radius_m + 0.01, gap
+    assert a.bumps > 0 and b.bumps > 0
+    assert a.pose[0] < b.pose[0], "they did not pass through each other"
+    # moving apart is free: turned round, a drives away at full speed
+    a.pose = (a.pose[0], a.pose[1], math.pi)
+    odo = a.step(100_000, 0.2, 0.0, [b.pose[:2]])
+    assert not odo.bumped and odo.v == pytest.approx(0.2)
+    # without the others the same step is not cut short (walls alone)
+    c = DiffDrive(arena, np.random.default_rng(2), (0.5, 0.5, 0.0), noise=NO_ODOMETRY_NOISE)
+    assert not c.step(100_000, 0.2, 0.0).bumped
