@@ -333,9 +333,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--explore", default="frontier", choices=[s.value for s in Strategy])
     parser.add_argument("--update", default=EkfParams().update.value, choices=[m.value for m in UpdateMode])
     parser.add_argument("--gate", type=float, default=None, help="Mahalanobis gate (chi2, 2 dof); default off")
+    parser.add_argument("--team", type=int, default=0, metavar="N",
+                        help="instead: a team of N robots per arena and seed (LidarMission), time to cover")
+    parser.add_argument("--no-share", action="store_true", help="--team: radios off, no wall sharing")
     args = parser.parse_args(argv)
     config = LidarRobotConfig(explore=Strategy(args.explore),
                               ekf=EkfParams(update=UpdateMode(args.update), gate_chi2=args.gate))
+    if args.team:
+        return _team_table(args, config)
     print("arena   seed  pose err mean/final (m)  dead reck. mean/final (m)  ratio  NEES  walls  acc/blank  "
           "cover  t_cover(s)  bumps  wall(s)")
     rows = []
@@ -358,6 +363,36 @@ def main(argv: list[str] | None = None) -> int:
         covered = sum(r.time_to_cover_s is not None for r in sel)
         print(f"{name}: mean pose error {pe:.3f} m, dead reckoning {de:.3f} m, ratio {pe / de:.2f}, "
               f"coverage {np.mean([r.coverage for r in sel]):.2f}, covered {covered}/{len(sel)}")
+    return 0
+
+
+def _team_table(args: argparse.Namespace, config: LidarRobotConfig) -> int:
+    """Teams of LiDAR robots: did they cover every cluster, when, and how well each robot localised."""
+    from world.arena import load_arena
+
+    print("arena   seed  covered  t_cover(s)  coverage  accuracy/blank  pose err mean per robot (m)  "
+          "dead reck. (m)  walls shared  wall(s)")
+    summary = []
+    for name in args.arenas.split(","):
+        arena = load_arena(name)
+        for seed in range(args.seeds):
+            started = time.perf_counter()
+            m = LidarMission(arena, args.team, args.minutes, seed, config=config,
+                             share_walls=not args.no_share).run()
+            wall = time.perf_counter() - started
+            t = m["time_to_cover_s"]
+            pose = [r["mean_pose_error_m"] for r in m["per_robot"] if r["mean_pose_error_m"] is not None]
+            dead = [r["dead_reckoning_error_m"] for r in m["per_robot"] if r["dead_reckoning_error_m"] is not None]
+            summary.append((name, t is not None, t))
+            print(f"{name:7s} {seed:4d}  {'yes' if t is not None else 'no':7s}  {'-' if t is None else f'{t:.0f}':>10s}"
+                  f"  {m['coverage']:8.2f}  {m['accuracy_score']:6d}/{m['blank_map_score']:<6d}  "
+                  f"{' '.join(f'{p:.3f}' for p in pose):27s}  {' '.join(f'{d:.3f}' for d in dead):14s}  "
+                  f"{sum(r['teammate_walls'] for r in m['per_robot']):12d}  {wall:7.1f}", flush=True)
+    for name in args.arenas.split(","):
+        sel = [(c, t) for a, c, t in summary if a == name]
+        times = [t for c, t in sel if c]
+        print(f"{name}: covered {sum(c for c, _ in sel)}/{len(sel)}"
+              + (f", time to cover mean {np.mean(times):.0f} s, max {max(times):.0f} s" if times else ""))
     return 0
 
 
