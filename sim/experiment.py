@@ -60,6 +60,8 @@ def one_run(job: dict) -> dict | None:
     if stop is not None and stop.is_set():
         return None  # the sweep was interrupted before this job started: nothing to run
     arena = load_arena_spec(job["arena"])
+    if job.get("robot") == "lidar":
+        return _lidar_run(job, arena)
     features = job.get("features")
     cfg = MissionConfig(arena=arena, agents=job["agents"], minutes=job["minutes"], seed=job["seed"],
                         phone_mhz=job["phone_mhz"], particles=job["particles"], policy=job["policy"],
@@ -73,6 +75,20 @@ def one_run(job: dict) -> dict | None:
         metrics = mission.run(stop=stop)
     finally:
         mission.close()
+    metrics["wall_seconds"] = round(time.monotonic() - started, 3)
+    metrics["arena_arg"] = job["arena"]
+    return metrics
+
+
+def _lidar_run(job: dict, arena) -> dict:  # noqa: ANN001 - world.arena.Arena
+    """A team of the dissertation's LiDAR robots on the same arena, seed and clock (sim.lidar_mission)."""
+    from lidar_app.explore import Strategy
+    from lidar_app.robot import LidarRobotConfig
+    from sim.lidar_mission import LidarMission
+
+    started = time.monotonic()
+    config = LidarRobotConfig(explore=Strategy(job.get("explore", Strategy.FRONTIER.value)))
+    metrics = LidarMission(arena, job["agents"], job["minutes"], job["seed"], job["deploy_interval"], config).run()
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
     metrics["arena_arg"] = job["arena"]
     return metrics

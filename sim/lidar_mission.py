@@ -65,6 +65,7 @@ class LidarRobotState:
     radio: BluetoothDevice | None = None
     mesh: MeshLinks | None = None
     sent: int = 0          # wall messages sent (SDUs, one per teammate channel)
+    bytes_sent: int = 0    # their bytes (L2CAP payload)
     received: int = 0      # wall messages received and decoded
     bad: int = 0           # received SDUs that were not wall messages (dropped)
 
@@ -126,7 +127,9 @@ class LidarMission:
                 r.brain.receive(msg.sender, msg.segments)
         if (now_us - r.deployed_at_us) % team.SHARE_PERIOD_US == 0 and r.mesh.open_channels:
             for sdu in team.encode(r.index, r.sent, r.brain.own_segments()):
-                r.sent += r.mesh.broadcast(sdu)
+                copies = r.mesh.broadcast(sdu)
+                r.sent += copies
+                r.bytes_sent += copies * len(sdu)
 
     def close(self) -> None:
         """Radios off, every Zenoh session closed, the socket folder removed (also after a failed run)."""
@@ -220,10 +223,15 @@ class LidarMission:
                 "bumps": r.body.bumps if r.body is not None else 0,
                 "stalls": r.brain.stalls if r.brain is not None else 0,
                 "wall_messages_sent": r.sent, "wall_messages_received": r.received, "wall_messages_bad": r.bad,
+                "team_bytes_sent": r.bytes_sent,
                 "teammate_walls": len(r.brain.team.walls) if r.brain is not None else 0,
             })
         return {
             "arena": self.arena.name, "agents": self.agents, "seed": self.seed, "robot": "lidar",
+            # sim.experiment's table labels a row by method and policy: the LiDAR robot is its own method, and
+            # its exploration the policy ("paper" is the paper's frontier rule, as for the humanoids)
+            "method": "lidar", "policy": "paper" if self.config.explore is Strategy.FRONTIER else str(
+                self.config.explore.value),
             "explore": str(self.config.explore.value), "share_walls": self.share_walls,
             "sim_seconds": self.minutes * 60, "wall_seconds": None,
             **team.as_dict(), "time_to_cover_s": self.time_to_cover_s, "cover_horizon_s": self.minutes * 60,

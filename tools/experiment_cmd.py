@@ -14,6 +14,7 @@ from tools.cli import add_mission_arguments, int_list, positive_int
 from tools.errors import UsageError
 
 POLICIES = tuple(p.value for p in Policy)  # the explorer's target policies
+ROBOTS = ("humanoid", "lidar")  # robot kinds (`maslam run --robot`)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", default=None,
                         help="compare methods in one table, e.g. paper,maslam (each with --with/--without; "
                              "default: --method)")
+    parser.add_argument("--robots", default="humanoid",
+                        help="robot kinds in one table, e.g. humanoid,lidar (the dissertation's LiDAR robots, "
+                             "frontier exploration, one row per arena and agent count; default humanoid)")
     parser.add_argument("--ablation", action="store_true",
                         help="the ablation ladder: the paper, then one feature added at a time up to the default "
                              "method (phone_app.method.LADDER); prints one table with one row per rung")
@@ -73,13 +77,22 @@ def run(args: argparse.Namespace) -> int:
     cover = 2 * args.minutes if args.cover_minutes is None else args.cover_minutes
     if not (cover == 0 or cover >= args.minutes) or not math.isfinite(cover):
         raise UsageError(f"--cover-minutes {cover:g}: must be 0 or at least --minutes ({args.minutes:g})")
+    robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+    bad = [r for r in robots if r not in ROBOTS]
+    if bad or not robots:
+        raise UsageError(f"--robots: {', '.join(bad) or 'none given'}: choose from {', '.join(ROBOTS)}")
     variants = _variants(args)
+    humanoids = "humanoid" in robots
     jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "cover_minutes": cover or None,
              "phone_mhz": args.phone_mhz,
              "particles": args.particles, "policy": pol, "deploy_interval": args.deploy_interval,
              "resampler": args.resampler, "features": features, "stop_when_covered": args.stop_when_covered}
             for a in arenas for n in args.agents for pol in policies for _, features, _ in variants
-            for s in range(args.first_seed, args.first_seed + args.seeds)]
+            for s in range(args.first_seed, args.first_seed + args.seeds) if humanoids]
+    if "lidar" in robots:  # the LiDAR robot has no phone, policy or method switches: one job per arena, team, seed
+        jobs += [{"robot": "lidar", "arena": a, "agents": n, "seed": s, "minutes": args.minutes,
+                  "deploy_interval": args.deploy_interval}
+                 for a in arenas for n in args.agents for s in range(args.first_seed, args.first_seed + args.seeds)]
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
         raise UsageError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
     from sim.signals import StopOnSignals
