@@ -62,6 +62,7 @@ class LidarRobotState:
     dead_reckoning: np.ndarray | None = None
     pose_errors: list[float] = field(default_factory=list)
     dr_errors: list[float] = field(default_factory=list)
+    scan: np.ndarray | None = None  # the last scan's returns, robot frame (for the pictures)
     radio: BluetoothDevice | None = None
     mesh: MeshLinks | None = None
     sent: int = 0          # wall messages sent (SDUs, one per teammate channel)
@@ -75,7 +76,7 @@ class LidarMission:
 
     def __init__(self, arena: Arena, agents: int = 2, minutes: float = 5.0, seed: int = 0,
                  deploy_interval_s: float = 5.0, config: LidarRobotConfig | None = None,
-                 share_walls: bool = True) -> None:
+                 share_walls: bool = True, video_path: Path | None = None) -> None:
         if agents < 1:
             raise ValueError(f"agents must be >= 1, got {agents}")
         self.arena, self.agents, self.minutes, self.seed = arena, agents, minutes, seed
@@ -88,6 +89,7 @@ class LidarMission:
         self.coverage_curve: list[tuple[float, float]] = []
         self.time_to_cover_s: float | None = None
         self.share_walls = share_walls and agents > 1
+        self.video = report.MapVideo(video_path) if video_path is not None else None  # one frame per sample
         self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order (close())
         self._dir: Path | None = None
         self.realm = f"lidar{seed}"
@@ -164,6 +166,7 @@ class LidarMission:
         active = [r for r in self.robots if r.body is not None]
         for r in active:
             scan = self.lidar.scan(r.body.pose, self._sensor_rngs[r.index])
+            r.scan = scan
             others = [(o.body.pose[0], o.body.pose[1]) for o in active if o is not r]
             v_odo, w_odo, dt_us = r.odometry
             v, w = r.brain.tick(now, v_odo, w_odo, dt_us, scan.angles, scan.ranges, others)
@@ -181,6 +184,8 @@ class LidarMission:
             self.coverage_curve.append((t, coverage))
             if coverage >= 1.0 and self.time_to_cover_s is None:
                 self.time_to_cover_s = t
+        if self.video is not None and grids:
+            self.video.add(report.render_maps(self.arena, self.map_views()))
         for r in self.robots:
             if r.body is not None:
                 x, y, _ = r.body.pose
@@ -200,6 +205,8 @@ class LidarMission:
                     bar.update(1)
         finally:
             self.close()
+            if self.video is not None:
+                self.video.close()
         return self.metrics()
 
     def grid(self, r: LidarRobotState) -> np.ndarray:
@@ -239,11 +246,29 @@ class LidarMission:
         }
 
     def map_views(self) -> list[dict]:
-        return [{"name": r.name, "grid": self.grid(r),
-                 "estimate": r.brain.pose if r.brain is not None else None,
-                 "truth": r.body.pose if r.body is not None else None, "target": None} for r in self.robots]
+        """What sim.report draws for each robot: its map, estimated and true pose (the bearing arrows), and, the
+        dissertation's window, its last scan (placed with the estimated pose), its walls and its teammates'."""
+        views = []
+        for r in self.robots:
+            view = {"name": r.name, "grid": self.grid(r), "estimate": None, "truth": None, "target": None}
+            if r.brain is not None:
+                x, y, th = r.brain.pose
+                view.update(estimate=(x, y, th), truth=r.body.pose, walls=r.brain.own_segments(),
+                            team_walls=r.brain.team.segments())
+                if r.scan is not None:
+                    pts = r.scan.points()
+                    c, s = math.cos(th), math.sin(th)
+                    view["scan"] = np.column_stack((x + c * pts[:, 0] - s * pts[:, 1],
+                                                    y + s * pts[:, 0] + c * pts[:, 1]))
+            views.append(view)
+        return views
+
+    @property
+    def has_video(self) -> bool:
+        return self.video is not None and self.video.frames > 0
 
     def write_outputs(self, out: Path, metrics: dict) -> None:
+        """metrics.json, map.png (the last frame of map.mp4, when there is one) and coverage.png."""
         out = Path(out)
         report.write_json(out / "metrics.json", metrics)
         report.write_png(out / "map.png", report.render_maps(self.arena, self.map_views()))

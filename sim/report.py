@@ -27,6 +27,11 @@ PAPER_TABLE1 = {
 # BGR colours per robot (the paper used yellow and purple), then more for larger teams
 ROBOT_COLOURS = [(0, 220, 255), (220, 60, 200), (80, 220, 80), (255, 160, 40), (60, 60, 255), (200, 200, 200)]
 CELL_PX = 24
+# BGR colours of the LiDAR robots' layers (the dissertation's window): the last scan's returns, the robot's own
+# line landmarks (EKF walls) and the walls it merged from its teammates
+SCAN_COLOUR = (0, 0, 255)
+WALL_COLOUR = (255, 255, 255)
+TEAM_WALL_COLOUR = (255, 255, 0)
 
 log = logging.getLogger(__name__)
 
@@ -86,11 +91,14 @@ def _arrow(img: np.ndarray, arena: Arena, pose: tuple[float, float, float], colo
 
 
 def render_maps(arena: Arena, robots: list[dict]) -> np.ndarray:
-    """robots: dicts with name, grid (uint8), estimate (x, y, theta m/rad), truth, target (x, y) or None."""
+    """robots: dicts with name, grid (uint8), estimate (x, y, theta m/rad), truth, target (x, y) or None; a LiDAR
+    robot's also scan ((N, 2) world-frame returns), walls and team_walls (world-frame segments ((x0, y0), (x1, y1)))
+    drawn on its own panel."""
     panels = []
     for i, rb in enumerate(robots):
         img = _panel(arena, f"{rb['name']}")
         _fill_cells(img, rb["grid"], ROBOT_COLOURS[i % len(ROBOT_COLOURS)])
+        _lidar_layers(img, arena, rb)
         _decorate(img, arena, rb)
         panels.append(img)
     merged = _panel(arena, "team (merged)")
@@ -137,6 +145,17 @@ def error_panel(arena: Arena, grid: np.ndarray) -> np.ndarray:
                     cv2.line(img, (box[0][0], box[1][1]), (box[1][0], box[0][1]), ERROR_COLOURS[key], 2,
                              cv2.LINE_AA)
     return img
+
+
+def _lidar_layers(img: np.ndarray, arena: Arena, rb: dict) -> None:
+    """Teammates' walls (thin), own line landmarks (thick), then the scan's returns as dots on top."""
+    for key, colour, thick in (("team_walls", TEAM_WALL_COLOUR, 1), ("walls", WALL_COLOUR, 2)):
+        for p0, p1 in rb.get(key) or ():
+            cv2.line(img, _to_px(arena, *p0), _to_px(arena, *p1), colour, thick, cv2.LINE_AA)
+    scan = rb.get("scan")
+    if scan is not None:
+        for x, y in np.asarray(scan).reshape(-1, 2):
+            cv2.circle(img, _to_px(arena, float(x), float(y)), 1, SCAN_COLOUR, -1)
 
 
 def _decorate(img: np.ndarray, arena: Arena, rb: dict) -> None:

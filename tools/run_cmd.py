@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_lidar(args: argparse.Namespace) -> int:
-    """The dissertation's robots in the same arena and score (no camera, phone or radio: no video or recording)."""
+    """The dissertation's robots in the same arena and score (no camera or phone: no recording)."""
     from lidar_app.explore import Strategy
     from lidar_app.robot import LidarRobotConfig
     from sim.lidar_mission import LidarMission
@@ -59,12 +59,13 @@ def run_lidar(args: argparse.Namespace) -> int:
     cfg, out = mission_from_args(args, "-lidar")
     started = time.monotonic()
     mission = LidarMission(cfg.arena, cfg.agents, cfg.minutes, cfg.seed, cfg.deploy_interval_s,
-                           LidarRobotConfig(explore=Strategy(args.explore)))
+                           LidarRobotConfig(explore=Strategy(args.explore)), video_path=cfg.video_path)
     metrics = mission.run(progress=not args.no_progress)
     metrics["wall_seconds"] = round(time.monotonic() - started, 3)
     mission.write_outputs(out, metrics)
     print(summary_table(metrics))
-    print(f"\nwrote {', '.join(str(out / f) for f in ('metrics.json', 'map.png', 'coverage.png'))}")
+    files = ("metrics.json", "map.png", "coverage.png") + (("map.mp4",) if mission.has_video else ())
+    print(f"\nwrote {', '.join(str(out / f) for f in files)}")
     return 0
 
 
