@@ -129,3 +129,24 @@ def test_fit_line_is_orthogonal_not_vertical_least_squares():
     pts = np.column_stack((np.full(10, 2.0), np.linspace(-1, 1, 10)))
     r, alpha = fit_line(pts)
     assert r == pytest.approx(2.0) and alpha == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("params", [SrgParams(), SrgParams(p_min=10, l_min_m=0.2), SrgParams(max_gap_m=0.1)])
+def test_compiled_kernel_returns_what_the_plain_python_algorithms_return(params):
+    """`extract_lines` (lidar_app.srg_kernel, compiled) against `extract_lines_reference` (Algorithms 2 and 3 step
+    by step in Python): the same segments, exactly, on noisy scans from random poses of every built-in arena."""
+    from lidar_app.lines import extract_lines_reference
+
+    found = 0
+    for name in ("arena1", "arena2", "arena3"):
+        arena = load_arena(name)
+        lidar = Lidar(arena, LidarConfig())
+        rng = np.random.default_rng(7)
+        for _ in range(15):
+            pose = (rng.uniform(0.3, arena.width_m - 0.3), rng.uniform(0.3, arena.height_m - 0.3),
+                    rng.uniform(-math.pi, math.pi))
+            points = lidar.scan(pose, rng).points()
+            expected = extract_lines_reference(points, params)
+            assert extract_lines(points, params) == expected
+            found += len(expected)
+    assert found > 50
