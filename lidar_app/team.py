@@ -31,12 +31,13 @@ import numpy as np
 
 from bridge import crc
 from bridge.errors import ProtocolError
+from bridge.l2cap.constants import DEFAULT_MTU
 
 MAGIC = 0x57  # 'W'
 VERSION = 1
 SHARE_PERIOD_US = 1_000_000  # us: a robot sends its walls once a second
-MAX_SDU = 672                # bytes: the default L2CAP MTU (bridge.l2cap.constants.DEFAULT_MTU)
-TEAM_PSM = 0x1003            # the LiDAR robots' team channel (the humanoids' is 0x1001)
+MAX_SDU = DEFAULT_MTU        # bytes: one message is one L2CAP SDU, within the default MTU
+LIDAR_TEAM_PSM = 0x1003      # the LiDAR robots' team channel (the humanoids' is phone_app.app.TEAM_PSM)
 COORD_LIMIT_MM = 32_767      # i16
 
 _HEAD = struct.Struct("<BBBHBBB")  # magic, version, sender, seq, part, parts, count

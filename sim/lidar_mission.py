@@ -106,7 +106,7 @@ class LidarMission:
         r.radio = BluetoothDevice(r.name, robot_bdaddr(r.index), session, clock=self.clock,
                                   distance_m=self._distance, seed=robot_streams(self.seed, r.index).int_seed("radio"),
                                   realm=self.realm, auth=Authenticator(self.key))
-        r.mesh = MeshLinks(r.radio, psm=team.TEAM_PSM)
+        r.mesh = MeshLinks(r.radio, psm=team.LIDAR_TEAM_PSM)
 
     def _distance(self, addr_a: str, addr_b: str) -> float:
         bodies = {robot_bdaddr(r.index): r.body for r in self.robots if r.body is not None}
