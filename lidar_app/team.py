@@ -176,7 +176,7 @@ class TeamWalls:
         self.walls: list[TeammateWall] = []
         self.received = 0     # segments received
         self.own = 0          # ... that were on one of the robot's own walls
-        self.extended = 0     # ... that extended a teammate's wall already merged
+        self.extended = 0     # ... that extended a teammate's wall already merged (saw more of it)
         self.added = 0        # ... that were a new wall
 
     def merge(self, sender: int, segments: Iterable[Segment], own_walls: Sequence[tuple[float, float]]) -> None:
@@ -192,9 +192,11 @@ class TeamWalls:
                 if _same_face(w.rho, w.alpha, seg, self.assoc_dist_m, self.assoc_angle_rad):
                     c, s = math.cos(w.alpha), math.sin(w.alpha)
                     a, b = (-p[0] * s + p[1] * c for p in seg)
-                    w.stretches = _add_stretch(w.stretches, a, b, self.assoc_dist_m)
+                    grown = _add_stretch(w.stretches, a, b, self.assoc_dist_m)
+                    if grown != w.stretches:
+                        w.stretches = grown
+                        self.extended += 1
                     w.senders.add(sender)
-                    self.extended += 1
                     break
             else:
                 rho, alpha, a, b = face_of(seg)
