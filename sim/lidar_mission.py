@@ -63,6 +63,8 @@ class LidarRobotState:
     pose_errors: list[float] = field(default_factory=list)
     dr_errors: list[float] = field(default_factory=list)
     scan: np.ndarray | None = None  # the last scan's returns, robot frame (for the pictures)
+    # the true pose the brain's estimate is of: where the scan was taken, before the step it then commanded
+    estimated_truth: tuple[float, float, float] | None = None
     radio: BluetoothDevice | None = None
     mesh: MeshLinks | None = None
     sent: int = 0          # wall messages sent (SDUs, one per teammate channel)
@@ -166,7 +168,7 @@ class LidarMission:
         active = [r for r in self.robots if r.body is not None]
         for r in active:
             scan = self.lidar.scan(r.body.pose, self._sensor_rngs[r.index])
-            r.scan = scan
+            r.scan, r.estimated_truth = scan, r.body.pose
             others = [(o.body.pose[0], o.body.pose[1]) for o in active if o is not r]
             v_odo, w_odo, dt_us = r.odometry
             v, w = r.brain.tick(now, v_odo, w_odo, dt_us, scan.angles, scan.ranges, others)
@@ -190,7 +192,8 @@ class LidarMission:
             if r.body is not None:
                 x, y, _ = r.body.pose
                 ex, ey, _ = r.brain.pose
-                r.pose_errors.append(math.hypot(ex - x, ey - y))
+                tx, ty, _ = r.estimated_truth  # the body has moved one step since the brain's estimate
+                r.pose_errors.append(math.hypot(ex - tx, ey - ty))
                 r.dr_errors.append(math.hypot(r.dead_reckoning[0] - x, r.dead_reckoning[1] - y))
 
     def run(self, progress: bool = False) -> dict:
@@ -253,7 +256,7 @@ class LidarMission:
             view = {"name": r.name, "grid": self.grid(r), "estimate": None, "truth": None, "target": None}
             if r.brain is not None:
                 x, y, th = r.brain.pose
-                view.update(estimate=(x, y, th), truth=r.body.pose, walls=r.brain.own_segments(),
+                view.update(estimate=(x, y, th), truth=r.estimated_truth, walls=r.brain.own_segments(),
                             team_walls=r.brain.team.segments())
                 if r.scan is not None:
                     pts = r.scan.points()
