@@ -135,3 +135,35 @@ def predict(mu, sigma, v, omega, dt, var_v, var_w, floor):
     for a in range(3):
         for b in range(3):
             sigma[a, b] += vj[a][0] * var_v * vj[b][0] + vj[a][1] * var_w * vj[b][1] + (floor if a == b else 0.0)
+
+
+@njit(cache=True)
+def associate_endpoints(mu, obs, st_lo, st_hi, st_first, st_count, dist_m, angle_rad, max_gap_m):
+    """`EkfSlam.associate` for a whole scan in the default mode (endpoints, no gate), from the same state: for
+    each observation row (p0x, p0y, p1x, p1y, r, φ) the wall index or -1 (a new wall). Wall j's seen stretches are
+    st_lo/st_hi[st_first[j] : st_first[j] + st_count[j]]; max_gap_m < 0 is no gap limit. Same tests, same order
+    and the same arithmetic as the Python, so the same choices."""
+    k = obs.shape[0]
+    out = np.full(k, -1, np.int64)
+    for i in range(k):
+        terms = wall_terms(mu, obs[i, 0], obs[i, 1], obs[i, 2], obs[i, 3], obs[i, 4], obs[i, 5])
+        best, best_cost = -1, np.inf
+        for j in range(terms.shape[0]):
+            e0, e1, a, b, _, nu_phi = terms[j, 0], terms[j, 1], terms[j, 2], terms[j, 3], terms[j, 4], terms[j, 5]
+            if not max(e0, e1) < dist_m:
+                continue
+            cost = 0.5 * (e0 + e1)
+            gap = np.inf
+            for m in range(st_first[j], st_first[j] + st_count[j]):
+                g = max(0.0, a - st_hi[m], st_lo[m] - b)
+                if g < gap:
+                    gap = g
+            if max_gap_m >= 0 and gap > max_gap_m:
+                continue
+            cost += gap
+            if abs(nu_phi) > angle_rad:
+                continue
+            if cost < best_cost:
+                best, best_cost = j, cost
+        out[i] = best
+    return out

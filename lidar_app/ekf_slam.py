@@ -292,7 +292,7 @@ class EkfSlam:
         """Associate, update with the known walls, then add the new ones; returns each observation's wall index
         (None when gated out)."""
         obs = [o if isinstance(o, Observation) else Observation.from_line(o) for o in observations]
-        assoc = [self.associate(z) for z in obs]
+        assoc = self._associate_scan(obs)
         known = [(z, j) for z, (j, _) in zip(obs, assoc, strict=True) if j is not None]
         self.update_known([z for z, _ in known], [j for _, j in known])
         out: list[int | None] = []
@@ -306,6 +306,23 @@ class EkfSlam:
             self._extend(j, z)
             out.append(j)
         return out
+
+    def _associate_scan(self, obs: list[Observation]) -> list[tuple[int | None, bool]]:
+        """`associate` for every observation of a scan; the default mode (endpoints, no gate) in one compiled call
+        (`ekf_kernel.associate_endpoints`, the same choices), the others observation by observation."""
+        p = self.params
+        if p.association is not Association.ENDPOINTS or p.gate_chi2 is not None or not obs or not self.n_walls:
+            return [self.associate(z) for z in obs]
+        rows = np.array([(z.p0[0], z.p0[1], z.p1[0], z.p1[1], z.r, z.phi) for z in obs], dtype=float)
+        stretches = [st for e in self.extents for st in e.stretches]
+        counts = np.array([len(e.stretches) for e in self.extents], dtype=np.int64)
+        first = np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.int64)
+        lo = np.array([a for a, _ in stretches], dtype=float)
+        hi = np.array([b for _, b in stretches], dtype=float)
+        gap = -1.0 if p.assoc_max_gap_m is None else float(p.assoc_max_gap_m)
+        ids = ekf_kernel.associate_endpoints(self.mu, rows, lo, hi, first, counts, float(p.assoc_dist_m),
+                                             float(p.assoc_angle_rad), gap)
+        return [(None if j < 0 else int(j), False) for j in ids.tolist()]
 
     def update_known(self, zs: Sequence[Observation], ids: Sequence[int]) -> None:
         """The EKF correction with given correspondences (the known-correspondence form of Algorithm 4)."""

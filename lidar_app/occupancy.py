@@ -30,13 +30,21 @@ SAMPLE_FRAC = 0.3      # of a cell: step of the free-space samples along a ray
 
 
 @njit(cache=True)
-def _votes(x0, y0, c, s, r, hit, free_len, step, n, rows, cols, cell_m, push):
-    """Per cell, the free-space samples of every ray (samples past a ray's free length repeat its end point) and
-    the returns counted `push` beyond the range; points outside the arena are dropped. Compiled (numba): one
-    loop instead of (rays x samples) arrays, with the same arithmetic."""
+def _integrate(logodds, seen, x0, y0, c, s, r, max_range_m, step, n, cell_m):
+    """One scan's votes, in place: per cell the free-space samples of every ray (samples past a ray's free length,
+    its range less FREE_MARGIN_M, repeat its end point) and the returns counted HIT_PUSH_M beyond the range,
+    points outside the arena dropped; then each cell's one vote and the clamp. Compiled (numba): one loop instead
+    of (rays x samples) arrays and a dozen array passes, with the same arithmetic."""
+    rows, cols = logodds.shape
     samples = np.zeros((rows, cols), np.int64)
     hits = np.zeros((rows, cols), np.int64)
     width, height = cols * cell_m, rows * cell_m
+    push = HIT_PUSH_M
+    free_len = np.empty(r.shape[0])
+    hit = np.empty(r.shape[0], np.bool_)
+    for i in range(r.shape[0]):
+        hit[i] = np.isfinite(r[i])
+        free_len[i] = max((r[i] if hit[i] else max_range_m) - FREE_MARGIN_M, 0.0)
     for i in range(c.shape[0]):
         for k in range(n):
             t = k * step
@@ -53,7 +61,19 @@ def _votes(x0, y0, c, s, r, hit, free_len, step, n, rows, cols, cell_m, push):
             x, y = x0 + d * c[i], y0 + d * s[i]
             if x >= 0 and y >= 0 and x < width and y < height:
                 hits[rows - 1 - int(math.floor(y / cell_m)), int(math.floor(x / cell_m))] += 1
-    return samples, hits
+    for row in range(rows):
+        for col in range(cols):
+            # samples per cell, in rays: a ray crossing a cell leaves about 1 / SAMPLE_FRAC samples in it
+            passes = samples[row, col] * SAMPLE_FRAC
+            occ = hits[row, col] > 0 and hits[row, col] >= passes
+            free = passes > 0 and not occ
+            if free:
+                logodds[row, col] += L_FREE
+            elif occ:
+                logodds[row, col] += L_OCC
+            logodds[row, col] = min(max(logodds[row, col], L_MIN), L_MAX)
+            if free or occ:
+                seen[row, col] = True
 
 
 class OccupancyGrid:
@@ -77,20 +97,9 @@ class OccupancyGrid:
         x0, y0, th = (float(v) for v in pose)
         a = np.asarray(angles, float) + th
         r = np.asarray(ranges, float)
-        hit = np.isfinite(r)
-        free_len = np.maximum(np.where(hit, r, max_range_m) - FREE_MARGIN_M, 0.0)
         step = SAMPLE_FRAC * self.cell_m
         n = int(math.ceil(max_range_m / step)) + 1
-        samples, hits = _votes(x0, y0, np.cos(a), np.sin(a), r, hit, free_len, step, n, self.rows, self.cols,
-                               self.cell_m, HIT_PUSH_M)
-        # samples per cell, in rays: a ray crossing a cell leaves about 1 / SAMPLE_FRAC samples in it
-        passes = samples * SAMPLE_FRAC
-        occ = (hits > 0) & (hits >= passes)
-        free = (passes > 0) & ~occ
-        self.logodds[free] += L_FREE
-        self.logodds[occ] += L_OCC
-        np.clip(self.logodds, L_MIN, L_MAX, out=self.logodds)
-        self.seen |= free | occ
+        _integrate(self.logodds, self.seen, x0, y0, np.cos(a), np.sin(a), r, max_range_m, step, n, self.cell_m)
         self.scans += 1
 
     def occupied(self) -> np.ndarray:

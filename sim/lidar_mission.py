@@ -359,11 +359,12 @@ def run_lidar_robot(arena: Arena, seconds: float, seed: int, config: LidarRobotC
 
 
 def main(argv: list[str] | None = None) -> int:
-    from world.arena import load_arena
+    from world.arena_gen import arena_specs, load_arena_spec
 
     parser = argparse.ArgumentParser(prog="python -m sim.lidar_mission", description="One LiDAR robot per arena and "
                                      "seed, closed loop: pose error against dead reckoning, map score.")
-    parser.add_argument("--arenas", default="arena1,arena2,arena3")
+    parser.add_argument("--arenas", default="arena1,arena2,arena3",
+                        help="names, files or generated:N[:SIZE] (as maslam experiment)")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--minutes", type=float, default=5.0)
     parser.add_argument("--explore", default="frontier", choices=[s.value for s in Strategy])
@@ -373,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="instead: a team of N robots per arena and seed (LidarMission), time to cover")
     parser.add_argument("--no-share", action="store_true", help="--team: radios off, no wall sharing")
     args = parser.parse_args(argv)
+    args.arenas = ",".join(arena_specs(args.arenas))
     config = LidarRobotConfig(explore=Strategy(args.explore),
                               ekf=EkfParams(update=UpdateMode(args.update), gate_chi2=args.gate))
     if args.team:
@@ -381,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
           "cover  t_cover(s)  bumps  wall(s)")
     rows = []
     for name in args.arenas.split(","):
-        arena = load_arena(name)
+        arena = load_arena_spec(name)
         for seed in range(args.seeds):
             r = run_lidar_robot(arena, args.minutes * 60.0, seed, config)
             rows.append(r)
@@ -392,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{'-' if r.time_to_cover_s is None else f'{r.time_to_cover_s:.0f}':>10s}  {r.bumps:5d}  "
                   f"{r.wall_seconds:6.1f}",
                   flush=True)
-    for name in args.arenas.split(","):
+    for name in dict.fromkeys(r.arena for r in rows):
         sel = [r for r in rows if r.arena == name]
         pe = np.mean([r.mean_pose_error_m for r in sel])
         de = np.mean([r.mean_dead_reckoning_error_m for r in sel])
@@ -404,13 +406,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _team_table(args: argparse.Namespace, config: LidarRobotConfig) -> int:
     """Teams of LiDAR robots: did they cover every cluster, when, and how well each robot localised."""
-    from world.arena import load_arena
+    from world.arena_gen import load_arena_spec
 
     print("arena   seed  covered  t_cover(s)  coverage  accuracy/blank  pose err mean per robot (m)  "
           "dead reck. (m)  walls shared  wall(s)")
     summary = []
     for name in args.arenas.split(","):
-        arena = load_arena(name)
+        arena = load_arena_spec(name)
         for seed in range(args.seeds):
             started = time.perf_counter()
             m = LidarMission(arena, args.team, args.minutes, seed, config=config,
