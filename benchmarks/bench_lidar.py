@@ -75,7 +75,7 @@ def run() -> list[dict]:
     mission_s = time.perf_counter() - started
     real_s = MISSION_MINUTES * 60.0
     return [
-        {"name": "lidar scan, vectorised (360 rays, 3 m, arena1)", "value": round(vec_us, 1), "unit": "us",
+        {"name": "lidar scan, compiled grid traversal (360 rays, 3 m)", "value": round(vec_us, 1), "unit": "us",
          "reference": round(loop_us, 1), "ratio": round(loop_us / vec_us, 1)},
         {"name": "lidar scan, Algorithm 1 stepping loop (1 cm steps)", "value": round(loop_us, 1), "unit": "us",
          "reference": period, "ratio": round(period / loop_us, 2)},
