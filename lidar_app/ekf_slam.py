@@ -12,9 +12,12 @@ in the controls) so the filter trusts the encoders as much as they deserve.
 
 Update (lines 6-19): for each observed wall the predicted measurement is r̂ = ρ − (x cos α + y sin α),
 φ̂ = α − θ (flipped to r̂ >= 0, φ̂ + π when the robot is on the far side of the line through the origin); H is its
-Jacobian in (x, y, θ, ρ_j, α_j); K = Σ̄ H^T (H Σ̄ H^T + Q)^−1; and, as in lines 18-19, every gain is computed from
-the same Σ̄ and the corrections are summed (`update="summed"`). `update="sequential"` (beyond the dissertation)
-applies them one after another, re-linearising each time, which is exact when several walls share the pose error.
+Jacobian in (x, y, θ, ρ_j, α_j); K = Σ̄ H^T (H Σ̄ H^T + Q)^−1. As printed (lines 18-19) every gain is computed
+from the same Σ̄ and the corrections are summed (`update="summed"`, kept as the reproduction: `DISSERTATION`).
+That counts the shared pose error once per wall seen in the scan and makes the filter over-confident (mean pose
+NEES 4.25 against the 95 % bounds [2.36, 3.72], benchmarks/lidar_nees.py), so the default is
+`update="sequential"` (beyond the dissertation): one observation after another, re-linearising each time, which
+is the exact Bayesian update when the observations' noises are independent (NEES 3.21, inside the bounds).
 
 A new wall (lines 8-10) is initialised from its first observation and the pose, with its covariance and its
 cross-covariance with everything else carried through the Jacobians of that inverse observation. Thrun's
@@ -45,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lidar_app import ekf_kernel
 from lidar_app.lines import Line
 
 log = logging.getLogger(__name__)
@@ -78,7 +82,11 @@ class EkfParams:
     assoc_max_gap_m: float | None = None
     association: Association = Association.ENDPOINTS
     gate_chi2: float | None = GATE_CHI2
-    update: UpdateMode = UpdateMode.SUMMED
+    update: UpdateMode = UpdateMode.SEQUENTIAL  # beyond: the dissertation's summed update is over-confident
+
+
+# Algorithm 4 exactly as the dissertation prints it (the reproduction): gains from one prior, corrections summed.
+DISSERTATION = EkfParams(update=UpdateMode.SUMMED)
 
 
 @dataclass(frozen=True)
@@ -191,17 +199,10 @@ class EkfSlam:
     # -- prediction: Algorithm 4, lines 1-4 --
 
     def predict(self, v: float, omega: float, dt: float) -> None:
-        delta, g3, vj = motion(self.mu, v, omega, dt)
-        self.mu[:3] += delta
-        self.mu[2] = wrap(self.mu[2])
+        """Lines 1-4: the pose moves by `motion`, Σ = G Σ Gᵀ + R_t (compiled: `ekf_kernel.predict`)."""
         sv, sw = self.odometry_sigmas(v, omega)
-        r_t = vj @ np.diag([sv * sv, sw * sw]) @ vj.T + POSE_NOISE_FLOOR * np.eye(3)
-        # G = I + F_x^T g F_x touches only the pose rows; G Σ G^T done blockwise
-        gp = np.eye(3) + g3
-        s = self.sigma
-        s[:3, :] = gp @ s[:3, :]
-        s[:, :3] = s[:, :3] @ gp.T
-        s[:3, :3] += r_t
+        ekf_kernel.predict(self.mu, self.sigma, float(v), float(omega), float(dt), float(sv * sv), float(sw * sw),
+                           POSE_NOISE_FLOOR)
 
     # -- measurement model --
 
@@ -238,14 +239,17 @@ class EkfSlam:
         return tuple(np.array([x + c * p[0] - s * p[1], y + s * p[0] + c * p[1]]) for p in (z.p0, z.p1))
 
     def associate(self, z: Observation) -> tuple[int | None, bool]:
-        """(wall index or None for a new wall, rejected-by-gate). Uses the current (predicted) state."""
+        """(wall index or None for a new wall, rejected-by-gate). Uses the current (predicted) state; the
+        per-wall distances and innovations come from `ekf_kernel.wall_terms` (compiled)."""
         if self.n_walls == 0:
             return None, False
-        q0, q1 = self._world_endpoints(z)
         p = self.params
-        rho, alpha = self.mu[3::2], self.mu[4::2]
-        nx, ny = np.cos(alpha), np.sin(alpha)
+        terms = ekf_kernel.wall_terms(self.mu, float(z.p0[0]), float(z.p0[1]), float(z.p1[0]), float(z.p1[1]),
+                                      float(z.r), float(z.phi))
         if p.association is Association.ENDPOINT_PAIRS:
+            q0, q1 = self._world_endpoints(z)
+            rho, alpha = self.mu[3::2], self.mu[4::2]
+            nx, ny = np.cos(alpha), np.sin(alpha)
             lo = np.array([e.s_min for e in self.extents])
             hi = np.array([e.s_max for e in self.extents])
             w0 = np.stack((rho * nx - lo * ny, rho * ny + lo * nx), axis=1)
@@ -255,25 +259,23 @@ class EkfSlam:
             costs = 0.5 * np.minimum(same, swapped)
             candidates = np.flatnonzero(costs < p.assoc_dist_m)
         else:
-            e0 = np.abs(q0[0] * nx + q0[1] * ny - rho)
-            e1 = np.abs(q1[0] * nx + q1[1] * ny - rho)
+            e0, e1 = terms[:, 0], terms[:, 1]
             costs = 0.5 * (e0 + e1)
             candidates = np.flatnonzero(np.maximum(e0, e1) < p.assoc_dist_m)
         best, best_cost, gated = None, math.inf, False
-        for j in (int(c) for c in candidates):
+        for j in candidates.tolist():
             cost = float(costs[j])
+            _, _, a, b, nu_r, nu_phi = terms[j].tolist()
             if p.association is Association.ENDPOINTS:
-                d = np.array([-ny[j], nx[j]])
-                a, b = sorted((float(q0 @ d), float(q1 @ d)))
                 gap = self.extents[j].gap_to(a, b)
                 if p.assoc_max_gap_m is not None and gap > p.assoc_max_gap_m:
                     continue
                 cost += gap
-            nu, h5 = self._innovation(z, j)
-            if abs(nu[1]) > p.assoc_angle_rad:
+            if abs(nu_phi) > p.assoc_angle_rad:
                 continue  # the other face, or a different wall through the same points
             if p.gate_chi2 is not None:
-                h = self._full_h(j, h5)
+                nu = np.array([nu_r, nu_phi])
+                h = self._full_h(j, self.predicted(j)[1])
                 s_cov = h @ self.sigma @ h.T + self._q
                 m2 = float(nu @ np.linalg.solve(s_cov, nu))
                 if m2 > p.gate_chi2:
@@ -290,7 +292,7 @@ class EkfSlam:
         """Associate, update with the known walls, then add the new ones; returns each observation's wall index
         (None when gated out)."""
         obs = [o if isinstance(o, Observation) else Observation.from_line(o) for o in observations]
-        assoc = [self.associate(z) for z in obs]
+        assoc = self._associate_scan(obs)
         known = [(z, j) for z, (j, _) in zip(obs, assoc, strict=True) if j is not None]
         self.update_known([z for z, _ in known], [j for _, j in known])
         out: list[int | None] = []
@@ -305,18 +307,31 @@ class EkfSlam:
             out.append(j)
         return out
 
+    def _associate_scan(self, obs: list[Observation]) -> list[tuple[int | None, bool]]:
+        """`associate` for every observation of a scan; the default mode (endpoints, no gate) in one compiled call
+        (`ekf_kernel.associate_endpoints`, the same choices), the others observation by observation."""
+        p = self.params
+        if p.association is not Association.ENDPOINTS or p.gate_chi2 is not None or not obs or not self.n_walls:
+            return [self.associate(z) for z in obs]
+        rows = np.array([(z.p0[0], z.p0[1], z.p1[0], z.p1[1], z.r, z.phi) for z in obs], dtype=float)
+        stretches = [st for e in self.extents for st in e.stretches]
+        counts = np.array([len(e.stretches) for e in self.extents], dtype=np.int64)
+        first = np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.int64)
+        lo = np.array([a for a, _ in stretches], dtype=float)
+        hi = np.array([b for _, b in stretches], dtype=float)
+        gap = -1.0 if p.assoc_max_gap_m is None else float(p.assoc_max_gap_m)
+        ids = ekf_kernel.associate_endpoints(self.mu, rows, lo, hi, first, counts, float(p.assoc_dist_m),
+                                             float(p.assoc_angle_rad), gap)
+        return [(None if j < 0 else int(j), False) for j in ids.tolist()]
+
     def update_known(self, zs: Sequence[Observation], ids: Sequence[int]) -> None:
         """The EKF correction with given correspondences (the known-correspondence form of Algorithm 4)."""
         if not zs:
             return
-        if self.params.update is UpdateMode.SEQUENTIAL:
-            for z, j in zip(zs, ids, strict=True):
-                nu, h5 = self._innovation(z, j)
-                h = self._full_h(j, h5)
-                k = self._gain(h)
-                self.mu += k @ nu
-                self.sigma = (np.eye(len(self.mu)) - k @ h) @ self.sigma
-                self._tidy()
+        if self.params.update is UpdateMode.SEQUENTIAL:  # compiled: lidar_app.ekf_kernel
+            ekf_kernel.update_sequential(self.mu, self.sigma, np.array([z.r for z in zs]),
+                                         np.array([z.phi for z in zs]), np.array(ids, dtype=np.int64),
+                                         float(self._q[0, 0]), float(self._q[1, 1]))
         else:
             corr = np.zeros(len(self.mu))
             kh = np.zeros_like(self.sigma)
@@ -369,10 +384,13 @@ class EkfSlam:
 
     def _extend(self, j: int, z: Observation) -> None:
         """More of a wall seen: its known extent grows to cover the observed endpoints (with the updated pose)."""
-        alpha = self.wall(j)[1]
+        x, y, th = self.mu[:3].tolist()
+        alpha = float(self.mu[4 + 2 * j])
+        c, s = math.cos(th), math.sin(th)
+        na, ca = math.sin(alpha), math.cos(alpha)
+        along = [-(x + c * p[0] - s * p[1]) * na + (y + s * p[0] + c * p[1]) * ca for p in (z.p0, z.p1)]
         ext = self.extents[j]
-        a, b = sorted(self._along(p, alpha) for p in self._world_endpoints(z))
-        ext.add(a, b, self.params.assoc_dist_m)
+        ext.add(min(along), max(along), self.params.assoc_dist_m)
         ext.seen += 1
 
     def wall_segments(self, j: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:

@@ -13,7 +13,7 @@ robot's own occupancy map (a seen free cell with an unseen 4-neighbour, phone_ap
 distance to every other robot exceeds the sensor's range; if no frontier satisfies that, the rule is relaxed.
 Paths are 8-connected Dijkstra over cells the map knows are free (no corner cutting past an occupied cell).
 This robot's state is float metres and radians; it is not integer-only like the phone. With no frontier left it
-falls back to wall tracking.
+falls back to wall tracking and looks for a frontier again every REPLAN_S.
 
 All three look at the scan's front sector for safety: nothing drives into a wall it can see.
 """
@@ -21,7 +21,6 @@ All three look at the scan's front sector for safety: nothing drives into a wall
 from __future__ import annotations
 
 import enum
-import heapq
 import logging
 import math
 from collections.abc import Sequence
@@ -29,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lidar_app import plan_kernel
 from phone_app.explore import frontier_mask
 
 log = logging.getLogger(__name__)
@@ -124,30 +124,9 @@ class FrontierCounters:
 
 def plan(passable: np.ndarray, start: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """8-connected Dijkstra from `start` over passable cells; a diagonal step needs both side cells passable.
-    Returns (cost in cells, parent index as row * cols + col, -1 at the start and unreached)."""
-    rows, cols = passable.shape
-    dist = np.full((rows, cols), np.inf)
-    parent = np.full((rows, cols), -1, dtype=np.int64)
-    dist[start] = 0.0
-    heap = [(0.0, start[0], start[1])]
-    steps = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
-             (-1, -1, math.sqrt(2)), (-1, 1, math.sqrt(2)), (1, -1, math.sqrt(2)), (1, 1, math.sqrt(2))]
-    while heap:
-        d, r, c = heapq.heappop(heap)
-        if d > dist[r, c]:
-            continue
-        for dr, dc, w in steps:
-            rr, cc = r + dr, c + dc
-            if not (0 <= rr < rows and 0 <= cc < cols) or not passable[rr, cc]:
-                continue
-            if dr and dc and not (passable[r + dr, c] and passable[r, c + dc]):
-                continue
-            nd = d + w
-            if nd < dist[rr, cc]:
-                dist[rr, cc] = nd
-                parent[rr, cc] = r * cols + c
-                heapq.heappush(heap, (nd, rr, cc))
-    return dist, parent
+    Returns (cost in cells, parent index as row * cols + col, -1 at the start and unreached). Compiled
+    (`lidar_app.plan_kernel`)."""
+    return plan_kernel.dijkstra(np.ascontiguousarray(passable, dtype=np.bool_), int(start[0]), int(start[1]))
 
 
 class FrontierExplorer:
@@ -163,6 +142,7 @@ class FrontierExplorer:
         self.path: list[tuple[int, int]] = []
         self._target_since_s = 0.0
         self._planned_s = -math.inf
+        self._none_left = False  # the last choice found no frontier at all
         self.counters = FrontierCounters()
         self.fallback = WallTracker(v_max, omega_max)
 
@@ -183,6 +163,7 @@ class FrontierExplorer:
         frontiers = frontier_mask(grid, seen | occupied, self.visited) & passable & np.isfinite(dist)
         cells = [(int(r), int(c)) for r, c in np.argwhere(frontiers)
                  if (int(r), int(c)) not in self.blacklist and (int(r), int(c)) != here]
+        self._none_left = not cells
         if not cells:
             self.target = None
             self.counters.no_frontier += 1
@@ -219,6 +200,8 @@ class FrontierExplorer:
                 self.blacklist.add(self.target)
                 self.counters.timeouts += 1
                 self.target = None
+        if self.target is None and self._none_left and now_s - self._planned_s < REPLAN_S:
+            return self.fallback.command(angles, ranges)  # no frontier at the last look: look again in REPLAN_S
         if self.target is None or here not in self.path or now_s - self._planned_s >= REPLAN_S:
             previous = self.target
             parent = self._choose(now_s, occupied, seen, free, here, others)
