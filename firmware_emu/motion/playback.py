@@ -131,12 +131,12 @@ class PlaybackEngine:
         self._last_slopes: dict[int, int] | None = None
         self._active = False
         self._page: _CompiledPage | None = None
-        self._rows: list[list[int]] = []
+        self._rows: np.ndarray | list = []  # goal rows of the current step, one per tick (uint16)
         self._row_i = 0
         self._pause_left = 0
         self._hold: dict[int, int] = {}
         self._step_start: np.ndarray | None = None
-        self._plans: dict[tuple, tuple[list[list[int]], np.ndarray, dict[int, int], int]] = {}
+        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, dict[int, int], int]] = {}
 
     # ---- public interface -------------------------------------------------------------------------------------
 
@@ -215,7 +215,7 @@ class PlaybackEngine:
         if not self._active:
             return None
         if self._row_i < len(self._rows):
-            out = dict(zip(self._ids, self._rows[self._row_i], strict=True))
+            out = dict(zip(self._ids, self._rows[self._row_i].tolist(), strict=True))
             self._row_i += 1
             if self._row_i == len(self._rows) and self._pause_left == 0:
                 self._step_done()
@@ -335,7 +335,7 @@ class PlaybackEngine:
         self._target = cur
 
     def _plan_step(self, compiled: _CompiledPage, i: int, nxt: int, prev: np.ndarray, cur: np.ndarray,
-                   disp: np.ndarray, v_in: np.ndarray) -> tuple[list[list[int]], np.ndarray, dict[int, int], int]:
+                   disp: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[int, int], int]:
         move_ticks, pause_ticks = compiled.schedule[i]
         if nxt < 0:
             next_row = compiled.targets[i + 1]
@@ -350,6 +350,9 @@ class PlaybackEngine:
         x, v_out = trapezoid_offsets(disp, v_in, zero_finish, move_ticks, compiled.page.accel)
         positions = prev + x
         positions[-1] = cur
-        rows = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.int64).tolist()
+        # Kept as a uint16 array, not lists of ints: a cached plan is then ~40 bytes a tick instead of ~700, and a
+        # long mission's 1024 cached plans per robot stay a few megabytes (the soak saw lists grow RSS by 47 MiB).
+        rows = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.uint16)
+        rows.flags.writeable = False
         v_out.flags.writeable = False
-        return rows, v_out, dict(zip(self._ids, rows[-1], strict=True)), pause_ticks
+        return rows, v_out, dict(zip(self._ids, rows[-1].tolist(), strict=True)), pause_ticks
