@@ -15,6 +15,7 @@ The arena is enclosed by a border robots cannot cross and vision does not map. E
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -259,15 +260,52 @@ def parse_arena_png(path: str | Path) -> Arena:
     return _checked(Arena(_check_name(Path(path).stem, str(path)), 0.25, 90.0, grid, starts[0]), str(path))
 
 
+# PNG colour types and the bit depths each allows (PNG specification, IHDR).
+_PNG_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 3: (1, 2, 4, 8), 4: (8, 16), 6: (8, 16)}
+MAX_PNG_CHUNKS = 65_536  # an editor's PNG has a few chunks and IDATs of 8-64 KiB; 64 MiB of 1 KiB IDATs is this many
+
+
 def _check_png_header(path: Path, data: bytes) -> None:
-    """Signature and IHDR size, from the first 24 bytes: a decompression bomb is refused before decoding."""
+    """The PNG's structure, before any decoding: signature, IHDR size and fields, and every chunk whole, with its
+    CRC, up to IEND, with image data. A decompression bomb is refused here, and so are broken files that cost the
+    decoder seconds each (the fuzz campaign found a 45-byte PNG with an invalid colour type that took OpenCV 3 s of
+    CPU to refuse)."""
     if not data.startswith(_PNG_SIGNATURE):
         raise ArenaFormatError(f"{path}: not a PNG image (no PNG signature in its first 8 bytes)")
-    if len(data) < 24 or data[12:16] != b"IHDR":
-        raise ArenaFormatError(f"{path}: truncated PNG: no IHDR header")
+    if len(data) < 33 or data[12:16] != b"IHDR" or data[8:12] != (13).to_bytes(4, "big"):
+        raise ArenaFormatError(f"{path}: truncated PNG: no 13-byte IHDR header")
     width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
     if not (1 <= width <= MAX_PNG_PIXELS and 1 <= height <= MAX_PNG_PIXELS):
         raise ArenaFormatError(f"{path}: PNG of {width}x{height} pixels; at most {MAX_PNG_PIXELS} a side are read")
+    depth, colour, compression, filtering, interlace = data[24:29]
+    if depth not in _PNG_DEPTHS.get(colour, ()):
+        raise ArenaFormatError(f"{path}: PNG IHDR: colour type {colour} with bit depth {depth} is not a PNG format")
+    if compression or filtering or interlace > 1:
+        raise ArenaFormatError(f"{path}: PNG IHDR: compression {compression}, filter {filtering}, interlace "
+                               f"{interlace}; expected 0, 0 and 0 or 1")
+    pos, chunks, image_data = 8, 0, False
+    while True:
+        if pos + 12 > len(data):
+            raise ArenaFormatError(f"{path}: truncated PNG at byte {pos}: no IEND chunk")
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 12 + length
+        if not kind.isalpha() or not kind.isascii():
+            raise ArenaFormatError(f"{path}: PNG chunk at byte {pos}: type {kind!r} is not four letters")
+        if end > len(data):
+            raise ArenaFormatError(f"{path}: PNG chunk {kind.decode()} at byte {pos}: {length} bytes, past the end "
+                                   f"of the file")
+        if zlib.crc32(data[pos + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
+            raise ArenaFormatError(f"{path}: PNG chunk {kind.decode()} at byte {pos}: CRC mismatch")
+        chunks += 1
+        if chunks > MAX_PNG_CHUNKS:
+            raise ArenaFormatError(f"{path}: more than {MAX_PNG_CHUNKS:,} PNG chunks")
+        image_data |= kind == b"IDAT"
+        if kind == b"IEND":
+            break
+        pos = end
+    if not image_data:
+        raise ArenaFormatError(f"{path}: PNG without image data (no IDAT chunk before IEND)")
 
 
 def load_arena(name_or_path: str | Path, cell_px: int | None = None) -> Arena:
