@@ -10,7 +10,9 @@ time, split into the camera's yaw sway (camera against body), the time between t
 It reads the truth, so it is a diagnostic, never part of the phone: it wraps one mission's phone objects from the
 outside and changes nothing they compute. `--set part.name=value` (part: phone, filter, recency, vision) overrides
 one of the amounts a method chooses (phone_app.method.Settings), so an amount the paper leaves open can be tried
-without editing the code. docs/perception.md ("Why the paper filter gets lost") quotes it.
+without editing the code. `--known-map` writes the true arena into every phone's map before the start (recency 255),
+so the filter localises against a perfect map: with `--set recency.decrement=0` it stays so, bar new false cells.
+docs/perception.md ("Why the paper filter gets lost") quotes it.
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ import sys
 import numpy as np
 
 from phone_app import method
+from phone_app.recency_map import GATE as RGATE
+from phone_app.recency_map import WALL as RWALL
 from sim.mission import Mission, MissionConfig
-from world.arena import load_arena
+from world.arena import GATE, load_arena
 
 BAU = 65536 / (2 * math.pi)
 
@@ -122,8 +126,14 @@ class Watch:
         return 0 <= r < self.truth.shape[0] and 0 <= col < self.truth.shape[1] and bool(self.truth[r, col])
 
 
+def preload_truth(rmap, grid: np.ndarray) -> None:
+    """Every true obstacle on the phone's map at the largest recency, with its kind (wall or gate)."""
+    rmap.grid[:] = np.where(grid > 0, 255, 0).astype(np.uint8)
+    rmap.kind[:] = np.where(grid == GATE, RGATE, np.where(grid > 0, RWALL, 0)).astype(np.uint8)
+
+
 def diagnose(arena: str, seed: int, minutes: float, features: frozenset[str], extra: dict[str, dict],
-             agents: int = 2) -> dict:
+             agents: int = 2, known_map: bool = False) -> dict:
     """The mission's metrics plus the pose/vision split of every mapped detection."""
     a = load_arena(arena)
     counts: collections.Counter = collections.Counter()
@@ -132,6 +142,8 @@ def diagnose(arena: str, seed: int, minutes: float, features: frozenset[str], ex
         mission = Mission(MissionConfig(arena=a, agents=agents, minutes=minutes, seed=seed, features=features))
     try:
         for robot in mission.robots:
+            if known_map:
+                preload_truth(robot.phone.map, a.grid)
             Watch(robot, a.grid > 0, counts, angles)
         metrics = mission.run()
     finally:
@@ -139,6 +151,7 @@ def diagnose(arena: str, seed: int, minutes: float, features: frozenset[str], ex
     out = {k: metrics[k] for k in ("accuracy_score", "blank_map_score", "coverage", "false_touching", "false_alone",
                                    "missed_obstacles")}
     out["mean_pose_error_m"] = [r["mean_pose_error_m"] for r in metrics["per_robot"]]
+    out["dead_reckoning_error_m"] = [r["dead_reckoning_error_m"] for r in metrics["per_robot"]]
     for name, values in angles.items():
         v = sorted(values) or [0.0]
         out[f"heading_{name}_deg"] = {"median": round(v[len(v) // 2], 1), "p90": round(v[int(len(v) * 0.9)], 1)}
@@ -157,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default=method.PAPER, choices=method.METHODS)
     parser.add_argument("--with", dest="with_", action="append", default=[])
     parser.add_argument("--without", action="append", default=[])
+    parser.add_argument("--known-map", action="store_true", help="start every phone with the true map")
     parser.add_argument("--set", dest="sets", action="append", default=[], metavar="PART.NAME=VALUE")
     args = parser.parse_args(argv)
     try:
@@ -165,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"paper_filter: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(diagnose(args.arena, args.seed, args.minutes, features, extra, args.agents), indent=1))
+    out = diagnose(args.arena, args.seed, args.minutes, features, extra, args.agents, args.known_map)
+    print(json.dumps(out, indent=1))
     return 0
 
 

@@ -30,3 +30,15 @@ def test_overridden_writes_over_the_method_and_restores_it():
 def test_main_exits_2_on_a_bad_set(capsys):
     assert paper_filter.main(["--set", "nonsense"]) == 2
     assert "paper_filter: --set" in capsys.readouterr().err
+
+
+def test_preload_truth_puts_every_obstacle_on_the_map_with_its_kind():
+    from phone_app.recency_map import GATE, WALL, RecencyMap
+    from world.arena import load_arena
+
+    arena = load_arena("arena1")
+    rmap = RecencyMap(arena.rows, arena.cols)
+    paper_filter.preload_truth(rmap, arena.grid)
+    assert ((rmap.grid == 255) == (arena.grid > 0)).all()
+    assert ((rmap.kind == GATE) == (arena.grid == 2)).all()
+    assert ((rmap.kind == WALL) == (arena.grid == 1)).all()
