@@ -27,12 +27,13 @@ import sys
 import numpy as np
 
 from phone_app import method
+from phone_app.fixedpoint import BAU_PER_TURN
 from phone_app.recency_map import GATE as RGATE
 from phone_app.recency_map import WALL as RWALL
 from sim.mission import Mission, MissionConfig
 from world.arena import GATE, load_arena
 
-BAU = 65536 / (2 * math.pi)
+BAU = BAU_PER_TURN / (2 * math.pi)
 
 
 def parse_set(items: list[str]) -> dict[str, dict]:
