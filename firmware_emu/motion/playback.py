@@ -26,7 +26,9 @@ from .model import MotionPage, MotionSet
 log = logging.getLogger(__name__)
 
 DEFAULT_TICK_US = 8000
-_PLAN_CACHE_SIZE = 1024
+# Planned steps kept per robot: a walking robot meets a few hundred distinct (step, state) pairs in half an
+# hour; the least recently used go first, so a long mission's cache stays about a megabyte.
+_PLAN_CACHE_SIZE = 256
 
 
 class UnknownPageError(ProtocolError):
@@ -323,12 +325,12 @@ class PlaybackEngine:
             nxt, _repeat = self._choose_next(self._completions + (compiled.page.number in self.looping_pages))
         # Walking pages repeat the same steps from the same state, so planned steps are memoised.
         key = (compiled.page.number, i, nxt, prev.tobytes(), v_in.tobytes())
-        plan = self._plans.get(key)
+        plan = self._plans.pop(key, None)  # re-inserted below: the dict's order is least recently used first
         if plan is None:
             plan = self._plan_step(compiled, i, nxt, prev, cur, disp, v_in)
             if len(self._plans) >= _PLAN_CACHE_SIZE:
                 self._plans.pop(next(iter(self._plans)))
-            self._plans[key] = plan
+        self._plans[key] = plan
         self._rows, self._velocity, self._hold, self._pause_left = plan
         self._row_i = 0
         self._step_start = prev
