@@ -33,7 +33,8 @@ def _fit(n, sx, sy, sxx, syy, sxy):
 
 
 @njit(cache=True)
-def _seed_ok(xs, ys, i, j, epsilon, delta):
+def _sums(xs, ys, i, j):
+    """The running sums of points i..j that the orthogonal fit needs (the growing loop extends them)."""
     n, sx, sy, sxx, syy, sxy = 0, 0.0, 0.0, 0.0, 0.0, 0.0
     for k in range(i, j + 1):
         x, y = xs[k], ys[k]
@@ -43,7 +44,12 @@ def _seed_ok(xs, ys, i, j, epsilon, delta):
         sxx += x * x
         syy += y * y
         sxy += x * y
-    r, _, c, s = _fit(n, sx, sy, sxx, syy, sxy)
+    return n, sx, sy, sxx, syy, sxy
+
+
+@njit(cache=True)
+def _seed_ok(xs, ys, i, j, epsilon, delta):
+    r, _, c, s = _fit(*_sums(xs, ys, i, j))
     for k in range(i, j + 1):
         x, y = xs[k], ys[k]
         norm = math.hypot(x, y)
@@ -100,15 +106,7 @@ def extract(xs, ys, epsilon, delta, s_num, p_min, l_min, gap):
         # Algorithm 3: grow it forwards, then backwards down to `start`
         i, j = seed, seed + s_num - 1
         pb, pf = i, j
-        cnt, sx, sy, sxx, syy, sxy = 0, 0.0, 0.0, 0.0, 0.0, 0.0
-        for k in range(pb, pf + 1):
-            x, y = xs[k], ys[k]
-            cnt += 1
-            sx += x
-            sy += y
-            sxx += x * x
-            syy += y * y
-            sxy += x * y
+        cnt, sx, sy, sxx, syy, sxy = _sums(xs, ys, pb, pf)
         r, alpha, c, s = _fit(cnt, sx, sy, sxx, syy, sxy)
         while (pf + 1 < n and _gap_ok(xs, ys, pf + 1, pf, gap)
                and abs(xs[pf + 1] * c + ys[pf + 1] * s - r) < epsilon):

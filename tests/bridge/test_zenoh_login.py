@@ -4,10 +4,7 @@ wrong password or an unknown user never joins. Bad login files are one located l
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -16,7 +13,7 @@ import pytest
 import zenoh
 
 from bridge.zenoh_conf import EndpointError, Login, first_locator, open_session
-from helpers import REPO, maslam
+from helpers import maslam, maslam_process
 
 
 def _private(path: Path, text: str, mode: int = 0o600) -> str:
@@ -72,10 +69,7 @@ def test_only_peers_with_a_listed_user_and_password_join(team):
 
 def test_a_router_started_with_users_routes_only_for_logged_in_clients(team):
     users, logins = team
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "router", "--listen", "tcp/127.0.0.1:0",
-                             "--login", logins["world"], "--users", users], cwd=REPO,
-                            env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = maslam_process("router", "--listen", "tcp/127.0.0.1:0", "--login", logins["world"], "--users", users)
     try:
         locator = proc.stdout.readline().strip()
         assert locator.startswith("tcp/127.0.0.1:"), proc.stderr.read() if proc.poll() is not None else locator

@@ -2,32 +2,21 @@
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
 
 from bridge.l2cap import BluetoothDevice, Connected, SduReceived
 from bridge.zenoh_conf import open_session
-from helpers import REPO
+from helpers import maslam_process
 
 GUARD_S = 20.0
 
 
-def maslam(*args: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", *args], cwd=REPO, env=env,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-
-
 @pytest.fixture
 def router():
-    proc = maslam("router", "--listen", "tcp/127.0.0.1:0")
+    proc = maslam_process("router", "--listen", "tcp/127.0.0.1:0")
     try:
         line = proc.stdout.readline().strip()
         assert line.startswith("tcp/127.0.0.1:"), (line, proc.stderr.read() if proc.poll() is not None else "")
@@ -69,7 +58,7 @@ def test_router_links_two_clients_for_l2cap(router):
 
 def test_router_rejects_non_loopback_and_bad_endpoints():
     for bad in ("tcp/192.0.2.1:7447", "carrier-pigeon/x", "tcp/127.0.0.1:http"):
-        proc = maslam("router", "--listen", bad)
+        proc = maslam_process("router", "--listen", bad)
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 2, (bad, out, err)
         assert "endpoint" in err and bad.split("/")[0] in err

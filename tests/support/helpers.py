@@ -39,6 +39,13 @@ def maslam(*args: str, env: dict[str, str] | None = None, timeout: float = 120,
                           text=True, timeout=timeout, **kwargs)
 
 
+def maslam_process(*args: str) -> subprocess.Popen:
+    """`maslam ARGS` as a long-running process (a router, a world) with text pipes; the caller stops and reaps it."""
+    return subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=REPO,
+                            env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
 class Emulator:
     """`maslam controller --pty ARGS` as its own process; `path` is the pty it printed. `stop()` (SIGTERM) returns
     its exit code. `runtime_dir` keeps its discovery file away from other tests and emulators."""
