@@ -23,6 +23,7 @@ Scene (heights chosen so the camera, 0.32 m up, sees over the walls and a crawli
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -104,54 +105,193 @@ class CameraModel:
 DEFAULT_CAMERA = CameraModel()
 
 
+@functools.lru_cache(maxsize=8)
+def _camera_tables(camera: CameraModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-camera constants of every frame, computed once: column bearings, their cosines, the rows' angles.
+
+    Why: they were recomputed per frame; cached, they are the same float64 values (same expressions on the same
+    inputs), so frames do not change.
+    """
+    bearings = camera.column_bearings()
+    bearings.flags.writeable = False
+    cosb = np.cos(bearings)
+    cosb.flags.writeable = False
+    v = np.arange(camera.height, dtype=np.float64)[:, None]
+    row_atan = np.arctan((v - camera.cy) / camera.focal_px)  # (H, 1): add the pitch to get each row's depression
+    row_atan.flags.writeable = False
+    return bearings, cosb, row_atan
+
+
 def _cast_columns(grid: np.ndarray, cell_m: float, x: float, y: float, angles: np.ndarray, max_steps: int):
     """Step every column's ray through the grid (Amanatides-Woo), returning per step: kind, entry and exit distance.
 
     Coordinates: grid column c spans x in [c*cell, (c+1)*cell]; row r spans y from the top (row 0 = north).
-    Outside the grid is BORDER; a ray stops there.
+    Outside the grid is BORDER; a ray stops there (later steps of that column are FREE).
+
+    Why it is written this way: the grid is padded with BORDER wide enough that no ray can leave it within
+    max_steps, so a step is a table look-up at a flat index plus in-place updates; and since the grid is convex a
+    ray that has left it never comes back, so "stopped" is read off the kinds afterwards instead of tracked.
     """
     rows, cols = grid.shape
     n = angles.shape[0]
     gx = x / cell_m
     gy = (rows * cell_m - y) / cell_m  # grid-down coordinate (row direction)
+    c0, r0 = math.floor(gx), math.floor(gy)
+    if not (0 <= r0 < rows and 0 <= c0 < cols):  # outside the grid: every ray is at the border at once
+        return np.full((1, n), BORDER, dtype=np.int8), np.zeros((1, n)), np.full((1, n), 1.0 * cell_m)
     dx = np.cos(angles)
     dy = -np.sin(angles)  # row index grows southward
-    ci = np.full(n, math.floor(gx), dtype=np.int64)
-    ri = np.full(n, math.floor(gy), dtype=np.int64)
-    step_c = np.where(dx > 0, 1, -1)
-    step_r = np.where(dy > 0, 1, -1)
     with np.errstate(divide="ignore"):
         t_dc = np.where(dx != 0, np.abs(1.0 / dx), np.inf)
         t_dr = np.where(dy != 0, np.abs(1.0 / dy), np.inf)
-    frac_c = gx - math.floor(gx)
-    frac_r = gy - math.floor(gy)
+    frac_c = gx - c0
+    frac_r = gy - r0
     t_c = np.where(dx > 0, (1.0 - frac_c) * t_dc, frac_c * t_dc)
     t_r = np.where(dy > 0, (1.0 - frac_r) * t_dr, frac_r * t_dr)
-    t_now = np.zeros(n)
-    kinds = np.zeros((max_steps, n), dtype=np.int8)
-    t_in = np.zeros((max_steps, n))
-    t_out = np.zeros((max_steps, n))
-    alive = np.ones(n, dtype=bool)
+    pad = max_steps + 1
+    wp = cols + 2 * pad
+    padded = np.full((rows + 2 * pad, wp), BORDER, dtype=np.int8)
+    padded[pad : pad + rows, pad : pad + cols] = grid
+    flat = padded.ravel()
+    at = np.full(n, (r0 + pad) * wp + c0 + pad, dtype=np.intp)
+    step_c = np.where(dx > 0, 1, -1).astype(np.intp)
+    step_r = np.where(dy > 0, wp, -wp).astype(np.intp)
+    kinds = np.empty((max_steps, n), dtype=np.int8)
+    t_next = np.empty((max_steps, n))
+    go_c = np.empty(n, dtype=bool)
+    go_r = np.empty(n, dtype=bool)
+    steps = max_steps
     for k in range(max_steps):
-        inside = (ri >= 0) & (ri < rows) & (ci >= 0) & (ci < cols)
-        kind = np.where(inside, grid[np.clip(ri, 0, rows - 1), np.clip(ci, 0, cols - 1)], BORDER)
-        t_next = np.minimum(t_c, t_r)
-        kinds[k] = np.where(alive, kind, FREE)
-        t_in[k] = t_now
-        t_out[k] = np.where(kind == BORDER, t_now + 1.0, t_next)
-        alive &= kind != BORDER
-        if not alive.any():
-            kinds = kinds[: k + 1]
-            t_in = t_in[: k + 1]
-            t_out = t_out[: k + 1]
+        np.take(flat, at, out=kinds[k], mode="clip")
+        np.minimum(t_c, t_r, out=t_next[k])
+        if kinds[k].min() == BORDER:  # every ray is out (BORDER is the largest code)
+            steps = k + 1
             break
-        go_c = t_c < t_r
-        t_now = t_next
-        ci = np.where(go_c, ci + step_c, ci)
-        ri = np.where(go_c, ri, ri + step_r)
-        t_c = np.where(go_c, t_c + t_dc, t_c)
-        t_r = np.where(go_c, t_r, t_r + t_dr)
+        np.less(t_c, t_r, out=go_c)
+        np.logical_not(go_c, out=go_r)
+        np.add(at, step_c, out=at, where=go_c)
+        np.add(at, step_r, out=at, where=go_r)
+        np.add(t_c, t_dc, out=t_c, where=go_c)
+        np.add(t_r, t_dr, out=t_r, where=go_r)
+    kinds = kinds[:steps]
+    t_next = t_next[:steps]
+    t_in = np.empty_like(t_next)
+    t_in[0] = 0.0
+    t_in[1:] = t_next[:-1]
+    out = kinds == BORDER
+    t_out = np.where(out, t_in + 1.0, t_next)
+    kinds[1:][out[:-1]] = FREE  # past the first border cell the ray has stopped
     return kinds, t_in * cell_m, t_out * cell_m
+
+
+def _palette_bgr(bgr) -> np.ndarray:
+    """A colour as the frame stores it (the painter worked in float32 and clipped to 0..255)."""
+    return np.clip(np.asarray(bgr, dtype=np.float64).astype(np.float32), 0, 255).astype(np.uint8)
+
+
+_BASE_PALETTE = np.array([BACKGROUND_BGR, FLOOR_BGR, WALL_BGR, GATE_BGR, BORDER_BGR], dtype=np.uint8)
+_BACKGROUND, _FLOOR = 0, 1  # palette entries; a grid kind k paints entry k + 1, the i-th robot seen entry 5 + i
+_KIND_TOP_M = np.array([0.0, WALL_HEIGHT_M, GATE_TOP_M, BORDER_HEIGHT_M])  # by kind (FREE never paints)
+_KIND_BOTTOM_M = np.array([0.0, 0.0, GATE_CLEAR_M, 0.0])
+
+
+def _paint_keys(lo: np.ndarray, hi: np.ndarray, key: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Painter's algorithm on all columns at once, in the transposed (W, H) layout (rows contiguous per column).
+
+    lo, hi: (L, W) first row and one past the last row each layer covers, layers far first; key: (L, W) the code
+    each layer paints, larger for nearer layers (so "the nearest covering layer" is a maximum); base: (H,) the
+    code of the bare background per row. Returns (W, H) codes.
+    Row v is inside [lo, hi) iff (v - lo) mod 2^k < hi - lo (unsigned): one subtraction and one comparison.
+    """
+    dtype = key.dtype
+    rows = np.arange(base.shape[0], dtype=lo.dtype)
+    length = np.where(hi > lo, hi - lo, 0).astype(lo.dtype)
+    work = np.subtract(rows, lo[:, :, None])  # (L, W, H)
+    np.less(work, length[:, :, None], out=work)
+    if work.dtype != dtype:
+        work = work.astype(dtype)
+    work *= key[:, :, None]
+    shown = work.max(axis=0)
+    np.maximum(shown, base, out=shown)
+    return shown
+
+
+def _scene(camera: CameraModel, grid: np.ndarray, cell: float, pose: tuple[float, ...], robots) -> tuple:
+    """Palette codes of the noise-free frame, (H, W) uint8 (or uint16 with very many robots), and the palette."""
+    x, y, z, yaw, pitch, _roll = pose
+    W, H = camera.width, camera.height
+    f = camera.focal_px
+    bearings, cosb, row_atan = _camera_tables(camera)
+    angles = yaw + bearings
+    kinds, d_in, d_out = _cast_columns(grid, cell, x, y, angles, grid.shape[0] + grid.shape[1] + 4)
+
+    # Keep the nearest _MAX_LAYERS non-free hits per column (fewer if no column has that many).
+    hit = kinds != FREE
+    n_layers = min(_MAX_LAYERS, int(hit.sum(axis=0).max()))
+    pick = np.argsort(~hit, axis=0, kind="stable")[:n_layers] * W + np.arange(W)
+    lay_kind = np.take(kinds, pick).astype(np.intp)
+    valid = lay_kind != FREE
+    near = np.where(valid, np.maximum(np.take(d_in, pick) * cosb, 1e-3), np.inf)
+    far = np.maximum(np.take(d_out, pick) * cosb, 1e-3)
+    z_bot = _KIND_BOTTOM_M[lay_kind]
+    z_top = _KIND_TOP_M[lay_kind]
+    paint = lay_kind + 1
+    palette = [_BASE_PALETTE]
+
+    # Robots: vertical cylinders, one layer each (one that no column sees paints nothing and is left out).
+    rob = []
+    if len(robots):
+        ux, uy = np.cos(angles), np.sin(angles)
+    for rx, ry, bgr in robots:
+        ddx, ddy = float(rx) - x, float(ry) - y
+        if ddx * ddx + ddy * ddy < 1e-4:
+            continue
+        t_mid = ddx * ux + ddy * uy
+        perp2 = ddx * ddx + ddy * ddy - t_mid * t_mid
+        seen = (perp2 < ROBOT_RADIUS_M ** 2) & (t_mid > 0)
+        if not seen.any():
+            continue
+        t_hit = t_mid - np.sqrt(np.maximum(ROBOT_RADIUS_M ** 2 - perp2, 0.0))
+        t_back = t_mid + np.sqrt(np.maximum(ROBOT_RADIUS_M ** 2 - perp2, 0.0))
+        r_near = np.where(seen, t_hit * cosb, np.inf)
+        r_valid = np.isfinite(r_near)
+        rob.append((np.where(r_valid, np.maximum(r_near, 1e-3), np.inf), np.maximum(t_back * cosb, 1e-3), r_valid,
+                    len(_BASE_PALETTE) + len(palette) - 1))
+        palette.append(_palette_bgr(bgr)[None])
+    if rob:
+        near = np.concatenate([near, np.stack([r[0] for r in rob])])
+        far = np.concatenate([far, np.stack([r[1] for r in rob])])
+        valid = np.concatenate([valid, np.stack([r[2] for r in rob])])
+        z_bot = np.concatenate([z_bot, np.zeros((len(rob), W))])
+        z_top = np.concatenate([z_top, np.full((len(rob), W), ROBOT_HEIGHT_M)])
+        paint = np.concatenate([paint, np.repeat(np.array([r[3] for r in rob], dtype=np.intp)[:, None], W, 1)])
+
+    # Far first; equal depths keep the later layer on top (a stable sort).
+    by_depth = np.argsort(-near, axis=0, kind="stable") * W + np.arange(W)
+    near, far, valid = np.take(near, by_depth), np.take(far, by_depth), np.take(valid, by_depth)
+    z_bot, z_top, paint = np.take(z_bot, by_depth), np.take(z_top, by_depth), np.take(paint, by_depth)
+    # Each layer's rows in each column: top = the far top edge if the camera is above the top, else the near one.
+    d_near = np.where(np.isfinite(near), near, 1.0)
+    top = camera.cy + f * np.tan(np.arctan2(z - z_top, np.where(z > z_top, far, d_near)) - pitch)
+    bot = camera.cy + f * np.tan(np.arctan2(z - z_bot, d_near) - pitch)
+    # Row v is covered iff top <= v <= bot, i.e. ceil(top) <= v < floor(bot) + 1 (NaN covers nothing).
+    row_type = np.uint8 if H < 255 else np.uint16
+    lo = np.fmax(np.fmin(np.ceil(top), H), 0).astype(row_type)
+    hi = np.fmin(np.fmax(np.floor(bot) + 1.0, 0), H).astype(row_type)
+    hi[~valid] = 0
+    # Codes: the bare background is its palette entry; a layer at depth rank r paints (r + 1) * n_pal + entry.
+    n_pal = len(_BASE_PALETTE) + len(palette) - 1
+    n_codes = (near.shape[0] + 1) * n_pal
+    if n_codes > np.iinfo(np.uint16).max:
+        raise ValueError(f"render: too many robots in view ({len(rob)})")
+    code_type = np.uint8 if n_codes <= 256 else np.uint16
+    key = ((np.arange(1, near.shape[0] + 1)[:, None] * n_pal) + paint).astype(code_type)
+    horizon = ((pitch + row_atan) > 0)[:, 0]  # rows below the horizon see the floor
+    base = np.where(horizon, _FLOOR, _BACKGROUND).astype(code_type)
+    codes = cv2.transpose(_paint_keys(lo, hi, key, base))  # (H, W)
+    colours = np.zeros((max(256, n_codes), 3), dtype=np.uint8)  # code -> BGR (cv2.LUT takes 256 entries)
+    colours[:n_codes] = np.tile(np.concatenate(palette), (n_codes // n_pal, 1))
+    return codes, colours
 
 
 def render(
@@ -172,97 +312,33 @@ def render(
     blur: 0..1, motion blur strength while stepping (kernel up to 9 px in a random direction).
     rng drives noise, exposure and blur direction; None = noise-free frame.
     robots: other robots (x, y, bgr); a robot at the camera's own position is skipped.
+
+    The scene is painted as palette codes and coloured once with look-up tables; only the floor's speckle and the
+    sensor noise are float32 arithmetic (the same operations, in the same order, on the same random draws as a
+    float32 painter would do).
     """
     if len(camera_pose) != 6:
         raise ValueError(f"render: camera_pose must be (x, y, z, yaw, pitch, roll), got {camera_pose!r}")
-    x, y, z, yaw, pitch, roll = (float(v) for v in camera_pose)
-    if not all(math.isfinite(v) for v in (x, y, z, yaw, pitch, roll)):
+    pose = tuple(float(v) for v in camera_pose)
+    if not all(math.isfinite(v) for v in pose):
         raise ValueError(f"render: camera_pose must be finite, got {camera_pose!r}")
-    grid = np.asarray(arena.grid)
-    cell = float(arena.cell_m)
+    roll = pose[5]
     W, H = camera.width, camera.height
-    f = camera.focal_px
-    bearings = camera.column_bearings()
-    cosb = np.cos(bearings)
-    kinds, d_in, d_out = _cast_columns(grid, cell, x, y, yaw + bearings, grid.shape[0] + grid.shape[1] + 4)
-
-    # Keep the nearest _MAX_LAYERS non-free hits per column.
-    order = np.argsort(kinds == FREE, axis=0, kind="stable")[:_MAX_LAYERS]
-    lay_kind = np.take_along_axis(kinds, order, axis=0).astype(np.int64)
-    lay_in = np.take_along_axis(d_in, order, axis=0) * cosb
-    lay_out = np.take_along_axis(d_out, order, axis=0) * cosb
-    lay_bot = np.where(lay_kind == GATE, GATE_CLEAR_M, 0.0)
-    lay_top = np.select([lay_kind == WALL, lay_kind == GATE, lay_kind == BORDER], [WALL_HEIGHT_M, GATE_TOP_M,
-                                                                                   BORDER_HEIGHT_M], 0.0)
-    colours = np.array([FLOOR_BGR, WALL_BGR, GATE_BGR, BORDER_BGR], dtype=np.float64)
-    lay_col = colours[lay_kind]  # (L, W, 3)
-
-    # Robots: vertical cylinders, one layer each.
-    rob_layers = []
-    for rx, ry, bgr in robots:
-        ddx, ddy = float(rx) - x, float(ry) - y
-        if ddx * ddx + ddy * ddy < 1e-4:
-            continue
-        ang = yaw + bearings
-        ux, uy = np.cos(ang), np.sin(ang)
-        t_mid = ddx * ux + ddy * uy
-        perp2 = ddx * ddx + ddy * ddy - t_mid * t_mid
-        hit = (perp2 < ROBOT_RADIUS_M ** 2) & (t_mid > 0)
-        t_hit = t_mid - np.sqrt(np.maximum(ROBOT_RADIUS_M ** 2 - perp2, 0.0))
-        t_back = t_mid + np.sqrt(np.maximum(ROBOT_RADIUS_M ** 2 - perp2, 0.0))
-        rob_layers.append((np.where(hit, t_hit * cosb, np.inf), t_back * cosb, np.array(bgr, dtype=np.float64)))
-
-    v = np.arange(H, dtype=np.float64)[:, None]
-    dep_rows = pitch + np.arctan((v - camera.cy) / f)  # (H, 1) actual pitch
-    horizon = dep_rows > 0
-
-    def rows_span(d_near, d_far, z_bot, z_top):
-        # top row: the far top edge if the camera is above the top, else the near top edge
-        top_near = camera.cy + f * np.tan(np.arctan2(z - z_top, d_near) - pitch)
-        top_far = camera.cy + f * np.tan(np.arctan2(z - z_top, d_far) - pitch)
-        top = np.where(z > z_top, top_far, top_near)
-        bot = camera.cy + f * np.tan(np.arctan2(z - z_bot, d_near) - pitch)
-        return top, bot
-
-    layers = []
-    for k in range(lay_kind.shape[0]):
-        valid = lay_kind[k] != FREE
-        near = np.where(valid, np.maximum(lay_in[k], 1e-3), np.inf)
-        layers.append((near, np.maximum(lay_out[k], 1e-3), lay_bot[k], lay_top[k], lay_col[k], valid))
-    for near, far, col in rob_layers:
-        valid = np.isfinite(near)
-        layers.append((np.where(valid, np.maximum(near, 1e-3), np.inf), np.maximum(far, 1e-3), 0.0, ROBOT_HEIGHT_M,
-                       np.broadcast_to(col, (W, 3)), valid))
-    # Painter's algorithm per column, far first, painting layer numbers; colours are gathered once at the end.
-    base = np.where(horizon[..., None], np.array(FLOOR_BGR, np.float32), np.array(BACKGROUND_BGR, np.float32))
-    img = np.broadcast_to(base, (H, W, 3)).copy()
-    if layers:
-        nears = np.stack([lay[0] for lay in layers])  # (L, W)
-        rank = np.argsort(-nears, axis=0, kind="stable")
-        spans = [rows_span(np.where(np.isfinite(lay[0]), lay[0], 1.0), lay[1], lay[2], lay[3]) for lay in layers]
-        tops_a = np.stack([t for t, _ in spans])
-        bots_a = np.stack([b for _, b in spans])
-        valid_a = np.stack([lay[5] for lay in layers])
-        cols_a = np.stack([lay[4] for lay in layers]).astype(np.float32)  # (L, W, 3)
-        lid = np.full((H, W), -1, dtype=np.int16)
-        for j in range(len(layers)):
-            idx = rank[j]  # layer index per column at this depth rank
-            ok = np.take_along_axis(valid_a, idx[None], 0)[0]
-            if not ok.any():
-                continue
-            t = np.take_along_axis(tops_a, idx[None], 0)[0]
-            b = np.take_along_axis(bots_a, idx[None], 0)[0]
-            mask = ok[None, :] & (v >= t[None, :]) & (v <= b[None, :])
-            lid = np.where(mask, idx[None, :].astype(np.int16), lid)
-        painted = lid >= 0
-        cols_idx = np.broadcast_to(np.arange(W), (H, W))
-        img[painted] = cols_a[lid[painted], cols_idx[painted]]
-
+    codes, colours = _scene(camera, np.asarray(arena.grid), float(arena.cell_m), pose, robots)
+    if codes.dtype == np.uint8:
+        channels = [cv2.LUT(codes, np.ascontiguousarray(colours[:, c])) for c in range(3)]
+    else:
+        channels = [np.ascontiguousarray(colours[:, c][codes]) for c in range(3)]
     if rng is not None:
         # Floor texture: low-contrast speckle so a real blob extractor has something to ignore.
-        speckle = rng.standard_normal((H, W, 1), dtype=np.float32) * np.float32(4.0)
-        img += speckle * (horizon[..., None] & ~painted[..., None] if layers else horizon[..., None])
-    out = np.clip(img, 0, 255).astype(np.uint8)
+        speckle = rng.standard_normal((H, W, 1), dtype=np.float32)[:, :, 0]
+        speckle *= np.float32(4.0)
+        floor = (codes == _FLOOR).view(np.uint8)
+        for c in range(3):
+            speckled = speckle + np.float32(FLOOR_BGR[c])
+            np.clip(speckled, 0, 255, out=speckled)
+            cv2.copyTo(speckled.astype(np.uint8), floor, channels[c])
+    out = cv2.merge(channels)
     if abs(roll) > 1e-6:
         rot = cv2.getRotationMatrix2D((camera.cx, camera.cy), math.degrees(roll), 1.0)
         out = cv2.warpAffine(out, rot, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -278,7 +354,12 @@ def render(
             out = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REPLICATE)
     if rng is not None:
         gain = 1.0 + rng.uniform(-exposure_range, exposure_range)
-        noise = rng.standard_normal(out.shape, dtype=np.float32) * np.float32(noise_sigma)
-        noisy = out.astype(np.float32) * np.float32(gain) + noise
-        out = np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
+        noisy = rng.standard_normal(out.shape, dtype=np.float32)
+        noisy *= np.float32(noise_sigma)
+        lit = out.astype(np.float32)
+        lit *= np.float32(gain)
+        noisy += lit
+        noisy += np.float32(0.5)
+        np.clip(noisy, 0, 255, out=noisy)
+        out = noisy.astype(np.uint8)
     return out
