@@ -48,23 +48,15 @@ class FaceParams:
 
 
 def _runs(forward: np.ndarray, p: FaceParams) -> list[tuple[int, int]]:
+    """Maximal column runs of usable contacts, split where the range jumps (all columns at once)."""
     ok = (forward > 0) & (forward <= p.max_range_mm)
-    runs = []
-    start = -1
-    for c in range(forward.shape[0] + 1):
-        inside = c < forward.shape[0] and bool(ok[c])
-        if inside and start >= 0:
-            a, b = int(forward[c - 1]), int(forward[c])
-            if abs(a - b) > p.jump_mm + (max(a, b) >> 4):
-                runs.append((start, c))
-                start = c
-                continue
-        if inside and start < 0:
-            start = c
-        elif not inside and start >= 0:
-            runs.append((start, c))
-            start = -1
-    return runs
+    a, b = forward[:-1], forward[1:]
+    jump = ok[:-1] & ok[1:] & (np.abs(a - b) > p.jump_mm + (np.maximum(a, b) >> 4))
+    before = np.concatenate(([False], ok[:-1] & ~jump))  # column c continues the run of column c - 1
+    after = np.concatenate((ok[1:] & ~jump, [False]))  # column c's run goes on at column c + 1
+    starts = np.nonzero(ok & ~before)[0]
+    ends = np.nonzero(ok & ~after)[0] + 1
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
 def _split_at_corner(x: np.ndarray, y: np.ndarray, p: FaceParams) -> list[tuple[int, int]]:

@@ -109,6 +109,12 @@ class Vision:
         # Rows that can hold a contact within max range (scan cost and validity).
         self.first_row = int(np.argmax(self.row_forward_mm["ground"] <= p.max_range_mm * 2))
         self._kernel = np.ones((3, 3), np.uint8)
+        # row + 1 per pixel (0 = no row): the lowest set row of a 0/255 mask is a column maximum of mask & code
+        self._row_code = np.repeat(np.arange(1, self.height + 1)[:, None], self.width, axis=1).astype(
+            np.uint8 if self.height < 255 else np.int64)
+        # each column's distance to its band's centre: the contact column chosen is the nearest (the leftmost of
+        # equals)
+        self._centre_dist = np.abs(np.arange(self.width) - np.repeat(self.band_centre_col, p.band_px))
         self.cost = budget.DEFAULT_COST
 
     @staticmethod
@@ -124,7 +130,12 @@ class Vision:
                              f"got {frame.dtype} {frame.shape}")
 
     def masks(self, frame: np.ndarray) -> dict[str, np.ndarray]:
-        """Per-class uint8 masks (0/255) after segmentation, opening and the blob-size filter."""
+        """Per-class uint8 masks (0/255) after segmentation, opening and the blob-size filter.
+
+        Cost: an empty mask skips the opening and the labelling; blob areas come from a label count (the labels
+        without OpenCV's per-blob statistics, which cost three times the labelling), and the statistics are
+        computed only for a robot mask that has pixels.
+        """
         p = self.params
         hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
         wall = cv2.inRange(hsv, (0, 0, 0), (179, 255, p.wall_v_max))
@@ -133,15 +144,23 @@ class Vision:
         # a fully saturated yellow/orange robot is a robot, not a gate (gate cardboard is paler: S ~170)
         robot = cv2.bitwise_and(sat, cv2.bitwise_not(gate))
         border = cv2.inRange(hsv, (0, 0, p.border_v_min), (179, p.border_s_max, 255))
-        out = {}
+        out = {"robot_stats": np.zeros((0, 5), dtype=np.int32)}
         for name, m, min_px in (("wall", wall, p.min_blob_px), ("gate", gate, p.min_blob_px),
                                 ("robot", robot, p.min_robot_px), ("border", border, p.min_blob_px)):
-            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
-            if name != "border":
-                n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-                keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+            if cv2.countNonZero(m):
+                m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
+            if name != "border" and cv2.countNonZero(m):
+                if name == "robot":
+                    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+                    area = stats[:, cv2.CC_STAT_AREA]
+                else:
+                    n, labels = cv2.connectedComponents(m, connectivity=8)
+                    area = np.bincount(labels.ravel(), minlength=n)
+                keep = area >= min_px
                 keep[0] = False
-                m = np.where(keep[labels], 255, 0).astype(np.uint8)
+                if not keep[1:].all():  # drop the small blobs (else the mask is its blobs already)
+                    paint = np.where(keep, 255, 0).astype(np.uint8)
+                    m = cv2.LUT(labels.astype(np.uint8), np.resize(paint, 256)) if n <= 256 else paint[labels]
                 if name == "robot":
                     out["robot_stats"] = stats[keep]
             out[name] = m
@@ -150,10 +169,12 @@ class Vision:
         return out
 
     def _bottoms(self, mask: np.ndarray) -> np.ndarray:
-        """Lowest set row per column, -1 where the column is empty."""
-        present = mask.any(axis=0)
-        low = self.height - 1 - np.argmax(mask[::-1, :] > 0, axis=0)
-        return np.where(present, low, -1).astype(np.int64)
+        """Lowest set row per column, -1 where the column is empty (a mask of 0/255)."""
+        if self._row_code.dtype == np.uint8:  # 255 & (row + 1) = row + 1: the lowest row is the largest code
+            low = cv2.reduce(cv2.bitwise_and(mask, self._row_code), 0, cv2.REDUCE_MAX)[0]
+        else:
+            low = np.where(mask > 0, self._row_code, 0).max(axis=0)
+        return low.astype(np.int64) - 1
 
     def _forward(self, rows: np.ndarray, table: str) -> np.ndarray:
         t = self.row_forward_mm[table]
@@ -162,12 +183,12 @@ class Vision:
     def _sharpness_q8(self, value: np.ndarray, row: int, col: int) -> int:
         """How crisp the contact edge is: max one-row step over the full contrast (256 = crisp)."""
         lo, hi = max(0, row - 3), min(self.height - 1, row + 4)
-        colv = value[lo : hi + 1, col].astype(np.int64)
-        if colv.shape[0] < 3:
+        colv = value[lo : hi + 1, col].tolist()  # at most 8 values: Python ints beat numpy calls here
+        if len(colv) < 3:
             return 128
-        steps = np.abs(np.diff(colv))
-        contrast = abs(int(colv[-2:].sum()) - int(colv[:2].sum())) >> 1
-        return min(256, int(steps.max()) * 256 // max(contrast, 24))
+        step = max(abs(b - a) for a, b in zip(colv[:-1], colv[1:], strict=True))
+        contrast = abs(colv[-2] + colv[-1] - colv[0] - colv[1]) >> 1
+        return min(256, step * 256 // max(contrast, 24))
 
     def process(self, frame: np.ndarray, stepping: bool = False) -> VisionResult:
         """Detections and free rays for one frame. stepping: the accelerometer says the robot is walking."""
@@ -175,35 +196,29 @@ class Vision:
         p = self.params
         m = self.masks(frame)
         value = m["value"]
-        bottoms = {"wall": self._bottoms(m["wall"]), "gate": self._bottoms(m["gate"]),
-                   "robot": self._bottoms(m["robot"]), "border": self._bottoms(m["border"])}
+        classes = ("wall", "gate", "robot", "border")
+        bottoms = {k: self._bottoms(m[k]) for k in classes}
         sec = self.col_sec_q14
-        ranges = {
-            "wall": (self._forward(bottoms["wall"], "ground") * sec) >> 14,
-            "gate": (self._forward(bottoms["gate"], "gate") * sec) >> 14,
-            "robot": (self._forward(bottoms["robot"], "ground") * sec) >> 14,
-            "border": (self._forward(bottoms["border"], "ground") * sec) >> 14,
-        }
+        forward = {k: self._forward(bottoms[k], "gate" if k == "gate" else "ground") for k in classes}
+        ranges = {k: (forward[k] * sec) >> 14 for k in classes}
         in_range = {k: (bottoms[k] >= 0) & (r <= p.max_range_mm) for k, r in ranges.items()}
         # A contact is real only if floor shows just below it: a wall whose foot hides behind a gate's lintel or
         # a robot would otherwise give a range that is too short. (Below a gate's lintel anything may show.)
+        cols_idx = np.arange(self.width)
         for cls, others in (("wall", ("gate", "robot", "border")), ("border", ("wall", "gate", "robot"))):
+            blockers = cv2.bitwise_or(cv2.bitwise_or(m[others[0]], m[others[1]]), m[others[2]])
             below = np.zeros(self.width, dtype=bool)
-            cols_idx = np.arange(self.width)
             for k in (1, 2):
-                rows = np.minimum(bottoms[cls] + k, self.height - 1)
-                for o in others:
-                    below |= m[o][rows, cols_idx] > 0
+                below |= blockers[np.minimum(bottoms[cls] + k, self.height - 1), cols_idx] > 0
             in_range[cls] &= ~below | (bottoms[cls] >= self.height - 2)
         result = VisionResult(max_range_mm=p.max_range_mm)
         nb, bw = self.n_bands, p.band_px
-        centre = self.band_centre_col
+        far = self.width  # larger than any column's distance to its band's centre
+        bearing = self.col_bearing_bau.tolist()
         landmark_band = np.zeros(nb, dtype=bool)
-        blocked_mm = np.full(nb, p.max_range_mm, dtype=np.int64)
         for cls in ("wall", "gate"):
             present = in_range[cls]
-            ok = present.reshape(nb, bw)
-            count = ok.sum(axis=1)
+            count = present.reshape(nb, bw).sum(axis=1)
             landmark_band |= count > 0
             # contact columns at least `edge_px` inside the blob's run: its lateral edges are the obstacle's
             # corners, where a small error lands the point in the neighbouring cell
@@ -212,37 +227,42 @@ class Vision:
                 core[k:] &= present[:-k]
                 core[:-k] &= present[k:]
             core_b = core.reshape(nb, bw)
-            for b in np.nonzero((count >= p.min_band_cols) & core_b.any(axis=1))[0]:
-                cols = np.nonzero(core_b[b])[0] + b * bw
-                col = int(cols[np.argmin(np.abs(cols - centre[b]))])
-                row = int(bottoms[cls][col])
-                rng_mm = int(ranges[cls][col])
-                cert = self._certainty(value, row, col, int(count[b]), rng_mm, stepping)
-                result.detections.append(Detection(rng_mm, int(self.col_bearing_bau[col]), cls, cert))
+            bands = np.nonzero((count >= p.min_band_cols) & core_b.any(axis=1))[0]
+            if not bands.size:
+                continue
+            pick = (np.where(core, self._centre_dist, far).reshape(nb, bw).argmin(axis=1)
+                    + np.arange(nb) * bw).tolist()
+            rows, rngs, counts = bottoms[cls].tolist(), ranges[cls].tolist(), count.tolist()
+            for b in bands.tolist():
+                col = pick[b]
+                cert = self._certainty(value, rows[col], col, counts[b], rngs[col], stepping)
+                result.detections.append(Detection(rngs[col], bearing[col], cls, cert))
         # Nearest non-landmark blocker per band (robot or border) shortens that band's free ray.
-        for cls in ("robot", "border"):
-            r = np.where(in_range[cls], ranges[cls], INFINITE_MM).reshape(nb, bw)
-            near = r.min(axis=1)
-            blocked_mm = np.minimum(blocked_mm, near)
-        border_ok = in_range["border"].reshape(nb, bw)
+        robot_near = np.where(in_range["robot"], ranges["robot"], INFINITE_MM).reshape(nb, bw).min(axis=1)
+        border_near = np.where(in_range["border"], ranges["border"], INFINITE_MM).reshape(nb, bw).min(axis=1)
+        blocked_mm = np.minimum(np.minimum(np.full(nb, p.max_range_mm, dtype=np.int64), robot_near), border_near)
+        border_count = in_range["border"].reshape(nb, bw).sum(axis=1).tolist()
+        border_pick = (np.where(in_range["border"], self._centre_dist, far).reshape(nb, bw).argmin(axis=1)
+                       + np.arange(nb) * bw).tolist()
+        border_rows, border_rngs = bottoms["border"].tolist(), ranges["border"].tolist()
+        robot_near = robot_near.tolist()
+        landmark_band, blocked_mm = landmark_band.tolist(), blocked_mm.tolist()
         for b in range(nb):
             if not landmark_band[b]:
-                length = int(blocked_mm[b])
+                length = blocked_mm[b]
                 if length < p.max_range_mm:
                     length -= length * p.free_margin_permille // 1000
-                result.free_rays.append((int(self.col_bearing_bau[centre[b]]), length))
-            if border_ok[b].sum() >= p.min_band_cols:
-                cols = np.nonzero(border_ok[b])[0] + b * bw
-                col = int(cols[np.argmin(np.abs(cols - centre[b]))])
-                rng_mm = int(ranges["border"][col])
-                if rng_mm <= int(np.where(in_range["robot"], ranges["robot"], INFINITE_MM)[b * bw:(b + 1) * bw].min()):
-                    cert = self._certainty(value, int(bottoms["border"][col]), col, int(border_ok[b].sum()), rng_mm,
-                                           stepping)
-                    result.border_rays.append((int(self.col_bearing_bau[col]), rng_mm, cert))
+                result.free_rays.append((bearing[int(self.band_centre_col[b])], length))
+            if border_count[b] >= p.min_band_cols:
+                col = border_pick[b]
+                rng_mm = border_rngs[col]
+                if rng_mm <= robot_near[b]:
+                    cert = self._certainty(value, border_rows[col], col, border_count[b], rng_mm, stepping)
+                    result.border_rays.append((bearing[col], rng_mm, cert))
         face_points = 0
         if p.faces is not None:
-            for cls, table in (("wall", "ground"), ("gate", "gate"), ("border", "ground")):
-                fwd = np.where(in_range[cls], self._forward(bottoms[cls], table), 0)
+            for cls in ("wall", "gate", "border"):
+                fwd = np.where(in_range[cls], forward[cls], 0)
                 fwd = np.where(bottoms[cls] >= self.height - 1, 0, fwd)  # a contact below the image is no point
                 face_points += int(np.count_nonzero(fwd))
                 result.faces.extend(find_faces(fwd, self.col_tan_q14, p.faces))
