@@ -128,9 +128,11 @@ def _cast_columns(grid: np.ndarray, cell_m: float, x: float, y: float, angles: n
     Coordinates: grid column c spans x in [c*cell, (c+1)*cell]; row r spans y from the top (row 0 = north).
     Outside the grid is BORDER; a ray stops there (later steps of that column are FREE).
 
-    Why it is written this way: the grid is padded with BORDER wide enough that no ray can leave it within
-    max_steps, so a step is a table look-up at a flat index plus in-place updates; and since the grid is convex a
-    ray that has left it never comes back, so "stopped" is read off the kinds afterwards instead of tracked.
+    Why it is written without a stepping loop: a ray's crossings of the grid's column lines are t_c, t_c + t_dc,
+    ... (accumulated in that order, as a stepping loop adds them) and likewise its row-line crossings; the cells
+    it visits follow from the two merged in time order (a row crossing first on a tie, as the stepping loop
+    does). So every ray's whole walk is a few array operations. A ray lying exactly on a grid line (0 * inf) steps
+    rows with unknown times, as the stepping loop did. Returns at most max_steps steps.
     """
     rows, cols = grid.shape
     n = angles.shape[0]
@@ -141,46 +143,49 @@ def _cast_columns(grid: np.ndarray, cell_m: float, x: float, y: float, angles: n
         return np.full((1, n), BORDER, dtype=np.int8), np.zeros((1, n)), np.full((1, n), 1.0 * cell_m)
     dx = np.cos(angles)
     dy = -np.sin(angles)  # row index grows southward
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         t_dc = np.where(dx != 0, np.abs(1.0 / dx), np.inf)
         t_dr = np.where(dy != 0, np.abs(1.0 / dy), np.inf)
-    frac_c = gx - c0
-    frac_r = gy - r0
-    t_c = np.where(dx > 0, (1.0 - frac_c) * t_dc, frac_c * t_dc)
-    t_r = np.where(dy > 0, (1.0 - frac_r) * t_dr, frac_r * t_dr)
-    pad = max_steps + 1
+        frac_c = gx - c0
+        frac_r = gy - r0
+        t_c = np.where(dx > 0, (1.0 - frac_c) * t_dc, frac_c * t_dc)
+        t_r = np.where(dy > 0, (1.0 - frac_r) * t_dr, frac_r * t_dr)
+        # crossings up to the one that takes the ray out (more do no harm: the ray has stopped by then)
+        kc = max(cols - c0 if (dx > 0).any() else 0, c0 + 1 if (dx <= 0).any() else 0)
+        kr = max(rows - r0 if (dy > 0).any() else 0, r0 + 1 if (dy <= 0).any() else 0)
+        events = np.empty((n, kr + kc))
+        events[:, 0], events[:, 1:kr] = t_r, t_dr[:, None]
+        events[:, kr], events[:, kr + 1 :] = t_c, t_dc[:, None]
+        events[:, :kr] = np.cumsum(events[:, :kr], axis=1)
+        events[:, kr:] = np.cumsum(events[:, kr:], axis=1)
+    lost_c, lost_r = np.isnan(t_c), np.isnan(t_r)
+    lost = lost_c | lost_r
+    if lost.any():  # on a grid line: the stepping loop's comparisons fail, so it steps rows only
+        events[lost_c, kr:] = np.inf
+        events[lost_r, :kr] = -np.inf
+    order = np.argsort(events, axis=1, kind="stable")  # row crossings are first in each row: first on ties
+    times = np.take_along_axis(events, order, axis=1)
+    times[lost] = np.nan
+    along_c = np.cumsum(order >= kr, axis=1)  # column steps taken after each crossing
+    steps = min(max_steps, kr + kc)
+    pad = steps + 1  # no walk leaves the padded grid
     wp = cols + 2 * pad
     padded = np.full((rows + 2 * pad, wp), BORDER, dtype=np.int8)
-    padded[pad : pad + rows, pad : pad + cols] = grid
-    flat = padded.ravel()
-    at = np.full(n, (r0 + pad) * wp + c0 + pad, dtype=np.intp)
-    step_c = np.where(dx > 0, 1, -1).astype(np.intp)
-    step_r = np.where(dy > 0, wp, -wp).astype(np.intp)
-    kinds = np.empty((max_steps, n), dtype=np.int8)
-    t_next = np.empty((max_steps, n))
-    go_c = np.empty(n, dtype=bool)
-    go_r = np.empty(n, dtype=bool)
-    steps = max_steps
-    for k in range(max_steps):
-        np.take(flat, at, out=kinds[k], mode="clip")
-        np.minimum(t_c, t_r, out=t_next[k])
-        if kinds[k].min() == BORDER:  # every ray is out (BORDER is the largest code)
-            steps = k + 1
-            break
-        np.less(t_c, t_r, out=go_c)
-        np.logical_not(go_c, out=go_r)
-        np.add(at, step_c, out=at, where=go_c)
-        np.add(at, step_r, out=at, where=go_r)
-        np.add(t_c, t_dc, out=t_c, where=go_c)
-        np.add(t_r, t_dr, out=t_r, where=go_r)
-    kinds = kinds[:steps]
-    t_next = t_next[:steps]
+    padded[pad:-pad, pad:-pad] = grid
+    # flat index in the padded grid after k crossings: start + (column steps) * step_c + (row steps) * step_r
+    step_c = np.where(dx > 0, 1, -1)
+    step_r = np.where(dy > 0, wp, -wp)
+    at = np.zeros((n, steps), dtype=np.intp)
+    at[:, 1:] = along_c[:, : steps - 1]
+    at = (r0 + pad) * wp + c0 + pad + at * (step_c - step_r)[:, None] + np.arange(steps) * step_r[:, None]
+    kinds = np.ascontiguousarray(np.take(padded, at).T)  # (steps, n)
+    t_next = np.ascontiguousarray(times[:, :steps].T)
     t_in = np.empty_like(t_next)
     t_in[0] = 0.0
     t_in[1:] = t_next[:-1]
     out = kinds == BORDER
     t_out = np.where(out, t_in + 1.0, t_next)
-    kinds[1:][out[:-1]] = FREE  # past the first border cell the ray has stopped
+    kinds[1:][np.cumsum(out, axis=0)[:-1] > 0] = FREE  # past the first border cell the ray has stopped
     return kinds, t_in * cell_m, t_out * cell_m
 
 
@@ -193,6 +198,15 @@ _BASE_PALETTE = np.array([BACKGROUND_BGR, FLOOR_BGR, WALL_BGR, GATE_BGR, BORDER_
 _BACKGROUND, _FLOOR = 0, 1  # palette entries; a grid kind k paints entry k + 1, the i-th robot seen entry 5 + i
 _KIND_TOP_M = np.array([0.0, WALL_HEIGHT_M, GATE_TOP_M, BORDER_HEIGHT_M])  # by kind (FREE never paints)
 _KIND_BOTTOM_M = np.array([0.0, 0.0, GATE_CLEAR_M, 0.0])
+
+
+def _tan_angle(height: np.ndarray, dist: np.ndarray, pitch: float, where: np.ndarray) -> np.ndarray:
+    """tan(atan2(height, dist) - pitch) where `where` holds (0 elsewhere): the trigonometry only where it is used."""
+    out = np.zeros(height.shape)
+    np.arctan2(height, dist, out=out, where=where)
+    np.subtract(out, pitch, out=out, where=where)
+    np.tan(out, out=out, where=where)
+    return out
 
 
 def _paint_keys(lo: np.ndarray, hi: np.ndarray, key: np.ndarray, base: np.ndarray) -> np.ndarray:
@@ -272,8 +286,8 @@ def _scene(camera: CameraModel, grid: np.ndarray, cell: float, pose: tuple[float
     z_bot, z_top, paint = np.take(z_bot, by_depth), np.take(z_top, by_depth), np.take(paint, by_depth)
     # Each layer's rows in each column: top = the far top edge if the camera is above the top, else the near one.
     d_near = np.where(np.isfinite(near), near, 1.0)
-    top = camera.cy + f * np.tan(np.arctan2(z - z_top, np.where(z > z_top, far, d_near)) - pitch)
-    bot = camera.cy + f * np.tan(np.arctan2(z - z_bot, d_near) - pitch)
+    top = camera.cy + f * _tan_angle(z - z_top, np.where(z > z_top, far, d_near), pitch, valid)
+    bot = camera.cy + f * _tan_angle(z - z_bot, d_near, pitch, valid)
     # Row v is covered iff top <= v <= bot, i.e. ceil(top) <= v < floor(bot) + 1 (NaN covers nothing).
     row_type = np.uint8 if H < 255 else np.uint16
     lo = np.fmax(np.fmin(np.ceil(top), H), 0).astype(row_type)
@@ -282,15 +296,15 @@ def _scene(camera: CameraModel, grid: np.ndarray, cell: float, pose: tuple[float
     # Codes: the bare background is its palette entry; a layer at depth rank r paints (r + 1) * n_pal + entry.
     n_pal = len(_BASE_PALETTE) + len(palette) - 1
     n_codes = (near.shape[0] + 1) * n_pal
-    if n_codes > np.iinfo(np.uint16).max:
+    if n_codes > 65535:
         raise ValueError(f"render: too many robots in view ({len(rob)})")
     code_type = np.uint8 if n_codes <= 256 else np.uint16
     key = ((np.arange(1, near.shape[0] + 1)[:, None] * n_pal) + paint).astype(code_type)
     horizon = ((pitch + row_atan) > 0)[:, 0]  # rows below the horizon see the floor
     base = np.where(horizon, _FLOOR, _BACKGROUND).astype(code_type)
     codes = cv2.transpose(_paint_keys(lo, hi, key, base))  # (H, W)
-    colours = np.zeros((max(256, n_codes), 3), dtype=np.uint8)  # code -> BGR (cv2.LUT takes 256 entries)
-    colours[:n_codes] = np.tile(np.concatenate(palette), (n_codes // n_pal, 1))
+    # code -> B, G, R rows (at least the 256 entries cv2.LUT takes; codes past n_codes never occur)
+    colours = np.concatenate(palette).T[:, np.arange(max(256, n_codes)) % n_pal]
     return codes, colours
 
 
@@ -326,9 +340,9 @@ def render(
     W, H = camera.width, camera.height
     codes, colours = _scene(camera, np.asarray(arena.grid), float(arena.cell_m), pose, robots)
     if codes.dtype == np.uint8:
-        channels = [cv2.LUT(codes, np.ascontiguousarray(colours[:, c])) for c in range(3)]
+        channels = [cv2.LUT(codes, colours[c]) for c in range(3)]
     else:
-        channels = [np.ascontiguousarray(colours[:, c][codes]) for c in range(3)]
+        channels = [colours[c][codes] for c in range(3)]
     if rng is not None:
         # Floor texture: low-contrast speckle so a real blob extractor has something to ignore.
         speckle = rng.standard_normal((H, W, 1), dtype=np.float32)[:, :, 0]
