@@ -150,28 +150,33 @@ class Vision:
             if cv2.countNonZero(m):
                 m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
             if name != "border" and cv2.countNonZero(m):
-                if name == "robot":
-                    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-                    area = stats[:, cv2.CC_STAT_AREA]
-                else:
-                    n, labels = cv2.connectedComponents(m, connectivity=8)
-                    area = np.bincount(labels.ravel(), minlength=n)
+                n, labels = cv2.connectedComponents(m, connectivity=8)
+                area = np.bincount(labels.ravel(), minlength=n)
                 keep = area >= min_px
                 keep[0] = False
                 if not keep[1:].all():  # drop the small blobs (else the mask is its blobs already)
                     paint = np.where(keep, 255, 0).astype(np.uint8)
                     m = cv2.LUT(labels.astype(np.uint8), np.resize(paint, 256)) if n <= 256 else paint[labels]
                 if name == "robot":
-                    out["robot_stats"] = stats[keep]
+                    out["robot_stats"] = self._blob_stats(labels, area, keep)
             out[name] = m
         out["value"] = hsv[:, :, 2]
         out["hue"] = hsv[:, :, 0]
         return out
 
+    @staticmethod
+    def _blob_stats(labels: np.ndarray, area: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """(x, y, width, height, area) per kept blob, in label order, as OpenCV's blob statistics give them."""
+        stats = np.zeros((int(np.count_nonzero(keep)), 5), dtype=np.int32)
+        for k, label in enumerate(np.nonzero(keep)[0].tolist()):
+            x, y, w, h = cv2.boundingRect((labels == label).view(np.uint8))
+            stats[k] = (x, y, w, h, area[label])
+        return stats
+
     def _bottoms(self, mask: np.ndarray) -> np.ndarray:
         """Lowest set row per column, -1 where the column is empty (a mask of 0/255)."""
         if self._row_code.dtype == np.uint8:  # 255 & (row + 1) = row + 1: the lowest row is the largest code
-            low = cv2.reduce(cv2.bitwise_and(mask, self._row_code), 0, cv2.REDUCE_MAX)[0]
+            low = cv2.bitwise_and(mask, self._row_code).max(axis=0)
         else:
             low = np.where(mask > 0, self._row_code, 0).max(axis=0)
         return low.astype(np.int64) - 1

@@ -28,7 +28,7 @@ HOT = {
     recency_map: ["RecencyMap.observe", "RecencyMap.merge_cell", "RecencyMap.cell_of_mm", "RecencyMap.cell_centre_mm",
                   "RecencyMap._mark_seen", "RecencyMap.occupied", "RecencyMap.face_cell", "segment_hits_circles"],
     vision: ["Vision.process", "Vision.masks", "Vision._certainty", "Vision._forward", "Vision._bottoms",
-             "Vision._sharpness_q8", "classify_motion"],
+             "Vision._sharpness_q8", "Vision._blob_stats", "classify_motion"],
     faces: ["find_faces", "_runs", "_split_at_corner", "_fit", "quarter_turn_residual"],
     fixedpoint: ["sin_q14", "cos_q14", "atan2_bau", "isqrt_array", "mul_q14", "polar_to_xy_mm", "wrap_bau",
                  "wrap_bau_signed", "IntRng._step", "IntRng.u32", "IntRng.below", "IntRng.normal"],
