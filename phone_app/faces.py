@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phone_app.fixedpoint import atan2_bau, isqrt_array
+from phone_app.fixedpoint import atan2_bau, isqrt
 
 BAU_PER_RAD_Q0 = 10430  # 65536 / (2 pi)
 
@@ -62,7 +62,7 @@ def _runs(forward: np.ndarray, p: FaceParams) -> list[tuple[int, int]]:
 def _split_at_corner(x: np.ndarray, y: np.ndarray, p: FaceParams) -> list[tuple[int, int]]:
     n = x.shape[0]
     dx, dy = int(x[-1] - x[0]), int(y[-1] - y[0])
-    chord = int(isqrt_array([dx * dx + dy * dy])[0])
+    chord = isqrt(dx * dx + dy * dy)
     if chord == 0 or n < 2 * p.min_points:
         return [(0, n)]
     off = np.abs((x - x[0]) * dy - (y - y[0]) * dx) // chord  # mm from the chord
@@ -79,18 +79,18 @@ def _fit(x: np.ndarray, y: np.ndarray, p: FaceParams) -> Face | None:
     mx, my = int(x.sum()) // n, int(y.sum()) // n
     dx, dy = x - mx, y - my
     sxx, syy, sxy = int((dx * dx).sum()), int((dy * dy).sum()), int((dx * dy).sum())
-    disc = int(isqrt_array([(sxx - syy) * (sxx - syy) + 4 * sxy * sxy])[0])
+    disc = isqrt((sxx - syy) * (sxx - syy) + 4 * sxy * sxy)
     lam_max = (sxx + syy + disc) >> 1
     lam_min = max(0, (sxx + syy - disc) >> 1)
-    length = 2 * int(isqrt_array([3 * lam_max // n])[0])  # uniform spread: length = sqrt(12 var)
+    length = 2 * isqrt(3 * lam_max // n)  # uniform spread: length = sqrt(12 var)
     if length < p.min_length_mm:
         return None
-    rms = int(isqrt_array([lam_min // n])[0])
+    rms = isqrt(lam_min // n)
     if rms > p.max_rms_mm:
         return None
     angle = (int(atan2_bau(2 * sxy, sxx - syy)) >> 1) & 0x7FFF
     # slope sd of a least-squares line: sqrt(lam_min / ((n - 2) lam_max)) radians
-    sd_q16 = int(isqrt_array([(lam_min << 32) // max(1, (n - 2) * lam_max)])[0])
+    sd_q16 = isqrt((lam_min << 32) // max(1, (n - 2) * lam_max))
     sd = max(p.min_sd_bau, (sd_q16 * BAU_PER_RAD_Q0) >> 16)
     return Face(angle, sd, n, length, mx, my)
 
