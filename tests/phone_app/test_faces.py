@@ -171,3 +171,27 @@ def test_face_offsets_can_be_switched_off_and_skip_far_faces():
                     range_mm=face_range)
         pf.update(VisionResult(faces=[face]), m)
         assert pf.w[0] == pf.w[1]
+
+
+def test_runs_are_the_maximal_stretches_of_usable_contacts_cut_at_range_jumps():
+    from phone_app.faces import _runs
+
+    p = FaceParams()
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        fwd = np.where(rng.random(176) < 0.8, rng.integers(0, 2200, 176), 0) // 50 * 50
+        fwd = np.maximum(fwd, 0).astype(np.int64)
+        ok = (fwd > 0) & (fwd <= p.max_range_mm)
+        runs = _runs(fwd, p)
+        covered = np.zeros(176, bool)
+        for a, b in runs:
+            assert a < b and ok[a:b].all() and not covered[a:b].any()
+            covered[a:b] = True
+            for c in range(a + 1, b):  # no jump inside a run
+                assert abs(int(fwd[c]) - int(fwd[c - 1])) <= p.jump_mm + (max(int(fwd[c]), int(fwd[c - 1])) >> 4)
+            # maximal: the columns next to it are unusable or across a jump
+            for c, d in ((a - 1, a), (b - 1, b)):
+                if 0 <= c and d < 176 and ok[c] and ok[d]:
+                    assert abs(int(fwd[d]) - int(fwd[c])) > p.jump_mm + (max(int(fwd[c]), int(fwd[d])) >> 4)
+        assert np.array_equal(covered, ok)
+        assert runs == sorted(runs)

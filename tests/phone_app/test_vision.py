@@ -156,3 +156,20 @@ def test_wall_whose_foot_hides_behind_a_gate_gives_no_false_short_range():
     res = VISION.process(R.render(arena, (1.5, 2.0, 0.32, 0.0, PITCH, 0.0), [], np.random.default_rng(4)))
     assert [d for d in res.detections if d.cls == "gate"]
     assert [d for d in res.detections if d.cls == "wall"] == []
+
+
+def test_lowest_rows_and_blob_statistics_are_the_masks_own():
+    import cv2
+
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        mask = np.where(rng.random((144, 176)) < 0.02, 255, 0).astype(np.uint8)
+        mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
+        want = np.array([int(np.nonzero(mask[:, u])[0].max()) if mask[:, u].any() else -1 for u in range(176)])
+        assert np.array_equal(VISION._bottoms(mask), want)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= 20
+        keep[0] = False
+        area = np.bincount(labels.ravel(), minlength=n)
+        got = VISION._blob_stats(labels, area, keep)
+        assert got.dtype == np.int32 and np.array_equal(got, stats[keep])

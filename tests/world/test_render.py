@@ -102,3 +102,73 @@ def test_camera_intrinsics_from_fov():
     assert cam.width == 176 and cam.height == 144
     assert abs(2 * math.degrees(math.atan(88 / cam.focal_px)) - 52.0) < 1e-9
     assert abs(cam.row_of(cam.ground_forward_of_row(100.0), 0.0) - 100.0) < 1e-9
+
+
+def _stepping_walk(grid, cell, x, y, angle, max_steps):
+    """One ray, one cell at a time (the Amanatides-Woo definition): [(kind, entry, exit)] up to the border."""
+    rows, cols = grid.shape
+    gx, gy = x / cell, (rows * cell - y) / cell
+    c, r = math.floor(gx), math.floor(gy)
+    dx, dy = math.cos(angle), -math.sin(angle)
+    t_dc = abs(1.0 / dx) if dx != 0 else math.inf
+    t_dr = abs(1.0 / dy) if dy != 0 else math.inf
+    fc, fr = gx - c, gy - r
+    t_c = (1.0 - fc) * t_dc if dx > 0 else (math.nan if fc == 0 and math.isinf(t_dc) else fc * t_dc)
+    t_r = (1.0 - fr) * t_dr if dy > 0 else (math.nan if fr == 0 and math.isinf(t_dr) else fr * t_dr)
+    hits, t_now = [], 0.0
+    for _ in range(max_steps):
+        inside = 0 <= r < rows and 0 <= c < cols
+        kind = int(grid[r, c]) if inside else R.BORDER
+        t_next = math.nan if math.isnan(t_c) or math.isnan(t_r) else min(t_c, t_r)
+        if kind != R.FREE:
+            hits.append((kind, t_now * cell, (t_now + 1.0 if kind == R.BORDER else t_next) * cell))
+        if kind == R.BORDER:
+            return hits
+        if t_c < t_r:
+            c, t_c = c + (1 if dx > 0 else -1), t_c + t_dc
+        else:
+            r, t_r = r + (1 if dy > 0 else -1), t_r + t_dr
+        t_now = t_next
+    return hits
+
+
+@pytest.mark.parametrize("camera,on_line", [(R.DEFAULT_CAMERA, False), (R.CameraModel(width=175, height=143), True)])
+def test_ray_walk_visits_the_cells_a_stepping_walk_visits_with_the_same_distances(camera, on_line):
+    from world.arena_gen import generate
+
+    arena = generate(5)
+    grid, cell = np.asarray(arena.grid), arena.cell_m
+    rows = grid.shape[0]
+    rng = np.random.default_rng(11)
+    bearings = camera.column_bearings()
+    for k in range(12):
+        r, c = np.argwhere(grid == R.FREE)[rng.integers(int((grid == R.FREE).sum()))]
+        x, y = (c + rng.uniform(0.05, 0.95)) * cell, (rows - r - rng.uniform(0.05, 0.95)) * cell
+        yaw = rng.uniform(-math.pi, math.pi)
+        if on_line:  # the centre column's ray lies on a grid line (0 * inf in the stepping walk)
+            x, y, yaw = float(c * cell), float((rows - r) * cell), (0.0, math.pi / 2, -math.pi, 0.0)[k % 4]
+        kinds, d_in, d_out = R._cast_columns(grid, cell, x, y, yaw + bearings, sum(grid.shape) + 4)
+        for u in range(camera.width):
+            want = _stepping_walk(grid, cell, x, y, float(yaw + bearings[u]), sum(grid.shape) + 4)
+            seen = np.nonzero(kinds[:, u] != R.FREE)[0]
+            got = [(int(kinds[s, u]), float(d_in[s, u]), float(d_out[s, u])) for s in seen]
+            assert len(got) == len(want), (k, u)
+            for g, w in zip(got, want, strict=True):  # kinds and distances equal (NaN where the walk has no time)
+                assert all(a == b or math.isnan(a) and math.isnan(b) for a, b in zip(g, w, strict=True)), (k, u)
+
+
+def test_painter_shows_the_nearest_layer_covering_each_row():
+    rng = np.random.default_rng(4)
+    layers, width, height = 7, 40, 60
+    lo = rng.integers(0, height + 1, (layers, width)).astype(np.uint8)
+    hi = rng.integers(0, height + 1, (layers, width)).astype(np.uint8)
+    n_pal = 9
+    paint = rng.integers(0, n_pal, (layers, width))
+    key = ((np.arange(1, layers + 1)[:, None] * n_pal) + paint).astype(np.uint8)  # as the renderer codes them
+    base = np.where(np.arange(height) >= 20, 1, 0).astype(np.uint8)
+    shown = R._paint_keys(lo, hi, key, base)  # (width, height)
+    for u in range(width):
+        column = base.copy()
+        for j in range(layers):  # far first: a nearer layer paints over
+            column[lo[j, u]:hi[j, u]] = key[j, u]
+        assert np.array_equal(shown[u], column), u
