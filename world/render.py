@@ -1,8 +1,9 @@
 """The phone camera's view of the arena: a fast column ray caster drawn with numpy and finished with OpenCV.
 
 Why a ray caster: a run renders thousands of frames per robot, and the scene is a grid of boxes on a flat floor,
-so one ray per image column (all columns stepped together through the grid) is exact for the scene and costs
-about a millisecond.
+so one ray per image column (all columns' walks through the grid computed together) is exact for the scene and
+costs about a millisecond noise-free; the scene is painted as uint8 palette codes and coloured by look-up tables,
+and only the speckle, exposure and noise are float32 arithmetic (docs/speed.md, "The camera pipeline").
 
 Camera model (shared with `phone_app.vision`, which builds its lookup tables from it): column u is the vertical
 plane at bearing beta(u) = atan((cx - u) / f) (left positive); on that plane a point at forward distance X
