@@ -133,8 +133,8 @@ class Vision:
         """Per-class uint8 masks (0/255) after segmentation, opening and the blob-size filter.
 
         Cost: an empty mask skips the opening and the labelling; blob areas come from a label count (the labels
-        without OpenCV's per-blob statistics, which cost three times the labelling), and the statistics are
-        computed only for a robot mask that has pixels.
+        without OpenCV's per-blob statistics, which cost three times the labelling), and only the kept robot
+        blobs get a bounding box.
         """
         p = self.params
         hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
