@@ -16,12 +16,13 @@ import time
 
 import numpy as np
 
+from phone_app.app import PhoneConfig
 from phone_app.vision import Vision
 from world.arena import load_arena
 from world.arena_gen import generate
 from world.render import DEFAULT_CAMERA, ROBOT_COLOURS_BGR, render
 
-FRAME_PERIOD_MS = 1000 / 15
+FRAME_PERIOD_MS = PhoneConfig.frame_period_us / 1000  # the default: the camera offers 15 frames/s
 POSES_PER_ARENA = 30
 PASSES = 5
 
