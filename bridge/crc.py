@@ -6,6 +6,8 @@ its FCS, low byte first, leaves the residue 0xF0B8 (IrLAP spec; Linux `include/n
 
 from __future__ import annotations
 
+import binascii
+
 INIT = 0xFFFF
 GOOD_RESIDUE = 0xF0B8
 
@@ -23,12 +25,29 @@ def _make_table() -> tuple[int, ...]:
 TABLE = _make_table()
 
 
-def update(reg: int, data: bytes) -> int:
-    """Advance the raw CRC register over `data` (no final complement)."""
+#: Each byte with its bits in reverse order.
+REVERSED = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+
+
+def update_bytewise(reg: int, data: bytes) -> int:
+    """`update` one table step per byte: the definition (tests hold `update` to it)."""
     table = TABLE
     for byte in data:
         reg = (reg >> 8) ^ table[(reg ^ byte) & 0xFF]
     return reg
+
+
+def update(reg: int, data: bytes) -> int:
+    """Advance the raw CRC register over `data` (no final complement).
+
+    The reflected register is the bit-reversed register of the same polynomial run MSB first over bit-reversed
+    bytes, which is `binascii.crc_hqx` (CRC-CCITT, 0x1021, in C): every frame and phonelink message is checked
+    twice, and a byte at a time in Python was most of that.
+    """
+    rev = REVERSED
+    reg = (rev[reg & 0xFF] << 8) | rev[reg >> 8]
+    reg = binascii.crc_hqx(bytes(data).translate(rev), reg)
+    return (rev[reg & 0xFF] << 8) | rev[reg >> 8]
 
 
 def x25(data: bytes) -> int:

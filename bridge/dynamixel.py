@@ -21,6 +21,7 @@ INTRA_PACKET_GAP_US = 100_000
 #: The AX-12A receive buffer is small; a LEN above 2 + this many parameters is rejected as oversized. 143 is the
 #: largest packet the 1.0 protocol needs here (a SYNC WRITE of 4 bytes to 18 servos is 94 parameters); keep headroom.
 DEFAULT_MAX_PARAMS = 143
+PARSED_KEPT = 256  # whole packets a parser remembers by their bytes (PacketParser)
 
 
 class Instruction(enum.IntEnum):
@@ -111,7 +112,7 @@ def u16(value: int) -> bytes:
     return bytes((value & 0xFF, (value >> 8) & 0xFF))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: built for every packet on the wire
 class Packet:
     """A parsed packet; `code` is the instruction (host → servo) or the error byte (servo → host)."""
 
@@ -157,6 +158,9 @@ class PacketParser:
     counters: ParserCounters = field(default_factory=ParserCounters)
     _buf: bytearray = field(default_factory=bytearray)
     _last_us: int | None = None
+    # Whole good packets already parsed, by their bytes: a bus carries the same few packets over and over (the
+    # load guard's READs, a held pose's SYNC WRITE, a resting servo's status), and a Packet is immutable.
+    _seen: dict[bytes, Packet] = field(default_factory=dict, repr=False, compare=False)
 
     def reset(self) -> None:
         self._buf.clear()
@@ -179,12 +183,22 @@ class PacketParser:
         if not buf and len(data) >= 6 and data[0] == 0xFF and data[1] == 0xFF and data[2] != 0xFF:
             # The usual case on a bus: exactly one whole, good packet per feed. Same result and counters as the
             # general hunt below, without staging the bytes in the buffer.
+            seen = self._seen
+            packet = seen.get(data) if type(data) is bytes else None
+            if packet is not None:
+                counters.packets += 1
+                return [packet]
             length = data[3]
             if len(data) == length + 4 and 2 <= length <= self.max_params + 2:
                 body = bytes(data[2:-1])
                 if (~sum(body)) & 0xFF == data[-1]:
                     counters.packets += 1
-                    return [Packet(body[0], body[2], body[3:])]
+                    packet = Packet(body[0], body[2], body[3:])
+                    if type(data) is bytes:
+                        if len(seen) >= PARSED_KEPT:
+                            del seen[next(iter(seen))]  # the oldest
+                        seen[data] = packet
+                    return [packet]
         buf += data
         out: list[Packet] = []
         while True:

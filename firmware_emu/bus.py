@@ -29,6 +29,7 @@ from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
+GOAL_WRITES_KEPT = 512  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -62,7 +63,7 @@ class BusCounters:
     malformed_sync_writes: int = 0
 
 
-@dataclass
+@dataclass(slots=True)
 class TimedReply:
     """A reply and when its last byte would have left a real servo (relative to the instruction's end)."""
 
@@ -119,6 +120,9 @@ class ServoBus:
         self._single = {i: found[0] for i, found in self._by_id.items()
                         if len(found) == 1 and self._listening(found[0])}
         self._top_id = max((s.id for s in self.servos), default=0)
+        # Goal SYNC WRITEs decoded to (servo, goal) pairs, by their parameter bytes (the same packet comes back
+        # while a pose is held or a step replays); valid until the next reindex.
+        self._goal_writes: dict[bytes, tuple[tuple[AX12, int], ...]] = {}
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -218,7 +222,10 @@ class ServoBus:
 
     def _status(self, servo: AX12, error: int, params: bytes = b"", reply_id: int | None = None,
                 after_us: int = 0) -> TimedReply:
-        data = dx.status(servo.id if reply_id is None else reply_id, error, params)
+        # `dx.status` without its argument checks, which cannot fail here: a servo id is 0..253, the error byte
+        # is masked as there, and no READ returns more than the 50-byte table.
+        body = bytes((servo.id if reply_id is None else reply_id, len(params) + 2, error & 0x7F)) + params
+        data = dx.HEADER + body + bytes(((~sum(body)) & 0xFF,))
         if error & dx.ERR_INSTRUCTION:
             self.counters.instruction_errors += 1
         if error & dx.ERR_RANGE:
@@ -330,12 +337,17 @@ class ServoBus:
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
             # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
-            for sid, lo, hi in zip(params[2::3], params[3::3], params[4::3], strict=True):
-                servo = single.get(sid)
-                if servo is not None:
-                    goal = lo | (hi << 8)
-                    if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
-                        servo._write_goal(goal)
+            writes = self._goal_writes.get(params)
+            if writes is None:
+                writes = tuple((single[sid], lo | (hi << 8))
+                               for sid, lo, hi in zip(params[2::3], params[3::3], params[4::3], strict=True)
+                               if sid in single)
+                if len(self._goal_writes) >= GOAL_WRITES_KEPT:
+                    del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
+                self._goal_writes[params] = writes
+            for servo, goal in writes:
+                if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
+                    servo._write_goal(goal)
             return
         for i in range(2, len(params), size + 1):
             servo = single.get(params[i])
@@ -396,10 +408,14 @@ class LocalBusPort:
             self.tap("host->bus", data)
         self.bytes_written += len(data)
         now = self._now()
+        replies = self.bus.feed_timed(data, now)
+        if not self.timing:
+            for reply in replies:
+                self._ready.append((0, reply.data))
+            return len(data)
         wire_us = (len(data) * BITS_PER_BYTE * 1_000_000) // self.bus.baud_bps
-        for reply in self.bus.feed_timed(data, now):
-            ready = (now or 0) + wire_us + reply.delay_us if self.timing else 0
-            self._ready.append((ready, reply.data))
+        for reply in replies:
+            self._ready.append(((now or 0) + wire_us + reply.delay_us, reply.data))
         return len(data)
 
     def read(self, size: int = -1) -> bytes:

@@ -37,6 +37,7 @@ FIRMWARE_VERSION = (1, 0)
 JOINTS = tuple(range(1, 19))
 FLASH_READ_MAX = 512
 GUARD_READ_ADDR, GUARD_READ_LEN = ct.PRESENT_LOAD, 4  # load (2), voltage, temperature
+GOAL_PACKETS_KEPT = 1024  # built goal SYNC WRITEs kept per controller (a walk replays a few hundred rows)
 
 
 class HostMux:
@@ -145,11 +146,11 @@ class Controller:
         self._given_motion_set = self.motion_set or empty_motion_set()
         self._event_seq = 0
         self._bus_parser = dx.PacketParser()
-        # Packets that never change, built once: the load guard's READ per servo; and the last goal SYNC WRITE,
-        # re-sent as is while a pose is held (the same goals give the same bytes).
+        # Packets that never change, built once: the load guard's READ per servo; and the goal SYNC WRITEs,
+        # keyed on the playback row's bytes (`boot` clears them with the engine): the same goals give the same
+        # bytes, and a walk replays the same planned rows step after step.
         self._guard_reads: dict[int, bytes] = {}
-        self._last_goals: dict[int, int] | None = None
-        self._last_goal_packet = b""
+        self._goal_packets: dict[bytes, bytes] = {}
         self.boot()
 
     # ------------------------------------------------------------------------------------------------- boot
@@ -169,6 +170,7 @@ class Controller:
                 log.warning("flash motion set unreadable, keeping the built-in one: %s", exc)
         self.motion_set = motion_set
         self.engine = PlaybackEngine(motion_set, tick_us=self.tick_us)
+        self._goal_packets = {}  # keyed on rows in this engine's joint order
         self.guard.clear()
         self.alarm_active = False
         self._staging = bytearray(self.flash.staged())  # staged blocks survive a reboot, like erased flash
@@ -181,9 +183,9 @@ class Controller:
         """One controller tick (call every `tick_us`)."""
         self.counters.ticks += 1
         self.poll_host(now_us)
-        goals = self.engine.tick()
-        if goals is not None:
-            self._send_goals(goals)
+        row = self.engine.tick_row()
+        if row is not None:
+            self._send_goals(row)
         if self.phone_session:
             self._poll_guard()
         for event in self.engine.pop_events():
@@ -222,19 +224,23 @@ class Controller:
         self._bus_parser.reset()
         return got[0] if got else None
 
-    def _send_goals(self, goals: dict[int, int]) -> None:
+    def _send_goals(self, row) -> None:  # noqa: ANN001 - the engine's goal row (numpy uint16, joint order)
         slopes = self.engine.pop_slopes()
         if slopes:
             data = {}
-            for joint, goal in goals.items():
+            for joint, goal in zip(self.engine.joint_ids, row.tolist(), strict=True):
                 slope = min(254, slopes.get(joint, 32))
                 data[joint] = bytes((slope, slope)) + dx.u16(goal)
             packet = dx.sync_write(ct.CW_SLOPE, 4, data)
-        elif goals == self._last_goals:
-            packet = self._last_goal_packet
         else:
-            packet = self._goal_packet(goals)
-            self._last_goals, self._last_goal_packet = dict(goals), packet
+            packets = self._goal_packets
+            key = row.tobytes()
+            packet = packets.get(key)
+            if packet is None:
+                packet = self._goal_packet(dict(zip(self.engine.joint_ids, row.tolist(), strict=True)))
+                if len(packets) >= GOAL_PACKETS_KEPT:
+                    del packets[next(iter(packets))]  # the oldest
+                packets[key] = packet
         self._bus_exchange(packet)
         self.counters.sync_writes += 1
 

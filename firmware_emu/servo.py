@@ -42,6 +42,7 @@ STALL_RISE_C = 80.0  # steady-state rise at full stall torque (rise scales with 
 THERMAL_TAU_S = 120.0
 SLOW_UPDATE_US = 100_000
 NOMINAL_SUPPLY_V = 12.0
+_POS, _SPEED, _LOAD = ct.PRESENT_POSITION, ct.PRESENT_SPEED, ct.PRESENT_LOAD  # the two-byte live registers
 
 
 class FixedSupply:
@@ -228,25 +229,28 @@ class AX12:
         """Write the live registers that overlap addresses lo..hi-1 into the table (each READ computes only the
         fields it returns: the load guard's 4-byte poll every tick need not compute position, speed or moving).
         The other live bytes stay stale in the table, which nothing reads without coming through here first."""
-        put = self._put
-        if lo < ct.PRESENT_POSITION + 2 and hi > ct.PRESENT_POSITION:
-            put(ct.PRESENT_POSITION, 2, int(round(self.position)) % 1024 if self.wheel_mode
-                else min(1023, max(0, int(round(self.position)))))
-        if lo < ct.PRESENT_SPEED + 2 and hi > ct.PRESENT_SPEED:
+        t = self.table  # each field as `_put` stores it: low byte, then high byte
+        if lo < _POS + 2 and hi > _POS:
+            p = int(round(self.position))
+            v = p % 1024 if self.wheel_mode else min(1023, max(0, p))
+            t[_POS], t[_POS + 1] = v & 0xFF, (v >> 8) & 0xFF
+        if lo < _SPEED + 2 and hi > _SPEED:
             speed_units = min(1023, int(round(abs(self.velocity) / (RPM_PER_SPEED_UNIT * UNITS_PER_S_PER_RPM))))
-            put(ct.PRESENT_SPEED, 2, speed_units | (1024 if self.velocity < 0 and speed_units else 0))
-        if lo < ct.PRESENT_LOAD + 2 and hi > ct.PRESENT_LOAD:
+            v = speed_units | (1024 if self.velocity < 0 and speed_units else 0)
+            t[_SPEED], t[_SPEED + 1] = v & 0xFF, (v >> 8) & 0xFF
+        if lo < _LOAD + 2 and hi > _LOAD:
             stall = self._stall_nm()
             load = min(1023, int(round(abs(self.motor_torque_nm) / stall * 1023))) if stall > 0 else 0
-            put(ct.PRESENT_LOAD, 2, load | (1024 if self.motor_torque_nm < 0 and load else 0))
+            v = load | (1024 if self.motor_torque_nm < 0 and load else 0)
+            t[_LOAD], t[_LOAD + 1] = v & 0xFF, (v >> 8) & 0xFF
         if lo <= ct.PRESENT_VOLTAGE < hi:
-            put(ct.PRESENT_VOLTAGE, 1, min(255, int(round(self.supply.voltage * 10))))
+            t[ct.PRESENT_VOLTAGE] = min(255, int(round(self.supply.voltage * 10))) & 0xFF
         if lo <= ct.PRESENT_TEMPERATURE < hi:
-            put(ct.PRESENT_TEMPERATURE, 1, min(255, max(0, int(round(self.temperature_c)))))
+            t[ct.PRESENT_TEMPERATURE] = min(255, max(0, int(round(self.temperature_c)))) & 0xFF
         if lo <= ct.REGISTERED < hi:
-            put(ct.REGISTERED, 1, 1 if self._registered else 0)
+            t[ct.REGISTERED] = 1 if self._registered else 0
         if lo <= ct.MOVING < hi:
-            put(ct.MOVING, 1, 1 if self.is_moving else 0)
+            t[ct.MOVING] = 1 if self.is_moving else 0
 
     @property
     def errors(self) -> int:

@@ -372,11 +372,13 @@ class Mission:
         boundary = 0
         records = True
         with tqdm(total=int(math.ceil(end_us / US_PER_S)), unit="sim s", disable=not progress, leave=False,
-                  desc="mission") as bar:
+                  desc="mission", mininterval=0.5) as bar:
             while True:
                 boundary = min(boundary + WINDOW_US, phase_end)
                 self.clock.run_before(boundary)
-                reports = self.exchange.gather(self.window_report(records))
+                # This process's own records are never read here (its robots are scored as they are; only the
+                # workers' records fill `remote`), so the report carries none: a robot's grid in hex every second.
+                reports = self.exchange.gather(self.window_report(False))
                 self.apply_window(reports, boundary)
                 if boundary % SAMPLE_PERIOD_US == 0:
                     self._sample()

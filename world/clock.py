@@ -10,18 +10,22 @@ from __future__ import annotations
 import heapq
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 US_PER_S = 1_000_000
 US_PER_MS = 1_000
 
 
-@dataclass(order=True)
 class _Event:
-    time_us: int
-    seq: int
-    callback: Callable[[], None] = field(compare=False)
-    cancelled: bool = field(default=False, compare=False)
+    """A scheduled callback; the heap holds it as (time_us, seq, event), so the heap's comparisons are tuple
+    comparisons in C (time, then the order scheduled: seq is unique, the event itself is never compared)."""
+
+    __slots__ = ("time_us", "seq", "callback", "cancelled")
+
+    def __init__(self, time_us: int, seq: int, callback: Callable[[], None]) -> None:
+        self.time_us = time_us
+        self.seq = seq
+        self.callback = callback
+        self.cancelled = False
 
 
 class EventHandle:
@@ -43,7 +47,7 @@ class VirtualClock:
 
     def __init__(self, start_us: int = 0) -> None:
         self._now = int(start_us)
-        self._queue: list[_Event] = []
+        self._queue: list[tuple[int, int, _Event]] = []
         self._seq = 0
 
     @property
@@ -57,10 +61,13 @@ class VirtualClock:
     def schedule_at(self, time_us: int, callback: Callable[[], None]) -> EventHandle:
         if time_us < self._now:
             raise ValueError(f"cannot schedule in the past: {time_us} us < now {self._now} us")
-        event = _Event(int(time_us), self._seq, callback)
+        return EventHandle(self._push(int(time_us), callback))
+
+    def _push(self, time_us: int, callback: Callable[[], None]) -> _Event:
+        event = _Event(time_us, self._seq, callback)
+        heapq.heappush(self._queue, (time_us, self._seq, event))
         self._seq += 1
-        heapq.heappush(self._queue, event)
-        return EventHandle(event)
+        return event
 
     def schedule_in(self, delay_us: int, callback: Callable[[], None]) -> EventHandle:
         if delay_us < 0:
@@ -71,38 +78,49 @@ class VirtualClock:
         """Run `callback` periodically; it keeps running until the run ends."""
         if period_us <= 0:
             raise ValueError(f"period must be positive, got {period_us} us")
+        period_us = int(period_us)
+        push = self._push
 
         def tick() -> None:
             callback()
-            self.schedule_in(period_us, tick)
+            push(self._now + period_us, tick)  # what schedule_in(period_us, tick) does, without its checks
 
         self.schedule_at(self._now if start_us is None else start_us, tick)
 
     def next_time_us(self) -> int | None:
-        while self._queue and self._queue[0].cancelled:
-            heapq.heappop(self._queue)
-        return self._queue[0].time_us if self._queue else None
+        queue = self._queue
+        while queue and queue[0][2].cancelled:
+            heapq.heappop(queue)
+        return queue[0][0] if queue else None
 
     def run_before(self, end_us: int) -> None:
         """Run every event due before `end_us`, then set the clock to `end_us` (a lockstep window's end: what is
         due at `end_us` itself runs in the next window, after the window exchange)."""
-        while True:
-            nxt = self.next_time_us()
-            if nxt is None or nxt >= end_us:
+        queue, pop = self._queue, heapq.heappop
+        while queue:
+            time_us, _, event = queue[0]
+            if event.cancelled:
+                pop(queue)
+                continue
+            if time_us >= end_us:
                 break
-            event = heapq.heappop(self._queue)
-            self._now = event.time_us
+            pop(queue)
+            self._now = time_us
             event.callback()
         self._now = max(self._now, int(end_us))
 
     def run_until(self, end_us: int) -> None:
         """Run every event due at or before `end_us`, then set the clock to `end_us`."""
-        while True:
-            nxt = self.next_time_us()
-            if nxt is None or nxt > end_us:
+        queue, pop = self._queue, heapq.heappop
+        while queue:
+            time_us, _, event = queue[0]
+            if event.cancelled:
+                pop(queue)
+                continue
+            if time_us > end_us:
                 break
-            event = heapq.heappop(self._queue)
-            self._now = event.time_us
+            pop(queue)
+            self._now = time_us
             event.callback()
         self._now = max(self._now, int(end_us))
 

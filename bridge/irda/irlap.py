@@ -90,7 +90,7 @@ US_PER_S = 1_000_000
 # --- frames ---------------------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: built for every packet on the wire
 class Frame:
     conn: int  # 7-bit connection address
     command: bool

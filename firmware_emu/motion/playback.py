@@ -136,9 +136,8 @@ class PlaybackEngine:
         self._rows: np.ndarray | list = []  # goal rows of the current step, one per tick (uint16)
         self._row_i = 0
         self._pause_left = 0
-        self._hold: dict[int, int] = {}
         self._step_start: np.ndarray | None = None
-        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, dict[int, int], int]] = {}
+        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
 
     # ---- public interface -------------------------------------------------------------------------------------
 
@@ -212,21 +211,34 @@ class PlaybackEngine:
         self._velocity = np.zeros(len(self._ids))
         self._finish(MotionResult.HALTED)
 
+    @property
+    def joint_ids(self) -> list[int]:
+        """The joints in the order of a goal row (`tick_row`)."""
+        return self._ids
+
     def tick(self) -> dict[int, int] | None:
         """Goal positions (joint ID → position) for this tick, or None when idle."""
+        row = self.tick_row()
+        return None if row is None else dict(zip(self._ids, row.tolist(), strict=True))
+
+    def tick_row(self) -> np.ndarray | None:
+        """`tick` as the planned row itself: goal positions in `joint_ids` order (a read-only uint16 array from the
+        step's cached plan), or None when idle. The controller keys its built SYNC WRITE packets on the row's
+        bytes, so a replayed step costs no dictionary and no packet build."""
         if not self._active:
             return None
-        if self._row_i < len(self._rows):
-            out = dict(zip(self._ids, self._rows[self._row_i].tolist(), strict=True))
+        rows = self._rows
+        if self._row_i < len(rows):
+            row = rows[self._row_i]
             self._row_i += 1
-            if self._row_i == len(self._rows) and self._pause_left == 0:
+            if self._row_i == len(rows) and self._pause_left == 0:
                 self._step_done()
-            return out
+            return row
         self._pause_left -= 1
-        out = dict(self._hold)
+        row = rows[-1]  # the pause holds the step's last row
         if self._pause_left == 0:
             self._step_done()
-        return out
+        return row
 
     def pop_events(self) -> list[PlaybackEvent]:
         events, self._events = self._events, []
@@ -331,13 +343,13 @@ class PlaybackEngine:
             if len(self._plans) >= _PLAN_CACHE_SIZE:
                 self._plans.pop(next(iter(self._plans)))
         self._plans[key] = plan
-        self._rows, self._velocity, self._hold, self._pause_left = plan
+        self._rows, self._velocity, self._pause_left = plan
         self._row_i = 0
         self._step_start = prev
         self._target = cur
 
     def _plan_step(self, compiled: _CompiledPage, i: int, nxt: int, prev: np.ndarray, cur: np.ndarray,
-                   disp: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[int, int], int]:
+                   disp: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         move_ticks, pause_ticks = compiled.schedule[i]
         if nxt < 0:
             next_row = compiled.targets[i + 1]
@@ -357,4 +369,4 @@ class PlaybackEngine:
         rows = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.uint16)
         rows.flags.writeable = False
         v_out.flags.writeable = False
-        return rows, v_out, dict(zip(self._ids, rows[-1].tolist(), strict=True)), pause_ticks
+        return rows, v_out, pause_ticks

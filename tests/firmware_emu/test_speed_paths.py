@@ -176,3 +176,84 @@ def test_sir_receiver_runs_give_the_byte_machine_result():
         assert frames == by_byte
         assert whole.counters == single.counters and whole.state == single.state
         assert whole.media_busy == single.media_busy and bytes(whole._buf) == bytes(single._buf)
+
+
+def test_crc_register_through_crc_hqx_is_the_bytewise_register():
+    from bridge import crc
+
+    rng = random.Random(11)
+    for n in [*range(0, 70), 300, 2050]:
+        for _ in range(20):
+            data = bytes(rng.randrange(256) for _ in range(n))
+            reg = rng.randrange(0x10000)
+            assert crc.update(reg, data) == crc.update_bytewise(reg, data)
+            assert crc.update(reg, bytearray(data)) == crc.update_bytewise(reg, data)
+    assert crc.x25(b"123456789") == 0x906E
+
+
+def test_a_packet_seen_before_parses_as_the_first_time():
+    packets = [dx.read(5, 40, 4), dx.status(3, 0, b"\x10\x02\x78\x20"), dx.sync_write(30, 2, {1: b"\x00\x02"})]
+    remembering, fresh_counts = dx.PacketParser(), dx.ParserCounters()
+    for _ in range(3):
+        for data in packets:
+            fresh = dx.PacketParser()
+            assert remembering.feed(data) == fresh.feed(data)
+            fresh_counts.packets += fresh.counters.packets
+    assert remembering.counters == fresh_counts
+    # a split packet, and one after garbage, still take the general path with the remembered one in the middle
+    assert remembering.feed(packets[0][:3]) == [] and remembering.feed(packets[0][3:] + packets[1]) == [
+        dx.PacketParser().feed(p)[0] for p in packets[:2]]
+    assert len(dx.PacketParser(keep_bad=True).feed(packets[0][:-1] + b"\x00")) == 1  # a bad one is not remembered
+
+
+def test_status_replies_are_the_codecs():
+    bus = _bank()
+    for sid in (1, 7, 18):
+        for addr, length in ((ct.PRESENT_LOAD, 4), (0, 50), (ct.PRESENT_POSITION, 2), (49, 2)):
+            s = bus.servo(sid)
+            reply = bus.feed(dx.read(sid, addr, length))
+            error, data = s.read(addr, length)
+            assert reply == dx.status(sid, error, data)
+
+
+def test_remembered_goal_writes_follow_an_id_change():
+    packet = Controller._goal_packet(None, {i: 300 + i for i in range(1, 19)})
+    bus, fresh = _bank(), _bank()
+    bus.feed(packet)  # decoded and remembered
+    for b in (bus, fresh):  # servo 18 becomes 30 (a WRITE reindexes the bus)
+        b.feed(dx.write(18, ct.ID, b"\x1e"))
+        b.feed(dx.write(30, ct.GOAL_POSITION, dx.u16(700)))
+        b.feed(Controller._goal_packet(None, {i: 400 + i for i in range(1, 18)}))
+    bus.feed(packet)  # remembered from before the change: no servo 18 any more, servo 30 keeps its goal
+    fresh.feed(packet)
+    assert [(s.id, s.goal_position) for s in bus.servos] == [(s.id, s.goal_position) for s in fresh.servos]
+    assert bus.servos[-1].goal_position == 700
+
+
+def test_goal_packets_from_playback_rows_are_the_dictionary_paths():
+    from bridge import phonelink
+    from bridge.stream import memory_pair
+    from firmware_emu.motion.playback import PlaybackEngine
+    from firmware_emu.motion.project_format import load_project
+    from motions import default_motion_path
+
+    motion_set, _ = load_project(default_motion_path())
+    sent: list[bytes] = []
+    bus = _bank()
+    phone, host = memory_pair("phone", "controller")
+    port = LocalBusPort(bus, tap=lambda d, data: sent.append(data) if d == "host->bus" else None)
+    controller = Controller(motion_set, port, host)
+    page = motion_set.commands["forward"]
+    phone.write(phonelink.play(1, page, 3).encode())
+    reference = PlaybackEngine(motion_set, tick_us=controller.tick_us)
+    reference.sync_positions([0] + [512] * 18)
+    reference.play(page, 3)
+    expected = []
+    for k in range(1500):
+        controller.tick(k * 8000)
+        bus.advance(8000)
+        goals = reference.tick() if k else None  # the controller's engine starts playing at its first tick
+        if goals is not None and not reference.pop_slopes():
+            expected.append(Controller._goal_packet(None, goals))
+    got = [p for p in sent if p[2] == dx.BROADCAST_ID and p[4] == dx.SYNC_WRITE and p[5] == ct.GOAL_POSITION]
+    assert len(got) > 150 and got == expected
