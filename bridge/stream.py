@@ -150,9 +150,16 @@ class MemoryStream(StreamBase):
         return len(data)
 
     def _read(self, size: int, timeout: float) -> bytes:
+        if not self._inbox.size and timeout <= 0:
+            return b""  # nothing there and no wait: what the locked path gives, without the lock (read every tick)
         with self._inbox.ready:
             if not self._inbox.size and timeout > 0:
                 self._inbox.ready.wait(timeout)
+            chunks = self._inbox.chunks
+            if size < 0 and len(chunks) == 1:  # one chunk waiting, all of it wanted: it is the answer
+                out = chunks.popleft()
+                self._inbox.size -= len(out)
+                return out
             out = bytearray()
             while self._inbox.chunks and (size < 0 or len(out) < size):
                 chunk = self._inbox.chunks.popleft()

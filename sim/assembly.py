@@ -12,7 +12,7 @@ and hands the body's reaction torques back with `set_torques()`.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from bridge.auth import Authenticator, MissionKey
@@ -164,6 +164,17 @@ class AssembledRobot:
     def joint_positions(self) -> list[int]:
         """Present positions indexed by servo id (index 0 unused), as the body reads the shafts."""
         return self.bus.positions()
+
+    def set_joint_torques(self, torques: Mapping[int, float]) -> None:
+        """`set_torques` from {servo id: torque} as the body gives them (an id not there: no torque)."""
+        servos = self.servos
+        if not torques:  # the usual tick: nothing pushes on the body
+            for servo in servos:
+                servo.external_torque_nm = 0.0
+            return
+        get = torques.get
+        for sid, servo in enumerate(servos, 1):
+            servo.external_torque_nm = get(sid, 0.0)
 
     def set_torques(self, torques: Sequence[float]) -> None:
         """External torque on each servo (ids 1..18 in order), from the body pushing back."""

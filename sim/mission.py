@@ -145,8 +145,7 @@ class Robot(Embodied):
         """One tick; `others` are the other robots' positions at the last window boundary."""
         self.hw.tick_hardware(now_us)
         self.embodiment.move(now_us, self.hw.joint_positions(), others)
-        torques = self.body.joint_torques()
-        self.hw.set_torques([torques.get(sid, 0.0) for sid in range(1, SERVOS + 1)])
+        self.hw.set_joint_torques(self.body.joint_torques())
         self.phone.tick(now_us)
 
     def judged(self) -> Judged:
@@ -274,10 +273,10 @@ class Mission:
             if robot.active and leave is not None and now >= leave * US_PER_S:
                 robot.embodiment.gone = True
                 robot.hw.radio.close()
-        seen = [(i, s.x, s.y) for i, s in enumerate(self.seen) if s.active]
+        others = self._others
         for robot in self.robots:
             if robot.active:
-                robot.tick(now, [(x, y) for i, x, y in seen if i != robot.index])
+                robot.tick(now, others[robot.index])
         if self.recorder is not None:
             self.recorder.tick(now)
 
@@ -340,6 +339,9 @@ class Mission:
                 if index in self.remote:
                     self.remote[index].update(record)
         self.network.apply([item for report in reports for item in report["radio"]], boundary_us)
+        # What each robot's body sees of the others until the next boundary (`seen` changes only here).
+        self._others = {r.index: [(s.x, s.y) for i, s in enumerate(self.seen) if s.active and i != r.index]
+                        for r in self.robots}
         for i, seen in enumerate(self.seen):  # sequential deployment: robot i after robot i-1
             if seen.deployed or seen.gone or i in self._deploy_at:
                 continue

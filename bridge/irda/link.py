@@ -58,6 +58,7 @@ class _Endpoint:
 
     def __init__(self, wire: ByteStream, station: Primary | Secondary, max_frame: int, paced: bool) -> None:
         self.wire = wire
+        self._read_wire = getattr(wire, "drain", None) or wire.read  # read_wire's choice, made once
         self.station = station
         self.rx = sir.SirReceiver(max_frame=max_frame)
         self.pacer = Pacer(station.baud) if paced else None
@@ -73,8 +74,10 @@ class _Endpoint:
 
     def _exchange(self, now_us: int) -> list[LinkEvent]:
         out: list[bytes] = []
-        for frame in self.rx.feed(read_wire(self.wire)):
-            out += self.station.feed(frame, now_us)
+        data = self._read_wire()
+        if data:
+            for frame in self.rx.feed(data):
+                out += self.station.feed(frame, now_us)
         out += self.station.tick(now_us)
         self._transmit(out, now_us)
         return self.station.pop_events()
@@ -177,7 +180,7 @@ class Mcp2150Link(_Endpoint):
                 station.send(host.take_for_ir(room))
         for event in self._exchange(now_us):
             host.set_cd(event.kind == "up")
-        if host.in_waiting < HOST_RX_LIMIT and station.received:
+        if station.received and host.in_waiting < HOST_RX_LIMIT:
             host.deliver(station.recv(), now_us)
         host.advance(now_us)
 

@@ -76,6 +76,8 @@ class HostUart:
         return len(data)
 
     def read(self, size: int = -1) -> bytes:
+        if not self._to_host:
+            return b""  # the controller polls every tick; most ticks nothing has arrived
         out = bytearray()
         while self._to_host and (size < 0 or len(out) < size):
             chunk = self._to_host.popleft()

@@ -31,6 +31,8 @@ DEFAULT_MAX_FRAME = 2048 + 2  # largest IrLAP data size plus address and control
 _SPECIAL = frozenset((BOF, EOF, CE))
 _SPECIAL_RE = re.compile(b"[\\xc0\\xc1\\x7d]")  # BOF, EOF, CE: the bytes that end a run of payload
 _NOT_XBOF_RE = re.compile(b"[^\\xff]")
+_CE, _BOF, _EOF = bytes((CE,)), bytes((BOF,)), bytes((EOF,))
+_CE_ESCAPED, _BOF_ESCAPED, _EOF_ESCAPED = (bytes((CE, b ^ TRANS)) for b in (CE, BOF, EOF))
 
 
 def fcs(data: bytes) -> int:
@@ -40,8 +42,15 @@ def fcs(data: bytes) -> int:
 
 def stuff(data: bytes) -> bytes:
     """Escape BOF, EOF and CE as `CE, byte ^ 0x20`: the only transparency rule SIR has."""
-    if not any(b in _SPECIAL for b in data):
-        return bytes(data)
+    data = bytes(data)
+    if _SPECIAL_RE.search(data) is None:
+        return data
+    # CE first: the CEs the next two replacements insert must not be escaped again (0xE0 and 0xE1 are ordinary).
+    return data.replace(_CE, _CE_ESCAPED).replace(_BOF, _BOF_ESCAPED).replace(_EOF, _EOF_ESCAPED)
+
+
+def stuff_bytewise(data: bytes) -> bytes:
+    """`stuff` one byte at a time: the definition (tests hold `stuff` to it)."""
     out = bytearray()
     for byte in data:
         if byte in _SPECIAL:
@@ -52,12 +61,15 @@ def stuff(data: bytes) -> bytes:
     return bytes(out)
 
 
+_XBOFS = [bytes((XBOF,)) * n + bytes((BOF,)) for n in range(MAX_XBOFS + 1)]  # the fillers and BOF, per count
+
+
 def wrap(payload: bytes, xbofs: int = 0) -> bytes:
     """One SIR frame: `xbofs` fillers, BOF, escaped payload and FCS (low byte first), EOF."""
     if not 0 <= xbofs <= MAX_XBOFS:
         raise ValueError(f"xbofs must be 0..{MAX_XBOFS}, got {xbofs}")
     check = fcs(payload)
-    return bytes([XBOF]) * xbofs + bytes([BOF]) + stuff(payload + bytes([check & 0xFF, check >> 8])) + bytes([EOF])
+    return _XBOFS[xbofs] + stuff(payload + bytes((check & 0xFF, check >> 8))) + _EOF
 
 
 class RxState(enum.Enum):

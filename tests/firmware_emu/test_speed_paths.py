@@ -257,3 +257,12 @@ def test_goal_packets_from_playback_rows_are_the_dictionary_paths():
             expected.append(Controller._goal_packet(None, goals))
     got = [p for p in sent if p[2] == dx.BROADCAST_ID and p[4] == dx.SYNC_WRITE and p[5] == ct.GOAL_POSITION]
     assert len(got) > 150 and got == expected
+
+
+def test_sir_stuffing_by_replacement_is_the_bytewise_rule():
+    rng = random.Random(13)
+    for _ in range(2000):
+        data = bytes(rng.choice([0xC0, 0xC1, 0x7D, 0xE0, 0xE1, 0x5D, 0xFF, 0x00]) for _ in range(rng.randrange(40)))
+        assert sir.stuff(data) == sir.stuff_bytewise(data)
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(80)))
+        assert sir.stuff(data) == sir.stuff_bytewise(data) and sir.stuff(bytearray(data)) == sir.stuff_bytewise(data)
