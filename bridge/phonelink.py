@@ -107,6 +107,8 @@ class MessageParser:
     _buf: bytearray = field(default_factory=bytearray)
 
     def feed(self, data: bytes) -> list[Message]:
+        if not data and not self._buf:
+            return []  # polled every tick: nothing new, nothing held (what the hunt below gives)
         self._buf += data
         out: list[Message] = []
         buf = self._buf

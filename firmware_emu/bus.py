@@ -29,7 +29,7 @@ from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
-GOAL_WRITES_KEPT = 512  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
+GOAL_WRITES_KEPT = 1024  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -200,6 +200,12 @@ class ServoBus:
         replies = self._handle(packet)
         faults = self.faults
         if not (faults.echo or faults.wrong_checksum or faults.stray_byte):  # a faithful bus: replies as built
+            if not replies:
+                return replies
+            if len(replies) == 1:  # a unicast instruction's status (every reply built here has bytes)
+                self.counters.replies += 1
+                self.counters.reply_bytes += len(replies[0].data)
+                return replies
             final = [r for r in replies if r.data]
             if final:
                 self.counters.replies += len(final)
@@ -419,6 +425,15 @@ class LocalBusPort:
         return len(data)
 
     def read(self, size: int = -1) -> bytes:
+        ready = self._ready
+        if not ready:
+            return b""
+        if size < 0 and len(ready) == 1 and not self.timing:  # the one reply of the instruction just written
+            data = ready.popleft()[1]
+            if self.tap is not None:
+                self.tap("bus->host", data)
+            self.bytes_read += len(data)
+            return data
         now = self._now() if self.timing else None
         out = bytearray()
         while self._ready and (size < 0 or len(out) < size):

@@ -16,6 +16,7 @@ MG_PER_DIGIT = 18
 ODR_HZ = 100
 SAMPLE_PERIOD_US = 1_000_000 // ODR_HZ
 FULL_SCALE_G = 2.0
+NOISE_AHEAD = 384  # standard normals drawn at once (128 samples)
 
 
 class Accelerometer:
@@ -26,6 +27,8 @@ class Accelerometer:
         self.noise_digits = float(noise_digits)
         self._last_sample_us: int | None = None
         self._last: tuple[int, int, int] = (0, 0, 0)
+        self._normals: list[float] = []  # standard normals drawn ahead, in the generator's order
+        self._next = 0
 
     def quantise(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
         """One sample (digits) of acceleration `accel_g` (ax, ay, az) in g."""
@@ -37,9 +40,21 @@ class Accelerometer:
         ax, ay, az = float(accel_g[0]), float(accel_g[1]), float(accel_g[2])
         if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
             raise ValueError(f"Accelerometer: acceleration must be finite, got {accel_g!r}")
-        nx, ny, nz = self.rng.normal(0.0, self.noise_digits, 3).tolist()
+        nx, ny, nz = self._noise()
         return (_digit(ax * 1000.0 / MG_PER_DIGIT + nx), _digit(ay * 1000.0 / MG_PER_DIGIT + ny),
                 _digit(az * 1000.0 / MG_PER_DIGIT + nz))
+
+    def _noise(self) -> tuple[float, float, float]:
+        """Three draws of N(0, noise_digits²): what `rng.normal(0.0, noise_digits, 3)` gives, taken from standard
+        normals drawn NOISE_AHEAD at a time (numpy's normal is loc + scale * the same standard normal, and one
+        draw of n values is n draws in turn), so a sample costs no generator call."""
+        i = self._next
+        if i + 3 > len(self._normals):
+            self._normals = self._normals[i:] + self.rng.standard_normal(NOISE_AHEAD).tolist()
+            i = 0
+        self._next = i + 3
+        sd, z = self.noise_digits, self._normals
+        return 0.0 + sd * z[i], 0.0 + sd * z[i + 1], 0.0 + sd * z[i + 2]
 
     def sample(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
         """Alias of `quantise` for a caller that already ticks at 100 Hz."""

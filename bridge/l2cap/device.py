@@ -355,6 +355,9 @@ class BluetoothDevice(ChannelSignalling):
 
     def _pump_arrivals(self) -> None:
         """Release what other processes sent: at arrival (wall) or now (virtual) + the sender's shaped delay."""
+        if not self._arrivals:  # polled every tick, mostly with nothing there: no lock (as if looked a moment ago)
+            self.timeline.run_due()
+            return
         with self._cond:
             arrivals = list(self._arrivals)
             self._arrivals.clear()
