@@ -141,7 +141,7 @@ class Vision:
                 n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
                 keep = stats[:, cv2.CC_STAT_AREA] >= min_px
                 keep[0] = False
-                m = np.where(keep[labels], 255, 0).astype(np.uint8)
+                m = np.where(keep, 255, 0).astype(np.uint8)[labels]  # per label, then one uint8 gather
                 if name == "robot":
                     out["robot_stats"] = stats[keep]
             out[name] = m

@@ -130,7 +130,16 @@ class Frame:
 def parse_frame(raw: bytes) -> Frame:
     if len(raw) < 2:
         raise FrameError(f"frame of {len(raw)} bytes has no address and control byte")
+    if len(raw) == 2:  # a supervisory or bare unnumbered frame: a few kinds, over and over; a Frame is immutable
+        key = raw if type(raw) is bytes else bytes(raw)
+        frame = _bare_frames.get(key)
+        if frame is None:
+            frame = _bare_frames[key] = Frame(raw[0] >> 1, bool(raw[0] & CR_BIT), raw[1], b"")
+        return frame
     return Frame(raw[0] >> 1, bool(raw[0] & CR_BIT), raw[1], bytes(raw[2:]))
+
+
+_bare_frames: dict[bytes, Frame] = {}  # at most 65,536 two-byte frames
 
 
 def i_frame(conn: int, command: bool, ns: int, nr: int, pf: bool, info: bytes) -> Frame:
@@ -138,7 +147,15 @@ def i_frame(conn: int, command: bool, ns: int, nr: int, pf: bool, info: bytes) -
 
 
 def s_frame(conn: int, command: bool, stype: SType, nr: int, pf: bool) -> Frame:
-    return Frame(conn, command, ((nr % MOD) << 5) | (PF if pf else 0) | int(stype))
+    control = ((nr % MOD) << 5) | (PF if pf else 0) | int(stype)
+    key = (conn, command, control)  # every poll and idle answer is one: 128 x 2 x 256 possible, a few used
+    frame = _s_frames.get(key)
+    if frame is None:
+        frame = _s_frames[key] = Frame(conn, command, control)
+    return frame
+
+
+_s_frames: dict[tuple[int, bool, int], Frame] = {}
 
 
 def u_frame(conn: int, command: bool, utype: UType, pf: bool, info: bytes = b"") -> Frame:

@@ -27,6 +27,8 @@ DEFAULT_XBOFS = 10  # extra BOFs sent before the connection negotiated a number 
 MAX_XBOFS = 163  # the cap Linux uses for turnaround fillers
 FCS_LEN = 2
 DEFAULT_MAX_FRAME = 2048 + 2  # largest IrLAP data size plus address and control bytes
+SEEN_KEPT = 256  # wire chunks a receiver remembers with the frames they gave (SirReceiver.feed)
+WRAPPED_KEPT = 256  # short frames kept wrapped (wrap)
 
 _SPECIAL = frozenset((BOF, EOF, CE))
 _SPECIAL_RE = re.compile(b"[\\xc0\\xc1\\x7d]")  # BOF, EOF, CE: the bytes that end a run of payload
@@ -68,8 +70,21 @@ def wrap(payload: bytes, xbofs: int = 0) -> bytes:
     """One SIR frame: `xbofs` fillers, BOF, escaped payload and FCS (low byte first), EOF."""
     if not 0 <= xbofs <= MAX_XBOFS:
         raise ValueError(f"xbofs must be 0..{MAX_XBOFS}, got {xbofs}")
+    short = len(payload) <= 4 and type(payload) is bytes  # a supervisory or bare unnumbered frame: they repeat
+    if short:
+        got = _wrapped.get((payload, xbofs))
+        if got is not None:
+            return got
     check = fcs(payload)
-    return _XBOFS[xbofs] + stuff(payload + bytes((check & 0xFF, check >> 8))) + _EOF
+    out = _XBOFS[xbofs] + stuff(payload + bytes((check & 0xFF, check >> 8))) + _EOF
+    if short:
+        if len(_wrapped) >= WRAPPED_KEPT:
+            del _wrapped[next(iter(_wrapped))]  # the oldest
+        _wrapped[(payload, xbofs)] = out
+    return out
+
+
+_wrapped: dict[tuple[bytes, int], bytes] = {}
 
 
 class RxState(enum.Enum):
@@ -104,8 +119,37 @@ class SirReceiver:
     state: RxState = RxState.OUTSIDE_FRAME
     media_busy: bool = False  # set by any byte outside a frame: the link layer's carrier sense
     _buf: bytearray = field(default_factory=bytearray)
+    _seen: dict[bytes, tuple[tuple[bytes, ...], int]] = field(default_factory=dict, repr=False, compare=False)
 
     def feed(self, data: bytes) -> list[bytes]:
+        """Wire bytes in, good frames' payloads out.
+
+        A chunk that starts between frames and leaves the receiver between frames, having only delivered frames
+        (no noise, no error, no overflow: only `rx_frames` and `rx_bytes` moved), is remembered with its frames:
+        the link's pollers send the same few frames over and over, and the state machine's answer to the same
+        bytes from the same state is the same.
+        """
+        if type(data) is bytes and self.state is RxState.OUTSIDE_FRAME and not self._buf:
+            seen = self._seen.get(data)
+            if seen is not None:
+                frames, nbytes = seen
+                self.counters.rx_frames += len(frames)
+                self.counters.rx_bytes += nbytes
+                return list(frames)
+            before = dict(vars(self.counters))
+            frames = self._feed(data)
+            if self.state is RxState.OUTSIDE_FRAME and not self._buf:
+                nbytes = sum(len(f) for f in frames)
+                before["rx_frames"] += len(frames)
+                before["rx_bytes"] += nbytes
+                if before == vars(self.counters):
+                    if len(self._seen) >= SEEN_KEPT:
+                        del self._seen[next(iter(self._seen))]  # the oldest
+                    self._seen[data] = (tuple(frames), nbytes)
+            return frames
+        return self._feed(data)
+
+    def _feed(self, data: bytes) -> list[bytes]:
         # The state machine decides every byte; two runs it would walk one byte at a time with nothing to decide
         # are taken whole: ordinary payload bytes inside a frame (stored in one go while they fit the frame's
         # capacity) and XBOF fillers outside one (ignored). Bytes, counters and states come out the same.

@@ -266,3 +266,32 @@ def test_sir_stuffing_by_replacement_is_the_bytewise_rule():
         assert sir.stuff(data) == sir.stuff_bytewise(data)
         data = bytes(rng.randrange(256) for _ in range(rng.randrange(80)))
         assert sir.stuff(data) == sir.stuff_bytewise(data) and sir.stuff(bytearray(data)) == sir.stuff_bytewise(data)
+
+
+def test_remembered_sir_chunks_give_the_state_machines_answer():
+    rng = random.Random(17)
+    frames = [sir.wrap(bytes(rng.randrange(256) for _ in range(rng.randrange(2, 8))), rng.choice([0, 1, 10]))
+              for _ in range(6)]
+    noise = [b"\x00", b"\xc1", b"\x7d\x7d", b"\xc0\x41\x42"]
+    remembering = sir.SirReceiver(max_frame=16)
+    for _ in range(400):
+        chunk = b"".join(rng.choice(frames + noise) for _ in range(rng.randrange(1, 4)))
+        if rng.random() < 0.2:
+            chunk = chunk[: rng.randrange(len(chunk) + 1)]  # a chunk cut mid-frame
+        fresh = sir.SirReceiver(max_frame=16)
+        fresh.state, fresh._buf[:] = remembering.state, remembering._buf
+        fresh.counters = sir.SirCounters(**vars(remembering.counters))
+        fresh.media_busy = remembering.media_busy
+        assert remembering.feed(chunk) == fresh._feed(chunk)
+        assert (remembering.counters, remembering.state, bytes(remembering._buf), remembering.media_busy) == (
+            fresh.counters, fresh.state, bytes(fresh._buf), fresh.media_busy)
+    assert remembering._seen  # some chunks were answered from memory
+
+
+def test_short_frames_wrapped_once_are_the_same_bytes():
+    for payload in (b"\xfe\x11", b"\x03\x31", b"\xc0\x7d", b"\x01\x02\x03\x04", b"\x05" * 5):
+        for xbofs in (0, 1, 10):
+            first, again = sir.wrap(payload, xbofs), sir.wrap(payload, xbofs)
+            check = sir.fcs(payload)
+            assert first == again == bytes([0xFF] * xbofs + [0xC0]) + sir.stuff_bytewise(
+                payload + bytes((check & 0xFF, check >> 8))) + b"\xc1"
