@@ -126,6 +126,7 @@ class _Buffer:
         self.size = 0
         self.lock = threading.Lock()
         self.ready = threading.Condition(self.lock)
+        self.waiting = 0  # readers blocked in `ready.wait` (a write notifies only when there is one)
 
 
 class MemoryStream(StreamBase):
@@ -146,7 +147,8 @@ class MemoryStream(StreamBase):
         with self._outbox.ready:
             self._outbox.chunks.append(data)
             self._outbox.size += len(data)
-            self._outbox.ready.notify_all()
+            if self._outbox.waiting:
+                self._outbox.ready.notify_all()
         return len(data)
 
     def _read(self, size: int, timeout: float) -> bytes:
@@ -154,7 +156,11 @@ class MemoryStream(StreamBase):
             return b""  # nothing there and no wait: what the locked path gives, without the lock (read every tick)
         with self._inbox.ready:
             if not self._inbox.size and timeout > 0:
-                self._inbox.ready.wait(timeout)
+                self._inbox.waiting += 1
+                try:
+                    self._inbox.ready.wait(timeout)
+                finally:
+                    self._inbox.waiting -= 1
             chunks = self._inbox.chunks
             if size < 0 and len(chunks) == 1:  # one chunk waiting, all of it wanted: it is the answer
                 out = chunks.popleft()

@@ -134,7 +134,9 @@ def _cast_columns(grid: np.ndarray, cell_m: float, x: float, y: float, angles: n
     alive = np.ones(n, dtype=bool)
     for k in range(max_steps):
         inside = (ri >= 0) & (ri < rows) & (ci >= 0) & (ci < cols)
-        kind = np.where(inside, grid[np.clip(ri, 0, rows - 1), np.clip(ci, 0, cols - 1)], BORDER)
+        # np.minimum/np.maximum, not np.clip: the same integers; np.clip's own checks cost more on 176 of them
+        kind = np.where(inside, grid[np.minimum(np.maximum(ri, 0), rows - 1), np.minimum(np.maximum(ci, 0), cols - 1)],
+                        BORDER)
         t_next = np.minimum(t_c, t_r)
         kinds[k] = np.where(alive, kind, FREE)
         t_in[k] = t_now

@@ -295,3 +295,23 @@ def test_short_frames_wrapped_once_are_the_same_bytes():
             check = sir.fcs(payload)
             assert first == again == bytes([0xFF] * xbofs + [0xC0]) + sir.stuff_bytewise(
                 payload + bytes((check & 0xFF, check >> 8))) + b"\xc1"
+
+
+def test_a_memory_pipe_still_wakes_a_waiting_reader():
+    import threading
+    import time
+
+    from bridge.stream import memory_pair
+
+    a, b = memory_pair()
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(b.read(timeout=5.0)))
+    reader.start()
+    deadline = time.monotonic() + 5.0
+    while not b._inbox.waiting and time.monotonic() < deadline:  # the reader is blocked in its wait
+        time.sleep(0.001)
+    t0 = time.monotonic()
+    a.write(b"\x01\x02")
+    reader.join(5.0)
+    assert got == [b"\x01\x02"] and time.monotonic() - t0 < 2.0
+    assert b.read() == b"" and a.write(b"xy") == 2 and b.read() == b"xy"  # nobody waiting: no notify, same bytes
