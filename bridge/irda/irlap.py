@@ -631,6 +631,10 @@ class PrimaryState(enum.Enum):
     RECV = "recv"  # connected, token passed: waiting for the final frame
     SCLOSE = "sclose"  # DISC sent, waiting for UA or DM
 
+    # Members are singletons compared by identity, so the identity hash is theirs; Enum's own __hash__ runs in
+    # Python, and the station looks its handler up by state every tick.
+    __hash__ = object.__hash__
+
 
 @dataclass
 class PrimaryTiming:
@@ -889,6 +893,10 @@ class Primary(_Station):
 class SecondaryState(enum.Enum):
     NDM = "ndm"  # answers discovery and SNRM
     NRM = "nrm"  # connected: answers polls
+
+    # Members are singletons compared by identity, so the identity hash is theirs; Enum's own __hash__ runs in
+    # Python, and the station looks its handler up by state every tick.
+    __hash__ = object.__hash__
 
 
 @dataclass

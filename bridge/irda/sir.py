@@ -93,6 +93,10 @@ class RxState(enum.Enum):
     LINK_ESCAPE = 2  # saw CE; the next byte is XOR-ed with 0x20
     INSIDE_FRAME = 3  # collecting payload bytes
 
+    # Members are singletons compared by identity, so the identity hash is theirs; Enum's own __hash__ runs in
+    # Python, and the station looks its handler up by state every tick.
+    __hash__ = object.__hash__
+
 
 @dataclass
 class SirCounters:
