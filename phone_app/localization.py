@@ -38,6 +38,8 @@ from phone_app.fixedpoint import (
     wrap_bau,
 )
 
+# Index clamps below are np.minimum(np.maximum(...)), not np.clip: the same integers, and on a hundred particles
+# np.clip's own argument handling costs three times the clamping.
 WEIGHT_TOTAL = 1 << 20
 
 
@@ -235,7 +237,7 @@ class ParticleFilter:
                 r = (rows - 1) - ey // cell
                 c = ex // cell
                 inside = valid & (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-                crossed = inside & occ[np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
+                crossed = inside & occ[np.minimum(np.maximum(r, 0), rows - 1), np.minimum(np.maximum(c, 0), cols - 1)]
                 crossings = crossed.sum(axis=(1, 2)).astype(np.int64)
                 ray_cells += int(valid.sum())
         n_obs = sum(len(c) for c in certs)
@@ -417,7 +419,7 @@ def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
             r = r0 + dr
             c = c0 + dc
             inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-            hit = inside & occ[np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
+            hit = inside & occ[np.minimum(np.maximum(r, 0), rows - 1), np.minimum(np.maximum(c, 0), cols - 1)]
             x0 = c * cell
             y0 = (rows - 1 - r) * cell
             dx = np.maximum(0, np.maximum(x0 - ex, ex - (x0 + cell)))
@@ -429,7 +431,7 @@ def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
 def _product_update(w, score, cert, crossings, p) -> np.ndarray:
     """w * prod_k (floor + (1 - floor) g_k)^(temper * cert_k) in the log2 domain, integers only."""
     lik = p.floor_q8 + ((score * (256 - p.floor_q8)) >> 8)  # 1..256
-    logl = (_LOG2_Q8[np.clip(lik, 1, 256)] * cert[None, :]) >> 8  # <= 0, Q8 log2 units
+    logl = (_LOG2_Q8[np.minimum(np.maximum(lik, 1), 256)] * cert[None, :]) >> 8  # <= 0, Q8 log2 units
     total = logl.sum(axis=1) - crossings * p.free_ray_penalty_q8 * 2
     total = (total * p.temper_q8) >> 8
     e = np.minimum(total.max() - total, 32 * 256 - 1)

@@ -366,7 +366,7 @@ class PlaybackEngine:
         positions[-1] = cur
         # Kept as a uint16 array, not lists of ints: a cached plan is then ~40 bytes a tick instead of ~700, and a
         # long mission's 1024 cached plans per robot stay a few megabytes (the soak saw lists grow RSS by 47 MiB).
-        rows = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.uint16)
+        rows = np.minimum(np.maximum(np.rint(positions + self._offsets), 0), self._pmax).astype(np.uint16)  # = np.clip
         rows.flags.writeable = False
         v_out.flags.writeable = False
         return rows, v_out, pause_ticks
