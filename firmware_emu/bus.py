@@ -17,6 +17,7 @@ checks can be shown to catch such a device.
 from __future__ import annotations
 
 import logging
+from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -122,7 +123,8 @@ class ServoBus:
         self._top_id = max((s.id for s in self.servos), default=0)
         # Goal SYNC WRITEs decoded to (servo, goal) pairs, by their parameter bytes (the same packet comes back
         # while a pose is held or a step replays); valid until the next reindex.
-        self._goal_writes: dict[bytes, tuple[tuple[AX12, int], ...]] = {}
+        self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], array]] = {}
+        self._goal_servos: dict[bytes, tuple[AX12, ...]] = {}  # by the packet's id bytes
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -353,13 +355,9 @@ class ServoBus:
             # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
             writes = self._goal_writes.get(params)
             if writes is None:
-                writes = tuple((single[sid], lo | (hi << 8))
-                               for sid, lo, hi in zip(params[2::3], params[3::3], params[4::3], strict=True)
-                               if sid in single)
-                if len(self._goal_writes) >= GOAL_WRITES_KEPT:
-                    del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
-                self._goal_writes[params] = writes
-            for servo, goal in writes:
+                writes = self._decode_goals(params)
+            servos, goals = writes
+            for servo, goal in zip(servos, goals, strict=True):
                 if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
                     servo._write_goal(goal)
             return
@@ -371,6 +369,23 @@ class ServoBus:
                 for s in by_id.get(params[i], ()):
                     if self._listening(s):
                         s.write(addr, params[i + 1 : i + 1 + size])
+
+    def _decode_goals(self, params: bytes) -> tuple[tuple[AX12, ...], array]:
+        """A goal SYNC WRITE's (servos, goals) in packet order, ids not on the bus left out; kept by its bytes. The
+        servos tuple is shared by every packet to the same ids and the goals are 2 bytes each, so the 1024 kept
+        cost about 250 bytes apiece."""
+        single, ids = self._single, params[2::3]
+        servos = self._goal_servos.get(ids)
+        if servos is None:
+            if len(self._goal_servos) >= GOAL_WRITES_KEPT:  # a client trying id sets, not a motion tick
+                self._goal_servos.clear()
+            servos = self._goal_servos[ids] = tuple(single[sid] for sid in ids if sid in single)
+        goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
+                            if sid in single))
+        if len(self._goal_writes) >= GOAL_WRITES_KEPT:
+            del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
+        self._goal_writes[params] = (servos, goals)
+        return servos, goals
 
     def _bulk_read(self, params: bytes) -> list[TimedReply]:
         """MX-style BULK READ: `00` then (length, id, address) triples; each servo answers after the previous."""

@@ -28,6 +28,7 @@ MAX_XBOFS = 163  # the cap Linux uses for turnaround fillers
 FCS_LEN = 2
 DEFAULT_MAX_FRAME = 2048 + 2  # largest IrLAP data size plus address and control bytes
 SEEN_KEPT = 256  # wire chunks a receiver remembers with the frames they gave (SirReceiver.feed)
+SEEN_MAX_CHUNK = 64  # ... if no longer than this: polls and short answers repeat, data frames do not
 WRAPPED_KEPT = 256  # short frames kept wrapped (wrap)
 
 _SPECIAL = frozenset((BOF, EOF, CE))
@@ -133,7 +134,8 @@ class SirReceiver:
         the link's pollers send the same few frames over and over, and the state machine's answer to the same
         bytes from the same state is the same.
         """
-        if type(data) is bytes and self.state is RxState.OUTSIDE_FRAME and not self._buf:
+        if type(data) is bytes and len(data) <= SEEN_MAX_CHUNK and self.state is RxState.OUTSIDE_FRAME \
+                and not self._buf:
             seen = self._seen.get(data)
             if seen is not None:
                 frames, nbytes = seen
