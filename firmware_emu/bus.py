@@ -17,6 +17,7 @@ checks can be shown to catch such a device.
 from __future__ import annotations
 
 import logging
+from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -29,6 +30,7 @@ from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
+GOAL_WRITES_KEPT = 1024  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -62,7 +64,7 @@ class BusCounters:
     malformed_sync_writes: int = 0
 
 
-@dataclass
+@dataclass(slots=True)
 class TimedReply:
     """A reply and when its last byte would have left a real servo (relative to the instruction's end)."""
 
@@ -119,6 +121,10 @@ class ServoBus:
         self._single = {i: found[0] for i, found in self._by_id.items()
                         if len(found) == 1 and self._listening(found[0])}
         self._top_id = max((s.id for s in self.servos), default=0)
+        # Goal SYNC WRITEs decoded to (servo, goal) pairs, by their parameter bytes (the same packet comes back
+        # while a pose is held or a step replays); valid until the next reindex.
+        self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], array]] = {}
+        self._goal_servos: dict[bytes, tuple[AX12, ...]] = {}  # by the packet's id bytes
 
     def _listening(self, servo: AX12) -> bool:
         return abs(servo.baud_bps - self.baud_bps) <= BAUD_TOLERANCE * self.baud_bps
@@ -163,6 +169,15 @@ class ServoBus:
     def advance(self, dt_us: int) -> None:
         """One physics step for every servo; an asleep one (at rest, nothing changed since) only counts its time
         towards the slow thermal update, exactly as its at-rest step would."""
+        if self.battery is None:  # nothing draws on the servos' current: the same steps without the sum
+            for s in self.servos:
+                if s._asleep and s.external_torque_nm == s._rest_ext:
+                    s._slow_us += dt_us
+                    if s._slow_us >= SLOW_UPDATE_US:
+                        s._slow(0, 0.0)
+                else:
+                    s.advance(dt_us)
+            return
         total = 0.0
         for s in self.servos:
             if s._asleep and s.external_torque_nm == s._rest_ext:
@@ -172,8 +187,7 @@ class ServoBus:
             else:
                 s.advance(dt_us)
             total += s.current_a
-        if self.battery is not None:
-            self.battery.draw(total, dt_us)
+        self.battery.draw(total, dt_us)
 
     def reply_delay_us(self, servo: AX12, reply_len: int) -> int:
         """Return Delay Time plus the reply's own time on the wire at the bus baud rate."""
@@ -196,6 +210,12 @@ class ServoBus:
         replies = self._handle(packet)
         faults = self.faults
         if not (faults.echo or faults.wrong_checksum or faults.stray_byte):  # a faithful bus: replies as built
+            if not replies:
+                return replies
+            if len(replies) == 1:  # a unicast instruction's status (every reply built here has bytes)
+                self.counters.replies += 1
+                self.counters.reply_bytes += len(replies[0].data)
+                return replies
             final = [r for r in replies if r.data]
             if final:
                 self.counters.replies += len(final)
@@ -218,7 +238,10 @@ class ServoBus:
 
     def _status(self, servo: AX12, error: int, params: bytes = b"", reply_id: int | None = None,
                 after_us: int = 0) -> TimedReply:
-        data = dx.status(servo.id if reply_id is None else reply_id, error, params)
+        # `dx.status` without its argument checks, which cannot fail here: a servo id is 0..253, the error byte
+        # is masked as there, and no READ returns more than the 50-byte table.
+        body = bytes((servo.id if reply_id is None else reply_id, len(params) + 2, error & 0x7F)) + params
+        data = dx.HEADER + body + bytes(((~sum(body)) & 0xFF,))
         if error & dx.ERR_INSTRUCTION:
             self.counters.instruction_errors += 1
         if error & dx.ERR_RANGE:
@@ -330,12 +353,13 @@ class ServoBus:
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
             # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
-            for sid, lo, hi in zip(params[2::3], params[3::3], params[4::3], strict=True):
-                servo = single.get(sid)
-                if servo is not None:
-                    goal = lo | (hi << 8)
-                    if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
-                        servo._write_goal(goal)
+            writes = self._goal_writes.get(params)
+            if writes is None:
+                writes = self._decode_goals(params)
+            servos, goals = writes
+            for servo, goal in zip(servos, goals, strict=True):
+                if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
+                    servo._write_goal(goal)
             return
         for i in range(2, len(params), size + 1):
             servo = single.get(params[i])
@@ -345,6 +369,23 @@ class ServoBus:
                 for s in by_id.get(params[i], ()):
                     if self._listening(s):
                         s.write(addr, params[i + 1 : i + 1 + size])
+
+    def _decode_goals(self, params: bytes) -> tuple[tuple[AX12, ...], array]:
+        """A goal SYNC WRITE's (servos, goals) in packet order, ids not on the bus left out; kept by its bytes. The
+        servos tuple is shared by every packet to the same ids and the goals are 2 bytes each, so the 1024 kept
+        cost about 250 bytes apiece."""
+        single, ids = self._single, params[2::3]
+        servos = self._goal_servos.get(ids)
+        if servos is None:
+            if len(self._goal_servos) >= GOAL_WRITES_KEPT:  # a client trying id sets, not a motion tick
+                self._goal_servos.clear()
+            servos = self._goal_servos[ids] = tuple(single[sid] for sid in ids if sid in single)
+        goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
+                            if sid in single))
+        if len(self._goal_writes) >= GOAL_WRITES_KEPT:
+            del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
+        self._goal_writes[params] = (servos, goals)
+        return servos, goals
 
     def _bulk_read(self, params: bytes) -> list[TimedReply]:
         """MX-style BULK READ: `00` then (length, id, address) triples; each servo answers after the previous."""
@@ -396,13 +437,26 @@ class LocalBusPort:
             self.tap("host->bus", data)
         self.bytes_written += len(data)
         now = self._now()
+        replies = self.bus.feed_timed(data, now)
+        if not self.timing:
+            for reply in replies:
+                self._ready.append((0, reply.data))
+            return len(data)
         wire_us = (len(data) * BITS_PER_BYTE * 1_000_000) // self.bus.baud_bps
-        for reply in self.bus.feed_timed(data, now):
-            ready = (now or 0) + wire_us + reply.delay_us if self.timing else 0
-            self._ready.append((ready, reply.data))
+        for reply in replies:
+            self._ready.append(((now or 0) + wire_us + reply.delay_us, reply.data))
         return len(data)
 
     def read(self, size: int = -1) -> bytes:
+        ready = self._ready
+        if not ready:
+            return b""
+        if size < 0 and len(ready) == 1 and not self.timing:  # the one reply of the instruction just written
+            data = ready.popleft()[1]
+            if self.tap is not None:
+                self.tap("bus->host", data)
+            self.bytes_read += len(data)
+            return data
         now = self._now() if self.timing else None
         out = bytearray()
         while self._ready and (size < 0 or len(out) < size):

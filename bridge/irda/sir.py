@@ -27,10 +27,15 @@ DEFAULT_XBOFS = 10  # extra BOFs sent before the connection negotiated a number 
 MAX_XBOFS = 163  # the cap Linux uses for turnaround fillers
 FCS_LEN = 2
 DEFAULT_MAX_FRAME = 2048 + 2  # largest IrLAP data size plus address and control bytes
+SEEN_KEPT = 256  # wire chunks a receiver remembers with the frames they gave (SirReceiver.feed)
+SEEN_MAX_CHUNK = 64  # ... if no longer than this: polls and short answers repeat, data frames do not
+WRAPPED_KEPT = 256  # short frames kept wrapped (wrap)
 
 _SPECIAL = frozenset((BOF, EOF, CE))
 _SPECIAL_RE = re.compile(b"[\\xc0\\xc1\\x7d]")  # BOF, EOF, CE: the bytes that end a run of payload
 _NOT_XBOF_RE = re.compile(b"[^\\xff]")
+_CE, _BOF, _EOF = bytes((CE,)), bytes((BOF,)), bytes((EOF,))
+_CE_ESCAPED, _BOF_ESCAPED, _EOF_ESCAPED = (bytes((CE, b ^ TRANS)) for b in (CE, BOF, EOF))
 
 
 def fcs(data: bytes) -> int:
@@ -40,8 +45,15 @@ def fcs(data: bytes) -> int:
 
 def stuff(data: bytes) -> bytes:
     """Escape BOF, EOF and CE as `CE, byte ^ 0x20`: the only transparency rule SIR has."""
-    if not any(b in _SPECIAL for b in data):
-        return bytes(data)
+    data = bytes(data)
+    if _SPECIAL_RE.search(data) is None:
+        return data
+    # CE first: the CEs the next two replacements insert must not be escaped again (0xE0 and 0xE1 are ordinary).
+    return data.replace(_CE, _CE_ESCAPED).replace(_BOF, _BOF_ESCAPED).replace(_EOF, _EOF_ESCAPED)
+
+
+def stuff_bytewise(data: bytes) -> bytes:
+    """`stuff` one byte at a time: the definition (tests hold `stuff` to it)."""
     out = bytearray()
     for byte in data:
         if byte in _SPECIAL:
@@ -52,12 +64,28 @@ def stuff(data: bytes) -> bytes:
     return bytes(out)
 
 
+_XBOFS = [bytes((XBOF,)) * n + bytes((BOF,)) for n in range(MAX_XBOFS + 1)]  # the fillers and BOF, per count
+
+
 def wrap(payload: bytes, xbofs: int = 0) -> bytes:
     """One SIR frame: `xbofs` fillers, BOF, escaped payload and FCS (low byte first), EOF."""
     if not 0 <= xbofs <= MAX_XBOFS:
         raise ValueError(f"xbofs must be 0..{MAX_XBOFS}, got {xbofs}")
+    short = len(payload) <= 4 and type(payload) is bytes  # a supervisory or bare unnumbered frame: they repeat
+    if short:
+        got = _wrapped.get((payload, xbofs))
+        if got is not None:
+            return got
     check = fcs(payload)
-    return bytes([XBOF]) * xbofs + bytes([BOF]) + stuff(payload + bytes([check & 0xFF, check >> 8])) + bytes([EOF])
+    out = _XBOFS[xbofs] + stuff(payload + bytes((check & 0xFF, check >> 8))) + _EOF
+    if short:
+        if len(_wrapped) >= WRAPPED_KEPT:
+            del _wrapped[next(iter(_wrapped))]  # the oldest
+        _wrapped[(payload, xbofs)] = out
+    return out
+
+
+_wrapped: dict[tuple[bytes, int], bytes] = {}
 
 
 class RxState(enum.Enum):
@@ -65,6 +93,10 @@ class RxState(enum.Enum):
     BEGIN_FRAME = 1  # saw BOF; more BOFs may follow
     LINK_ESCAPE = 2  # saw CE; the next byte is XOR-ed with 0x20
     INSIDE_FRAME = 3  # collecting payload bytes
+
+    # Members are singletons compared by identity, so the identity hash is theirs; Enum's own __hash__ runs in
+    # Python, and the station looks its handler up by state every tick.
+    __hash__ = object.__hash__
 
 
 @dataclass
@@ -92,8 +124,38 @@ class SirReceiver:
     state: RxState = RxState.OUTSIDE_FRAME
     media_busy: bool = False  # set by any byte outside a frame: the link layer's carrier sense
     _buf: bytearray = field(default_factory=bytearray)
+    _seen: dict[bytes, tuple[tuple[bytes, ...], int]] = field(default_factory=dict, repr=False, compare=False)
 
     def feed(self, data: bytes) -> list[bytes]:
+        """Wire bytes in, good frames' payloads out.
+
+        A chunk that starts between frames and leaves the receiver between frames, having only delivered frames
+        (no noise, no error, no overflow: only `rx_frames` and `rx_bytes` moved), is remembered with its frames:
+        the link's pollers send the same few frames over and over, and the state machine's answer to the same
+        bytes from the same state is the same.
+        """
+        if type(data) is bytes and len(data) <= SEEN_MAX_CHUNK and self.state is RxState.OUTSIDE_FRAME \
+                and not self._buf:
+            seen = self._seen.get(data)
+            if seen is not None:
+                frames, nbytes = seen
+                self.counters.rx_frames += len(frames)
+                self.counters.rx_bytes += nbytes
+                return list(frames)
+            before = dict(vars(self.counters))
+            frames = self._feed(data)
+            if self.state is RxState.OUTSIDE_FRAME and not self._buf:
+                nbytes = sum(len(f) for f in frames)
+                before["rx_frames"] += len(frames)
+                before["rx_bytes"] += nbytes
+                if before == vars(self.counters):
+                    if len(self._seen) >= SEEN_KEPT:
+                        del self._seen[next(iter(self._seen))]  # the oldest
+                    self._seen[data] = (tuple(frames), nbytes)
+            return frames
+        return self._feed(data)
+
+    def _feed(self, data: bytes) -> list[bytes]:
         # The state machine decides every byte; two runs it would walk one byte at a time with nothing to decide
         # are taken whole: ordinary payload bytes inside a frame (stored in one go while they fit the frame's
         # capacity) and XBOF fillers outside one (ignored). Bytes, counters and states come out the same.
