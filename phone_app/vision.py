@@ -81,6 +81,9 @@ class VisionParams:
     # The height under a gate's lintel, as the team measured it on the arena: a gate's bottom edge in the image is
     # this high, so its range comes from a second row-to-range table.
     gate_clear_mm: int = 150
+    # Report wall/gate contacts on the image's bottom row as detections (their range is only an upper bound).
+    # Off in both methods: a measured range the paper's polar model needs does not exist there (docs/perception.md).
+    bottom_contacts: bool = False
     faces: FaceParams | None = field(default_factory=FaceParams)  # None: no face fitting
 
 
@@ -204,7 +207,15 @@ class Vision:
             present = in_range[cls]
             ok = present.reshape(nb, bw)
             count = ok.sum(axis=1)
-            landmark_band |= count > 0
+            landmark_band |= count > 0  # an obstacle in the band, measured or not: no free ray through it
+            # A contact on the image's bottom row is the obstacle running out of the picture: its foot is nearer
+            # than the nearest floor the camera sees (0.36 m), by up to that much, so the row's range is only an
+            # upper bound. As a point it lands a cell or more beyond the face (behind a one-cell wall, or in the
+            # free cell beside a corner), and clearing up to it erases the true face: such columns give no
+            # detection (`bottom_contacts` keeps them, at a quarter of the certainty).
+            if not p.bottom_contacts:
+                present = present & (bottoms[cls] < self.height - 1)
+                count = present.reshape(nb, bw).sum(axis=1)
             # contact columns at least `edge_px` inside the blob's run: its lateral edges are the obstacle's
             # corners, where a small error lands the point in the neighbouring cell
             core = present.copy()

@@ -1,5 +1,6 @@
 """Vision: ranges from the ground-contact row within a stated error, classes, free rays, certainty."""
 
+import dataclasses
 import math
 import types
 
@@ -156,3 +157,17 @@ def test_wall_whose_foot_hides_behind_a_gate_gives_no_false_short_range():
     res = VISION.process(R.render(arena, (1.5, 2.0, 0.32, 0.0, PITCH, 0.0), [], np.random.default_rng(4)))
     assert [d for d in res.detections if d.cls == "gate"]
     assert [d for d in res.detections if d.cls == "wall"] == []
+
+
+@pytest.mark.parametrize("dist", [0.15, 0.25])
+def test_wall_running_out_of_the_picture_gives_no_point_and_no_free_ray(dist):
+    """A wall nearer than the nearest floor the camera sees (0.36 m) fills the image's bottom row: the row's
+    range is only an upper bound (it would map the wall a cell too deep), so no detection, and no free ray
+    through it either (a free ray would erase the wall)."""
+    frame = R.render(wall_line(), (2.0 - dist, 2.0, 0.32, 0.0, PITCH, 0.0), [], np.random.default_rng(3))
+    res = VISION.process(frame)
+    assert not [d for d in res.landmarks() if abs(d.bearing_bau) < bau_from_deg(15)]
+    assert not [ray for ray in res.free_rays if abs(ray[0]) < bau_from_deg(15)]
+    keep = Vision(R.DEFAULT_CAMERA, dataclasses.replace(VISION.params, bottom_contacts=True)).process(frame)
+    bounded = centre_detection(keep, "wall")
+    assert bounded.range_mm >= 350 > dist * 1000  # what the switch keeps: the bound, not the wall's range
