@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
+import json
 import logging
 import math
 import time
@@ -221,8 +223,27 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def job_key(job: dict) -> str:
+    """A finished run's file name under `runs/`: the job's settings hashed, so the same job finds it again."""
+    text = json.dumps(job, sort_keys=True, default=list)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _saved_run(path: Path, job: dict) -> dict | None:
+    """A run finished by an earlier sweep of the same job, or None (absent, unreadable or another job's)."""
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(saved, dict) or saved.get("job") != json.loads(json.dumps(job, default=list)):
+        return None
+    metrics = saved.get("metrics")
+    return metrics if isinstance(metrics, dict) and not metrics.get("interrupted") else None
+
+
 def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: str | None = None,
-              stop=None) -> list[dict]:  # noqa: ANN001 - stop: a threading.Event-like (sim.signals.StopOnSignals)
+              stop=None, runs_dir: Path | None = None,  # noqa: ANN001 - stop: threading.Event-like
+              resume: bool = False) -> list[dict]:
     """Every job's metrics, sorted by arena, agents, policy and seed (the order jobs finish in does not matter).
 
     The runs go through Dask distributed, the cluster engine the field uses, not a scheduler of our own. With no
@@ -233,6 +254,10 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
     comes from the Dask configuration (docs/team.md). Each run is deterministic by its seed, so either way the
     results are the same. With `stop` set, every worker is told to stop (`sim.signals.stop_worker`): a running
     mission ends at its next tick and returns interrupted metrics, a job not started returns None at once.
+
+    With `runs_dir`, each run is written there (`<job_key>.json`, atomically) the moment it finishes, so a sweep of
+    hours that is killed keeps what it did; with `resume`, jobs whose finished run is there already are not run
+    again (an interrupted run is run again). Resuming is the user's call: the files do not know the code version.
     """
     from distributed import Client, LocalCluster, as_completed
     from distributed.security import Security
@@ -242,6 +267,17 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
     # Dask configures its own loggers at INFO; a sweep stays as quiet as the rest of maslam unless asked (-v).
     logging.getLogger("distributed").setLevel(logging.getLogger().getEffectiveLevel())
     runs: list[dict] = []
+    todo = jobs
+    if runs_dir is not None:
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        if resume:
+            todo = []
+            for job in jobs:
+                saved = _saved_run(runs_dir / f"{job_key(job)}.json", job)
+                if saved is None:
+                    todo.append(job)
+                else:
+                    runs.append(saved)
     with contextlib.ExitStack() as stack:
         if scheduler is None:
             cluster = stack.enter_context(LocalCluster(
@@ -252,10 +288,12 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
         else:
             client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT_S))
         client.run(reset_worker)  # an existing cluster's workers may carry the stop of an earlier sweep
-        futures = client.map(one_run, jobs, pure=False)
+        futures = client.map(one_run, todo, pure=False)
+        job_of = {fut.key: job for fut, job in zip(futures, todo, strict=True)}
         finished = as_completed(futures)
         told = False
-        with tqdm(total=len(jobs), unit="run", disable=not progress, desc="experiment") as bar:
+        with tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="run", disable=not progress,
+                  desc="experiment") as bar:
             while not finished.is_empty():
                 if not finished.has_ready():
                     time.sleep(0.1)
@@ -268,6 +306,9 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
                     if result is not None:
                         runs.append(result)
                         bar.update(1)
+                        if runs_dir is not None:
+                            job = job_of[fut.key]
+                            report.write_json(runs_dir / f"{job_key(job)}.json", {"job": job, "metrics": result})
                 if stop is not None and stop.is_set() and not told:
                     told = True  # running missions end at their next tick, queued ones return None at once
                     client.run(stop_worker)

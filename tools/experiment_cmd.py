@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", default="humanoid",
                         help="robot kinds in one table, e.g. humanoid,lidar (the dissertation's LiDAR robots, "
                              "frontier exploration, one row per arena and agent count; default humanoid)")
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the runs an earlier sweep into the same --out finished (OUT/runs/*.json, written "
+                             "as each run ends); only for the same code: the files do not record its version")
     parser.add_argument("--ablation", action="store_true",
                         help="the ablation ladder: the paper, then one feature added at a time up to the default "
                              "method (phone_app.method.LADDER); prints one table with one row per rung")
@@ -100,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     with StopOnSignals() as stop:  # SIGINT/SIGTERM: the running missions stop at their next tick (sim/signals.py)
         try:
             runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress, scheduler=args.scheduler,
-                                        stop=stop)
+                                        stop=stop, runs_dir=args.out / "runs", resume=args.resume)
         except OSError as exc:  # the scheduler did not answer (distributed raises OSError subclasses for that)
             raise LinkError(f"--scheduler {args.scheduler}: {exc}") from None
         if runs:

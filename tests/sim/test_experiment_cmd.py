@@ -61,6 +61,22 @@ def test_experiment_compares_policies_and_writes_every_output(tmp_path):
     assert (out / "coverage-arena3-1r-paper.png").stat().st_size > 0
     assert (out / "coverage-arena3-1r-coordinated.png").stat().st_size > 0
     assert "coordinated" in proc.stdout and "paper acc" in proc.stdout
+    # every finished run was also written on its own, with the job that made it, as it finished
+    saved = [json.loads(f.read_text()) for f in sorted((out / "runs").glob("*.json"))]
+    assert sorted(s["job"]["policy"] for s in saved) == ["coordinated", "paper"]
+    assert sorted(s["metrics"]["accuracy_score"] for s in saved) == sorted(m["accuracy_score"] for m in runs)
+    # --resume takes a saved run instead of running its job again (the marked score shows which one was used)
+    paper_file = next(f for f in (out / "runs").glob("*.json") if json.loads(f.read_text())["job"]["policy"] == "paper")
+    marked = json.loads(paper_file.read_text())
+    marked["metrics"]["accuracy_score"] = -999
+    paper_file.write_text(json.dumps(marked))
+    args = [sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena3", "--seeds", "1",
+            "--minutes", "0.2", "--policies", "paper,coordinated", "--jobs", "1", "--no-progress", "--out", str(out)]
+    resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    scores = {m["policy"]: m["accuracy_score"] for m in json.loads((out / "runs.json").read_text())}
+    assert scores["paper"] == -999
+    assert scores["coordinated"] == next(m["accuracy_score"] for m in runs if m["policy"] == "coordinated")
 
 
 def test_unknown_policy_is_a_usage_error(tmp_path):
