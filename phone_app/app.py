@@ -43,6 +43,10 @@ TURN_STEP_BAU = 2731  # a nominal turn step, 15 degrees
 FALL_HEADING_SD_BAU = 2731  # after a fall and a getup the heading is uncertain by about one turn step...
 FALL_POSITION_SD_MM = 60  # ...and the position by about a step
 FALL_SAMPLES = 30  # 0.3 s of lying at 100 Hz
+# The app's recency amounts (the default method's; phone_app.method switches some off): see PhoneConfig.recency.
+APP_RECENCY = RecencyParams(increment=16, decrement=64, max_range_mm=NEAR_MAPPING_RANGE_MM, clear_before_hits=True)
+
+
 @dataclass
 class PhoneConfig:
     robot_id: int
@@ -90,8 +94,7 @@ class PhoneConfig:
     # The floor seen in front of a detected obstacle counts as an empty ray too, or a landmark misplaced in front
     # of a wall would never be cleared. Only contacts within 1.2 m are mapped: farther ones are less precise
     # (one image row is 4 cm of range there) and a heading error moves them more.
-    recency: RecencyParams = field(default_factory=lambda: RecencyParams(
-        increment=16, decrement=64, max_range_mm=NEAR_MAPPING_RANGE_MM, clear_before_hits=True))
+    recency: RecencyParams = field(default_factory=lambda: APP_RECENCY)
     # The filter's options (None = FilterParams() with `resampler`); phone_app.method switches some of them off.
     filter_params: FilterParams | None = None
     # Stand still after a motion and use only sharp frames (beyond the paper). False = the paper: frames taken
