@@ -31,7 +31,8 @@ from phone_app.fixedpoint import BAU_PER_TURN
 from phone_app.recency_map import GATE as RGATE
 from phone_app.recency_map import WALL as RWALL
 from sim.mission import Mission, MissionConfig
-from world.arena import GATE, load_arena
+from world.arena import GATE
+from world.arena_gen import load_arena_spec as load_arena
 
 BAU = BAU_PER_TURN / (2 * math.pi)
 

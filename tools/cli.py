@@ -208,10 +208,14 @@ def mission_from_args(args: argparse.Namespace, folder_suffix: str = ""):
     `maslam run` and `maslam world`, so both read the options the same way. Bad input is a UsageError."""
     from sim.mission import MissionConfig
     from world.arena import ArenaFormatError, load_arena
+    from world.arena_gen import GENERATED_PREFIX, load_arena_spec
 
     try:
-        arena = load_arena(args.arena, getattr(args, "cell_px", None))
-    except ArenaFormatError as exc:
+        if args.arena.startswith(GENERATED_PREFIX) and getattr(args, "cell_px", None) is None:
+            arena = load_arena_spec(args.arena)
+        else:
+            arena = load_arena(args.arena, getattr(args, "cell_px", None))
+    except (ArenaFormatError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     out = args.out or Path("runs") / f"{arena.name}-{args.agents}r-s{args.seed}{folder_suffix}"
     try:

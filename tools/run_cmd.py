@@ -27,7 +27,8 @@ log = logging.getLogger(__name__)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=positive_int, default=2, help="number of robots (default 2)")
     parser.add_argument("--arena", default="arena1",
-                        help="built-in arena name, a text file or a PNG/JPEG picture (default arena1)")
+                        help="built-in arena name, a text file, a PNG/JPEG picture, or gen:SEED[:SIZE] for the arena "
+                             "`maslam arena generate --seed SEED --size SIZE` writes (default arena1)")
     parser.add_argument("--cell-px", type=cell_px_number, default=None,
                         help="PNG/JPEG arena: pixels per cell side (default: found from the picture)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

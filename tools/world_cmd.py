@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="also connect to this endpoint (a `maslam router`; repeatable)")
     add_zenoh_arguments(parser, "attach to a router given with --connect")
-    parser.add_argument("--arena", default="arena1", help="built-in arena name or a text/PNG file (default arena1)")
+    parser.add_argument("--arena", default="arena1", help="built-in arena name, a text/PNG file or gen:SEED[:SIZE] "
+                        "(a generated arena; default arena1)")
     parser.add_argument("--agents", type=positive_int, default=2, help="robots expected (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--join-timeout", type=positive_float, default=60.0,

@@ -167,8 +167,19 @@ def arena_specs(text: str) -> list[str]:
 
 
 def load_arena_spec(spec: str) -> Arena:
-    """A built-in name, a file, or a generated spec "gen:<seed>:<size>"."""
+    """A built-in name, a file, or a generated arena "gen:<seed>[:<size>]" (`maslam run --arena gen:13` runs the
+    arena `maslam arena generate --seed 13` writes)."""
     if spec.startswith(GENERATED_PREFIX):
-        seed, size = spec[len(GENERATED_PREFIX):].split(":")
-        return generate(int(seed), int(size))
+        parts = spec[len(GENERATED_PREFIX):].split(":")
+        try:
+            seed, size = (int(v) for v in parts) if len(parts) == 2 else (int(parts[0]), MIN_SIZE)
+        except ValueError:
+            raise ValueError(f"{spec!r}: expected {GENERATED_PREFIX}SEED or {GENERATED_PREFIX}SEED:SIZE "
+                             f"(integers), e.g. {GENERATED_PREFIX}13:16") from None
+        if len(parts) > 2:
+            raise ValueError(f"{spec!r}: expected {GENERATED_PREFIX}SEED or {GENERATED_PREFIX}SEED:SIZE")
+        try:
+            return generate(seed, size)
+        except ValueError as exc:
+            raise ValueError(f"{spec!r}: {exc}") from None
     return load_arena(spec)

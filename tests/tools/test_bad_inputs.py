@@ -111,6 +111,8 @@ def build_corpus(root: Path) -> list[tuple[str, list[str], str]]:
     cases.append(("arena-check-directory", ["arena", "check", str(root / "a-directory")], "a-directory"))
     cases.append(("run-arena-directory", ["run", "--arena", str(root / "a-directory"), "--no-progress"],
                   "a-directory"))
+    for spec in ("gen:x", "gen:1:2:3", "gen:1:8"):  # a generated arena's spec, malformed or too small
+        cases.append((f"run-arena-{spec}", ["run", "--arena", spec, "--no-progress"], spec))
     (root / "dir.png").mkdir()
     cases.append(("arena-check-png-directory", ["arena", "check", str(root / "dir.png")], "dir.png"))
     cases.append(("arena-check-missing", ["arena", "check", str(root / "missing.txt")], "missing.txt"))

@@ -74,5 +74,9 @@ def test_arena_specs_expand_generated_sets_with_fixed_seeds():
     assert arena_specs("arena1, generated:3") == ["arena1", "gen:1:16", "gen:2:16", "gen:3:16"]
     assert arena_specs("generated:2:24") == ["gen:1:24", "gen:2:24"]
     assert load_arena_spec("gen:2:24").name == "gen24-s2"
+    assert load_arena_spec("gen:13").name == "gen16-s13"  # `maslam run --arena gen:13`: the default size
+    for bad in ("gen:x", "gen:1:2:3", "gen:", "gen:1:"):
+        with pytest.raises(ValueError, match="gen:SEED"):
+            load_arena_spec(bad)
     with pytest.raises(ValueError):
         arena_specs("generated:x")
