@@ -106,6 +106,14 @@ class FilterParams:
     face_offset_sigma_mm: int = 50
     face_offset_permille: int = 60
     face_offset_max_range_mm: int = 1000
+    # Beyond the paper: learn this robot's step length. Each robot's steps are systematically a few per cent long
+    # or short (the body: up to +-10 %); the motion model's noise covers it only by widening the cloud, and along a
+    # straight walk the bias adds up to more than half a cell. After a walk of at least two steps forward or back,
+    # the shift the evidence gave the estimate along the walk (until the next motion), over the walk's length,
+    # moves one scale of every translating step's mean by 1/step_gain_div of it, within +-step_scale_max_permille.
+    step_calibration: bool = True
+    step_gain_div: int = 16
+    step_scale_max_permille: int = 120
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
 
@@ -138,6 +146,8 @@ class ParticleFilter:
         self._ema_slow = 0
         self._ema_fast = 0
         self.odometry = DeadReckoning((x, y, th), self.params.profile)
+        self.step_scale_q10 = 1024  # this robot's step length over the model's (step_calibration), Q10
+        self._walk: tuple[int, int, int, int, int] | None = None  # predicted (x, y), unit vector Q10, length
 
     # -- motion ---------------------------------------------------------------------------------------------------
     def predict(self, kind: str, steps: int = 1) -> int:
@@ -148,19 +158,41 @@ class ParticleFilter:
         steps = int(steps)
         if steps < 0:
             raise ValueError(f"ParticleFilter.predict: steps must be >= 0, got {steps}")
+        p = self.params
+        if p.step_calibration:
+            self._learn_step_scale()
+        scale = self.step_scale_q10
         n = self.n
         for _ in range(steps):
             half_turn = (model.turn_bau + self.rng.normal(n, model.sd_turn_bau)) >> 1
             self.th = wrap_bau(self.th + half_turn)
-            fwd = model.forward_mm + self.rng.normal(n, model.sd_forward_mm)
-            left = model.left_mm + self.rng.normal(n, model.sd_left_mm)
+            fwd = ((model.forward_mm * scale) >> 10) + self.rng.normal(n, model.sd_forward_mm)
+            left = ((model.left_mm * scale) >> 10) + self.rng.normal(n, model.sd_left_mm)
             c, s = cos_q14(self.th), sin_q14(self.th)
             self.x = self.x + ((fwd * c - left * s) >> 14)
             self.y = self.y + ((fwd * s + left * c) >> 14)
             self.th = wrap_bau(self.th + half_turn)
         self.odometry.predict(kind, steps)
+        if p.step_calibration and model.forward_mm and model.left_mm == 0 and steps >= 2:
+            x1, y1, th1 = self.estimate()
+            length = abs(model.forward_mm * scale >> 10) * steps
+            sign = 1 if model.forward_mm > 0 else -1
+            self._walk = (x1, y1, sign * (cos_q14(th1) >> 4), sign * (sin_q14(th1) >> 4), length)
         self.last_cycles = self.cost.predict(n, steps)
         return self.last_cycles
+
+    def _learn_step_scale(self) -> None:
+        """The evidence since the last walk moved the estimate by this much along it: nudge the step scale."""
+        walk, self._walk = self._walk, None
+        if walk is None:
+            return
+        x0, y0, ux, uy, length = walk
+        x1, y1, _ = self.estimate()
+        along = ((x1 - x0) * ux + (y1 - y0) * uy) >> 10  # mm, + = the robot went farther than predicted
+        p = self.params
+        step = (along * 1024 // max(1, length)) // p.step_gain_div
+        limit = 1024 * p.step_scale_max_permille // 1000
+        self.step_scale_q10 = max(1024 - limit, min(1024 + limit, self.step_scale_q10 + step))
 
     def dead_reckoning(self) -> tuple[int, int, int]:
         """The odometry-only pose (mean step motion, no camera): the metrics' baseline."""

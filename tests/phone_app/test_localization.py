@@ -293,3 +293,24 @@ def test_app_maps_only_the_detections_the_cloud_agrees_on():
     assert app.stats.detections_not_mapped == 1
     app.cfg.map_min_agreement_q8 = 0
     assert app._agreed(VisionResult(detections=[sure, unsure])).detections == [sure, unsure]
+
+
+@pytest.mark.parametrize("truth_permille", [900, 1080])
+def test_step_calibration_learns_a_robot_whose_steps_are_short_or_long(truth_permille):
+    """Evidence that keeps pulling the estimate back (or on) along each walk is a step-length bias: the scale
+    follows it, so later walks are predicted at the robot's own step length; switched off, it stays 1."""
+    import dataclasses
+
+    for on in (True, False):
+        pf = ParticleFilter(100, (2000, 2000, 0), seed=4, params=dataclasses.replace(FilterParams(),
+                                                                                      step_calibration=on))
+        for _ in range(150):
+            x0 = int(pf.estimate()[0])
+            pf.predict("forward", 4)
+            walked = int(pf.estimate()[0]) - x0
+            pf.x = pf.x - walked + 4 * 50 * truth_permille // 1000  # where a face or a landmark shows it went
+            pf.th = pf.th * 0  # keep walking east
+        if on:
+            assert abs(pf.step_scale_q10 - 1024 * truth_permille // 1000) <= 25
+        else:
+            assert pf.step_scale_q10 == 1024
