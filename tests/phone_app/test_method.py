@@ -143,6 +143,16 @@ def test_switch_face_offsets_weighs_the_faces_position_on_its_own():
     assert _moved(_filter(paper("face-offsets")), VisionResult(faces=[FACE]))
 
 
+def test_switch_step_calibration_learns_the_step_length_from_the_evidence():
+    for features, learns in ((paper(), False), (paper("step-calibration"), True)):
+        pf = _filter(features)
+        for _ in range(20):
+            pf.predict("forward", 4)
+            pf.x = pf.x - 40  # the evidence keeps showing the walk a fifth short of the model's
+            pf.th = pf.th * 0 + 3000
+        assert (pf.step_scale_q10 < 1024) is learns and (pf.step_scale_q10 == 1024) is not learns
+
+
 def _spread(app: PhoneApp, mm: int) -> None:
     rng = np.random.default_rng(0)
     app.pf.x = app.pf.x + rng.integers(-mm, mm + 1, app.pf.n)
