@@ -376,8 +376,11 @@ class PhoneApp:
             self.stats.motions_done += 1
             if self._fell_in_motion:
                 self._after_fall(cmd, steps)
+                self.pf.discard_walk()
             elif cmd is not None and steps:
                 self.budget.charge("filter_predict", self.pf.predict(cmd.kind, steps))
+                if self._bumped:  # blocked steps: the body did not go where the steps say
+                    self.pf.discard_walk()
         elif msg.type == MsgType.ALARM:
             self.stats.alarms += 1
             self._bumped = True

@@ -109,10 +109,11 @@ class FilterParams:
     # Beyond the paper: learn this robot's step length. Each robot's steps are systematically a few per cent long
     # or short (the body: up to +-10 %); the motion model's noise covers it only by widening the cloud, and along a
     # straight walk the bias adds up to more than half a cell. After a walk of at least two steps forward or back,
-    # the shift the evidence gave the estimate along the walk (until the next motion), over the walk's length,
-    # moves one scale of every translating step's mean by 1/step_gain_div of it, within +-step_scale_max_permille.
+    # the shift the evidence gave the estimate along the walk (until the next motion), over the walk's length
+    # (at most 30 %), moves one scale of every translating step's mean by 1/step_gain_div of it, within
+    # +-step_scale_max_permille. Walks that ended in a bump or a fall teach nothing.
     step_calibration: bool = True
-    step_gain_div: int = 16
+    step_gain_div: int = 8
     step_scale_max_permille: int = 120
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
@@ -181,6 +182,11 @@ class ParticleFilter:
         self.last_cycles = self.cost.predict(n, steps)
         return self.last_cycles
 
+    def discard_walk(self) -> None:
+        """The last walk was blocked (a bump) or cut short (a fall): what the evidence says about it is not the
+        step length."""
+        self._walk = None
+
     def _learn_step_scale(self) -> None:
         """The evidence since the last walk moved the estimate by this much along it: nudge the step scale."""
         walk, self._walk = self._walk, None
@@ -190,7 +196,9 @@ class ParticleFilter:
         x1, y1, _ = self.estimate()
         along = ((x1 - x0) * ux + (y1 - y0) * uy) >> 10  # mm, + = the robot went farther than predicted
         p = self.params
-        step = (along * 1024 // max(1, length)) // p.step_gain_div
+        # one walk's shift is clipped to 30 % of it: a face read one grid line off moves the estimate a whole cell
+        rel = max(-307, min(307, along * 1024 // max(1, length)))
+        step = rel // p.step_gain_div
         limit = 1024 * p.step_scale_max_permille // 1000
         self.step_scale_q10 = max(1024 - limit, min(1024 + limit, self.step_scale_q10 + step))
 
