@@ -9,6 +9,7 @@ on how many frames the camera rendered.
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -28,6 +29,12 @@ StepTap = Callable[[str, StepEvent], None]  # (robot name, a completed step): tr
 def body_colour(index: int) -> tuple[int, int, int]:
     """The paint on robot `index`'s body, as the other robots' cameras see it."""
     return ROBOT_COLOURS_BGR[index % len(ROBOT_COLOURS_BGR)]
+
+
+def error_log() -> array:
+    """A robot's per-second pose (or dead-reckoning) errors, the record metrics.json averages: doubles in an array,
+    8 bytes a sample where a list of floats takes 32, since it grows for the whole run (docs/soak.md)."""
+    return array("d")
 
 
 def pose_error_m(estimate: tuple[float, float, float], truth: tuple[float, float, float]) -> float:
@@ -72,8 +79,8 @@ class Embodiment:
         self.deployed_at_us: int | None = None
         self.gone = False
         self.path_length_m = 0.0
-        self.pose_errors: list[float] = []
-        self.dr_errors: list[float] = []
+        self.pose_errors = error_log()
+        self.dr_errors = error_log()
 
     @property
     def active(self) -> bool:

@@ -35,7 +35,7 @@ import zenoh
 from bridge import zenoh_conf
 from bridge.auth import Authenticator, MissionKey
 from bridge.errors import UsageError
-from sim.embodiment import pose_error_m
+from sim.embodiment import error_log, pose_error_m
 from sim.metrics import Judged, PhoneRecord
 
 log = logging.getLogger(__name__)
@@ -76,8 +76,8 @@ class RemoteRobot:
         self.gone = False
         self.deployed_at_us: int | None = None
         self.path_length_m = 0.0
-        self.pose_errors: list[float] = []
-        self.dr_errors: list[float] = []
+        self.pose_errors = error_log()
+        self.dr_errors = error_log()
         self.record = PhoneRecord.blank(spec.rows, spec.cols, spec.start_pose)
 
     @property

@@ -8,6 +8,7 @@ which are exactly the instants `mean_pose_error_m` averages over: evo's APE (tra
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,14 +17,28 @@ from bridge.atomic_file import atomic_write
 Pose2D = tuple[float, float, float]  # x, y (m), heading (rad), world frame
 
 
+def _doubles() -> array:
+    return array("d")
+
+
 @dataclass
 class Trajectory:
-    """One robot's samples: simulated seconds and the three poses (true, phone estimate, phone dead reckoning)."""
+    """One robot's samples: simulated seconds and the three poses (true, phone estimate, phone dead reckoning).
 
-    times_s: list[float] = field(default_factory=list)
-    true: list[Pose2D] = field(default_factory=list)
-    estimate: list[Pose2D] = field(default_factory=list)
-    dead_reckoning: list[Pose2D] = field(default_factory=list)
+    Kept as flat arrays of doubles (a pose is three consecutive numbers), not lists of tuples of floats: the log
+    grows a sample a robot-second for the whole run, and a tuple of three floats with its list slot costs 144 bytes
+    where three doubles cost 24 (docs/soak.md). The numbers are the same doubles, so the TUM files are byte for
+    byte what they were."""
+
+    times_s: array = field(default_factory=_doubles)
+    true: array = field(default_factory=_doubles)
+    estimate: array = field(default_factory=_doubles)
+    dead_reckoning: array = field(default_factory=_doubles)
+
+    @staticmethod
+    def poses(flat: array) -> list[Pose2D]:
+        """(x, y, heading) tuples from one of the flat pose arrays."""
+        return list(zip(flat[0::3], flat[1::3], flat[2::3], strict=True))
 
 
 class TrajectoryLog:
@@ -35,9 +50,9 @@ class TrajectoryLog:
     def add(self, name: str, t_s: float, true: Pose2D, estimate: Pose2D, dead_reckoning: Pose2D) -> None:
         traj = self.robots.setdefault(name, Trajectory())
         traj.times_s.append(t_s)
-        traj.true.append(tuple(true))
-        traj.estimate.append(tuple(estimate))
-        traj.dead_reckoning.append(tuple(dead_reckoning))
+        traj.true.extend(true)
+        traj.estimate.extend(estimate)
+        traj.dead_reckoning.extend(dead_reckoning)
 
     def write(self, out: Path, names: list[str]) -> list[Path]:
         """traj_true_/traj_est_/traj_dr_<name>.tum for every robot in `names` (empty files for one never
@@ -47,7 +62,7 @@ class TrajectoryLog:
             traj = self.robots.get(name, Trajectory())
             for kind, poses in (("true", traj.true), ("est", traj.estimate), ("dr", traj.dead_reckoning)):
                 path = Path(out) / f"traj_{kind}_{name}.tum"
-                atomic_write(path, tum_text(traj.times_s, poses).encode())
+                atomic_write(path, tum_text(list(traj.times_s), Trajectory.poses(poses)).encode())
                 written.append(path)
         return written
 
