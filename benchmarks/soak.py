@@ -15,9 +15,15 @@ robots' state.
 from __future__ import annotations
 
 import argparse
+import array
 import collections
+import contextlib
+import ctypes
 import json
+import os
+import re
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +32,7 @@ from world.arena import load_arena
 
 INT32_MAX = (1 << 31) - 1
 DEPTH = 6  # attribute levels followed from each robot: deep enough for every buffer, short of the whole heap
-_CONTAINERS = (list, dict, set, collections.deque, bytearray, bytes)
+_CONTAINERS = (list, dict, set, collections.deque, bytearray, bytes, array.array)
 SKIP = ("mission",)  # back-references to the mission, whose scoreboard keeps per-second curves by design
 # One entry per simulated second by design: the pose and dead-reckoning errors metrics.json averages. They are
 # the run's record (8 bytes a robot-second), reported apart from the state that should stay bounded.
@@ -39,6 +45,65 @@ def rss_mib() -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+class _Mallinfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                       "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+
+def _glibc() -> ctypes.CDLL | None:
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallinfo2.restype = _Mallinfo2
+        return libc
+    return None
+
+
+_LIBC = _glibc()
+_PYMALLOC = {"arenas allocated current": "py_arenas", "bytes in allocated blocks": "py_in_use_mib",
+             "bytes in available blocks": "py_free_mib"}
+
+
+def _pymalloc_stats() -> dict[str, float]:
+    """Python's small-object allocator: its 1 MiB arenas and the bytes in blocks in use and free in them (read
+    from `sys._debugmallocstats`, which only writes to the C stderr)."""
+    with tempfile.TemporaryFile(mode="w+") as tmp:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(tmp.fileno(), 2)
+        try:
+            sys._debugmallocstats()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        tmp.seek(0)
+        text = tmp.read()
+    out: dict[str, float] = {}
+    for match in re.finditer(r"^# ([a-z ]+?)\s*=\s*([\d,]+)$", text, re.M):
+        key = _PYMALLOC.get(match.group(1))
+        if key is not None:
+            value = int(match.group(2).replace(",", ""))
+            out[key] = value if key == "py_arenas" else value / 2**20
+    return out
+
+
+def heap_view() -> dict[str, float]:
+    """Where the resident memory is: anonymous vs file-backed pages and threads (/proc), the C allocator's bytes
+    in use and free-but-kept over all its arenas (glibc `mallinfo2`, which also counts the threads of Zenoh's
+    runtime), and Python's own arenas. RSS that rises while both allocators' bytes in use stay flat is memory
+    freed but not returned, not a leak."""
+    status = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines() if ":" in line)
+    out: dict[str, float] = {"anon_mib": int(status["RssAnon"].split()[0]) / 1024,
+                             "file_mib": int(status["RssFile"].split()[0]) / 1024,
+                             "threads": int(status["Threads"])}
+    if _LIBC is not None:
+        info = _LIBC.mallinfo2()
+        out.update({"c_in_use_mib": info.uordblks / 2**20, "c_free_mib": info.fordblks / 2**20,
+                    "c_mmap_mib": info.hblkhd / 2**20})
+    out.update(_pymalloc_stats())
+    out["py_blocks"] = sys.getallocatedblocks()
+    return out
 
 
 def walk(root: object, prefix: str, depth: int = DEPTH) -> tuple[dict[str, int], dict[str, int]]:
@@ -80,6 +145,7 @@ class Sample:
     rss_mib: float
     sizes: dict[str, int] = field(repr=False)
     counters: dict[str, int] = field(repr=False)
+    heap: dict[str, float] = field(default_factory=dict, repr=False)
 
 
 class Watcher:
@@ -106,7 +172,7 @@ class Watcher:
             s, c = walk(robot, robot.name)
             sizes.update(s)
             counters.update(c)
-        self.samples.append(Sample(second / 60, rss_mib(), sizes, counters))
+        self.samples.append(Sample(second / 60, rss_mib(), sizes, counters, heap_view()))
 
 
 def findings(samples: list[Sample]) -> dict:
@@ -131,9 +197,11 @@ def findings(samples: list[Sample]) -> dict:
                 b >= a for a, b in zip(values, values[1:], strict=False)):
             (by_design if path.endswith(BY_DESIGN) else growing).append(
                 {"path": path, "midway": values[0], "end": end, "by_minute": values})
+    heap_growth = {key: last.heap[key] - at5.heap[key] for key in last.heap if key in at5.heap}
     return {"rss_mib_first": first.rss_mib, "rss_mib_at_5": at5.rss_mib, "rss_mib_end": last.rss_mib,
             "minute_first": first.minute, "minute_end": last.minute,
             "rss_growth_5_to_end_mib": last.rss_mib - at5.rss_mib,
+            "heap_at_5": at5.heap, "heap_end": last.heap, "heap_growth_5_to_end": heap_growth,
             "containers_watched": len(last.sizes), "counters_watched": len(last.counters),
             "largest_container": max(last.sizes.items(), key=lambda kv: kv[1], default=("", 0)),
             "largest_counter": max(last.counters.items(), key=lambda kv: kv[1], default=("", 0)),
@@ -156,6 +224,7 @@ def soak(arena: str, agents: int, minutes: float, seed: int, every_s: int = 60, 
     out = findings(watcher.samples)
     out.update({"arena": arena, "agents": agents, "minutes": minutes, "seed": seed, "wall_s": wall, "cpu_s": cpu,
                 "rss_by_minute": [(s.minute, round(s.rss_mib, 1)) for s in watcher.samples],
+                "heap_by_minute": [(s.minute, {k: round(v, 2) for k, v in s.heap.items()}) for s in watcher.samples],
                 "team_accuracy": metrics.get("team", {}).get("accuracy")})
     return out
 
@@ -176,6 +245,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{out['wall_s']:.0f} s wall, {out['cpu_s']:.0f} s CPU")
     print(f"RSS MiB: at {out['minute_first']:g} min {out['rss_mib_first']:.1f}, at 5 min {out['rss_mib_at_5']:.1f}, "
           f"at {out['minute_end']:g} min {out['rss_mib_end']:.1f} (growth {out['rss_growth_5_to_end_mib']:+.1f})")
+    growth, at5, end = out["heap_growth_5_to_end"], out["heap_at_5"], out["heap_end"]
+    if growth:
+        print("of which, 5 min -> end (MiB): " + ", ".join(
+            f"{key} {growth[key]:+.2f}" for key in ("anon_mib", "file_mib", "c_in_use_mib", "c_free_mib",
+                                                    "c_mmap_mib", "py_in_use_mib", "py_free_mib") if key in growth)
+              + f"; Python arenas {at5.get('py_arenas', 0):.0f} -> {end.get('py_arenas', 0):.0f}"
+              f", threads {at5['threads']:.0f} -> {end['threads']:.0f}")
     print(f"counters watched {out['counters_watched']}, fell {len(out['counters_that_fell'])}, over int32 "
           f"{len(out['counters_over_int32'])}; largest {out['largest_counter'][0]} = {out['largest_counter'][1]:,}")
     print(f"containers watched {out['containers_watched']}, growing through the second half "

@@ -3,7 +3,9 @@ that keeps growing — and a short real mission must show neither."""
 
 from __future__ import annotations
 
-from benchmarks.soak import Sample, Watcher, findings, walk
+import pytest
+
+from benchmarks.soak import Sample, Watcher, findings, heap_view, walk
 from sim.mission import Mission, MissionConfig
 from world.arena import load_arena
 
@@ -41,6 +43,23 @@ def test_walk_finds_counters_and_buffers_by_path():
     assert sizes["N.inbox"] == 2 and not any(p.startswith("N.mission") for p in sizes)
 
 
+def test_heap_view_tells_python_objects_from_c_buffers_and_sees_them_go():
+    before = heap_view()
+    if "c_in_use_mib" not in before:
+        pytest.skip("not glibc: no mallinfo2")
+    small = [(float(i), float(i)) for i in range(100_000)]  # ~10 MiB of tuples and floats: Python's arenas
+    mid = heap_view()
+    big = [bytearray(64 << 10) for _ in range(64)]  # 4 MiB in 64 KiB buffers: the C heap (under mmap's threshold)
+    top = heap_view()
+    del small, big
+    after = heap_view()
+    assert mid["py_in_use_mib"] - before["py_in_use_mib"] > 8 and mid["py_blocks"] - before["py_blocks"] > 250_000
+    assert top["c_in_use_mib"] + top["c_mmap_mib"] - mid["c_in_use_mib"] - mid["c_mmap_mib"] > 3.9
+    assert after["py_in_use_mib"] < mid["py_in_use_mib"] - 8
+    assert after["c_in_use_mib"] + after["c_mmap_mib"] < top["c_in_use_mib"] + top["c_mmap_mib"] - 3.9
+    assert top["anon_mib"] > 0 and top["file_mib"] > 0 and top["threads"] >= 1
+
+
 def test_a_short_two_robot_mission_keeps_its_counters_rising_and_its_state_bounded():
     watcher = Watcher(every_s=5)
     mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=2, minutes=0.5, seed=1, recorder=watcher))
@@ -49,6 +68,7 @@ def test_a_short_two_robot_mission_keeps_its_counters_rising_and_its_state_bound
     finally:
         mission.close()
     assert len(watcher.samples) == 6
+    assert all(s.heap["py_in_use_mib"] > 0 and s.heap["threads"] > 1 for s in watcher.samples)
     out = findings(watcher.samples)
     assert out["counters_watched"] > 100 and out["containers_watched"] > 100
     assert out["counters_that_fell"] == [] and out["counters_over_int32"] == []
