@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_TICK_US = 8000
 # Planned steps kept per robot: a walking robot meets a few hundred distinct (step, state) pairs in half an
-# hour; the least recently used go first, so a long mission's cache stays about a megabyte.
+# hour; the least recently used go first, so a long mission's cache stays under 400 KiB (1.4 KiB a plan).
 _PLAN_CACHE_SIZE = 256
 
 
@@ -138,7 +138,7 @@ class PlaybackEngine:
         self._pause_left = 0
         self._hold: dict[int, int] = {}
         self._step_start: np.ndarray | None = None
-        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, dict[int, int], int]] = {}
+        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
 
     # ---- public interface -------------------------------------------------------------------------------------
 
@@ -331,13 +331,16 @@ class PlaybackEngine:
             if len(self._plans) >= _PLAN_CACHE_SIZE:
                 self._plans.pop(next(iter(self._plans)))
         self._plans[key] = plan
-        self._rows, self._velocity, self._hold, self._pause_left = plan
+        self._rows, self._velocity, self._pause_left = plan
+        # The pause holds the step's last row. Built per step rather than cached with the plan: as a dict of 18
+        # ints it was 40 % of a cached plan's bytes (docs/soak.md).
+        self._hold = dict(zip(self._ids, self._rows[-1].tolist(), strict=True))
         self._row_i = 0
         self._step_start = prev
         self._target = cur
 
     def _plan_step(self, compiled: _CompiledPage, i: int, nxt: int, prev: np.ndarray, cur: np.ndarray,
-                   disp: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[int, int], int]:
+                   disp: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         move_ticks, pause_ticks = compiled.schedule[i]
         if nxt < 0:
             next_row = compiled.targets[i + 1]
@@ -357,4 +360,4 @@ class PlaybackEngine:
         rows = np.clip(np.rint(positions + self._offsets), 0, self._pmax).astype(np.uint16)
         rows.flags.writeable = False
         v_out.flags.writeable = False
-        return rows, v_out, dict(zip(self._ids, rows[-1].tolist(), strict=True)), pause_ticks
+        return rows, v_out, pause_ticks
