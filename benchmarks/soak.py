@@ -25,6 +25,7 @@ import re
 import sys
 import tempfile
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,12 +140,54 @@ def walk(root: object, prefix: str, depth: int = DEPTH) -> tuple[dict[str, int],
     return sizes, counters
 
 
+_MISSING = -(1 << 63)  # a path not reached in a sample (lengths and counters are never this)
+
+
+class Columns:
+    """Every path seen so far, each string kept once, and its column: a sample is then one array of numbers, 8
+    bytes a path. Kept as a dict of fresh path strings and ints, each of the ~3,000 paths cost ~150 bytes a sample,
+    0.4 MiB a simulated minute for 8 robots: the first soaks measured that as the mission's own growth."""
+
+    def __init__(self) -> None:
+        self.index: dict[str, int] = {}
+
+    def row(self, values: Mapping[str, int]) -> Row:
+        for path in values:
+            self.index.setdefault(path, len(self.index))
+        data = array.array("q", [_MISSING]) * len(self.index)
+        for path, value in values.items():
+            data[self.index[path]] = value
+        return Row(self, data)
+
+
+class Row(Mapping):
+    """One sample's values by path (a read-only mapping over `Columns`)."""
+
+    __slots__ = ("columns", "data")
+
+    def __init__(self, columns: Columns, data: array.array) -> None:
+        self.columns, self.data = columns, data
+
+    def __getitem__(self, path: str) -> int:
+        i = self.columns.index.get(path)
+        if i is None or i >= len(self.data) or self.data[i] == _MISSING:
+            raise KeyError(path)
+        return self.data[i]
+
+    def __iter__(self) -> Iterator[str]:
+        data = self.data
+        return (path for path, i in self.columns.index.items() if i < len(data) and data[i] != _MISSING)
+
+    def __len__(self) -> int:
+        return sum(1 for value in self.data if value != _MISSING)
+
+
 @dataclass
 class Sample:
     minute: float
     rss_mib: float
-    sizes: dict[str, int] = field(repr=False)
-    counters: dict[str, int] = field(repr=False)
+    sizes: Mapping[str, int] = field(repr=False)
+    counters: Mapping[str, int] = field(repr=False)
     heap: dict[str, float] = field(default_factory=dict, repr=False)
 
 
@@ -155,6 +198,7 @@ class Watcher:
         self.every_s = every_s
         self.samples: list[Sample] = []
         self.mission = None
+        self._sizes, self._counters = Columns(), Columns()
 
     def attach(self, mission) -> None:  # noqa: ANN001 - sim.mission.Mission
         self.mission = mission
@@ -172,7 +216,9 @@ class Watcher:
             s, c = walk(robot, robot.name)
             sizes.update(s)
             counters.update(c)
-        self.samples.append(Sample(second / 60, rss_mib(), sizes, counters, heap_view()))
+        rss = rss_mib()  # before the sample is stored: what the run holds, not the watcher's record of it
+        self.samples.append(Sample(second / 60, rss, self._sizes.row(sizes), self._counters.row(counters),
+                                   heap_view()))
 
 
 def findings(samples: list[Sample]) -> dict:

@@ -3,9 +3,11 @@ that keeps growing — and a short real mission must show neither."""
 
 from __future__ import annotations
 
+import tracemalloc
+
 import pytest
 
-from benchmarks.soak import Sample, Watcher, findings, heap_view, walk
+from benchmarks.soak import Columns, Sample, Watcher, findings, heap_view, walk
 from sim.mission import Mission, MissionConfig
 from world.arena import load_arena
 
@@ -41,6 +43,22 @@ def test_walk_finds_counters_and_buffers_by_path():
     sizes, counters = walk(Node(), "N")
     assert counters == {"N.counters.sent": 3}
     assert sizes["N.inbox"] == 2 and not any(p.startswith("N.mission") for p in sizes)
+
+
+def test_a_stored_sample_costs_eight_bytes_a_path_and_reads_back_as_it_was():
+    columns = Columns()
+    first = columns.row({f"Robot{i % 8}.phone.team.counters.field{i}": 1000 + i for i in range(3000)})
+    again = {f"Robot{i % 8}.phone.team.counters.field{i}": 5000 + i for i in range(3001)}  # fresh strings, one more
+    tracemalloc.start()
+    try:
+        second = columns.row(again)
+        kept, _peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert kept < 3001 * 8 + 2048  # the numbers only: the path strings are the first sample's
+    assert dict(first) == {p: v - 4000 for p, v in again.items() if not p.endswith("field3000")}
+    assert dict(second) == again and len(first) == 3000 and "Robot0.phone.team.counters.field3000" not in first
+    assert next(iter(second)) is next(iter(first))
 
 
 def test_heap_view_tells_python_objects_from_c_buffers_and_sees_them_go():
