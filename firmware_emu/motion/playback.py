@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_TICK_US = 8000
 # Planned steps kept per robot: a walking robot meets a few hundred distinct (step, state) pairs in half an
-# hour; the least recently used go first, so a long mission's cache stays about a megabyte.
+# hour; the least recently used go first, so a long mission's cache stays under 400 KiB (1.4 KiB a plan).
 _PLAN_CACHE_SIZE = 256
 
 
