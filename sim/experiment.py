@@ -283,6 +283,9 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tls",
                 security=Security.temporary(), dashboard_address=None, worker_dashboard_address=None,
+                # the scheduler's HTTP endpoint (health, metrics) is up even without a dashboard, by default on
+                # 8787: a second sweep on the host then warned and moved. Any free loopback port, no dashboard.
+                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
                 silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster))
         else:

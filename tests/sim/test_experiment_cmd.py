@@ -144,3 +144,24 @@ def test_ablation_rows_pool_every_arena_per_rung_and_print_its_command():
     text = format_ablation(rows)
     assert "`maslam experiment --method paper --with faces`" in text
     assert sum(line.startswith("| ") for line in text.splitlines()) == 3  # the head and one row per rung
+
+
+def test_a_sweep_takes_no_fixed_port_so_two_sweeps_on_a_host_stay_quiet(tmp_path):
+    """The embedded cluster's scheduler serves HTTP on a free loopback port, not Dask's default 8787: with 8787
+    taken (here, or by another sweep), a sweep prints nothing about ports."""
+    import socket
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass  # already taken by something else on the host: the same situation
+    try:
+        proc = subprocess.run([sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena3",
+                               "--seeds", "1", "--minutes", "0.05", "--jobs", "1", "--no-progress",
+                               "--out", str(tmp_path / "exp")], capture_output=True, text=True, timeout=300)
+    finally:
+        holder.close()
+    assert proc.returncode == 0, proc.stderr
+    assert "already in use" not in proc.stderr and proc.stderr.strip() == "", proc.stderr
