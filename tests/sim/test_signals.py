@@ -62,7 +62,7 @@ def test_a_signalled_experiment_stops_its_running_missions_and_writes_what_it_ha
     tmp.mkdir()
     out = tmp_path / "exp"
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "experiment", "--agents", "1", "--arenas", "arena1",
-                             "--seeds", "4", "--minutes", "2", "--jobs", "2", "--out", str(out), "--no-progress"],
+                             "--seeds", "4", "--minutes", "10", "--jobs", "2", "--out", str(out), "--no-progress"],
                             cwd=REPO, env=dict(os.environ, TMPDIR=str(tmp)), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -82,6 +82,7 @@ def test_a_signalled_experiment_stops_its_running_missions_and_writes_what_it_ha
     assert len(lines) == 1 and "interrupted by SIGTERM" in lines[0] and "cut short" in lines[0], stderr
     runs = json.loads((out / "runs.json").read_text())
     cut = [r for r in runs if r.get("interrupted")]
-    assert cut and all(0 < r["sim_seconds"] < 120 for r in cut)
+    # 10 simulated minutes a run: long enough that the signal finds the missions running however fast they are
+    assert cut and all(0 < r["sim_seconds"] < 600 for r in cut)
     assert len(runs) < 4, "the runs not started were dropped"
     assert not [p for p in tmp.iterdir() if p.name.startswith("maslam-zenoh-")], "no socket folder left"
