@@ -62,15 +62,22 @@ def test_a_stored_sample_costs_eight_bytes_a_path_and_reads_back_as_it_was():
 
 
 def test_heap_view_tells_python_objects_from_c_buffers_and_sees_them_go():
-    before = heap_view()
-    if "c_in_use_mib" not in before:
-        pytest.skip("not glibc: no mallinfo2")
-    small = [(float(i), float(i)) for i in range(100_000)]  # ~10 MiB of tuples and floats: Python's arenas
-    mid = heap_view()
-    big = [bytearray(64 << 10) for _ in range(64)]  # 4 MiB in 64 KiB buffers: the C heap (under mmap's threshold)
-    top = heap_view()
-    del small, big
-    after = heap_view()
+    import gc
+
+    gc.collect()  # the suite's garbage, freed by a collection in the middle, would hide the 10 MiB made here
+    gc.disable()
+    try:
+        before = heap_view()
+        if "c_in_use_mib" not in before:
+            pytest.skip("not glibc: no mallinfo2")
+        small = [(float(i), float(i)) for i in range(100_000)]  # ~10 MiB of tuples and floats: Python's arenas
+        mid = heap_view()
+        big = [bytearray(64 << 10) for _ in range(64)]  # 4 MiB in 64 KiB buffers: the C heap (under mmap's limit)
+        top = heap_view()
+        del small, big
+        after = heap_view()
+    finally:
+        gc.enable()
     assert mid["py_in_use_mib"] - before["py_in_use_mib"] > 8 and mid["py_blocks"] - before["py_blocks"] > 250_000
     assert top["c_in_use_mib"] + top["c_mmap_mib"] - mid["c_in_use_mib"] - mid["c_mmap_mib"] > 3.9
     assert after["py_in_use_mib"] < mid["py_in_use_mib"] - 8
