@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -109,6 +110,11 @@ def test_barrier_messages_under_another_key_are_dropped_and_counted():
                 if receiver.inbox.cond.wait_for(lambda: ("hello", 2) in receiver.inbox.items, 0.1):
                     break
         assert ("hello", 2) in receiver.inbox.items
+        for _ in range(100):  # the subscription may have arrived between the two puts: once more under the wrong key
+            if receiver.auth.counters.wrong_key >= 1:
+                break
+            bad.put("up/1", {"kind": "hello", "proc": 1})
+            time.sleep(0.05)
         assert ("hello", 1) not in receiver.inbox.items and receiver.auth.counters.wrong_key >= 1
         receiver.close()
 
