@@ -169,16 +169,6 @@ class ServoBus:
     def advance(self, dt_us: int) -> None:
         """One physics step for every servo; an asleep one (at rest, nothing changed since) only counts its time
         towards the slow thermal update, exactly as its at-rest step would."""
-        if self.battery is None:  # nothing draws on the servos' current: the same steps without the sum
-            for s in self.servos:
-                if s._asleep and s.external_torque_nm == s._rest_ext:
-                    s._slow_us += dt_us
-                    if s._slow_us >= SLOW_UPDATE_US:
-                        s._slow(0, 0.0)
-                else:
-                    s.advance(dt_us)
-            return
-        total = 0.0
         for s in self.servos:
             if s._asleep and s.external_torque_nm == s._rest_ext:
                 s._slow_us += dt_us
@@ -186,8 +176,11 @@ class ServoBus:
                     s._slow(0, 0.0)
             else:
                 s.advance(dt_us)
-            total += s.current_a
-        self.battery.draw(total, dt_us)
+        if self.battery is not None:  # only a battery needs the servos' summed current
+            total = 0.0
+            for s in self.servos:
+                total += s.current_a
+            self.battery.draw(total, dt_us)
 
     def reply_delay_us(self, servo: AX12, reply_len: int) -> int:
         """Return Delay Time plus the reply's own time on the wire at the bus baud rate."""

@@ -96,28 +96,20 @@ class VirtualClock:
     def run_before(self, end_us: int) -> None:
         """Run every event due before `end_us`, then set the clock to `end_us` (a lockstep window's end: what is
         due at `end_us` itself runs in the next window, after the window exchange)."""
-        queue, pop = self._queue, heapq.heappop
-        while queue:
-            time_us, _, event = queue[0]
-            if event.cancelled:
-                pop(queue)
-                continue
-            if time_us >= end_us:
-                break
-            pop(queue)
-            self._now = time_us
-            event.callback()
-        self._now = max(self._now, int(end_us))
+        self._run(end_us, at_end=False)
 
     def run_until(self, end_us: int) -> None:
         """Run every event due at or before `end_us`, then set the clock to `end_us`."""
+        self._run(end_us, at_end=True)
+
+    def _run(self, end_us: int, at_end: bool) -> None:
         queue, pop = self._queue, heapq.heappop
         while queue:
             time_us, _, event = queue[0]
             if event.cancelled:
                 pop(queue)
                 continue
-            if time_us > end_us:
+            if time_us > end_us or (time_us == end_us and not at_end):
                 break
             pop(queue)
             self._now = time_us
