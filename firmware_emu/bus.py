@@ -440,6 +440,46 @@ class LocalBusPort:
             self._ready.append(((now or 0) + wire_us + reply.delay_us, reply.data))
         return len(data)
 
+    def read_status(self, packet: bytes) -> tuple[int, int, bytes] | None:
+        """`write(packet)` then `read()` of a unicast READ's one status, as (id, error, parameters) the way a
+        `PacketParser` reads that status; None, with nothing done, when only the general path can say.
+
+        The controller's load guard READs one servo every tick; here the bus's counters, the parser's count and
+        both byte counts move exactly as the two calls move them, without the status bytes being built, queued
+        and parsed again. Only a packet the bus's parser already knows (a whole good packet: its cache) on an
+        idle, untapped, untimed port of a faithful bus, to one listening servo that answers READs, takes it."""
+        if type(packet) is not bytes:
+            return None
+        bus = self.bus
+        parser = bus.parser
+        p = parser._seen.get(packet)
+        if p is None or p.code != dx.READ or p.id == dx.BROADCAST_ID or len(p.params) != 2 or self.closed \
+                or self.tap is not None or self.clock is not None or self._ready or parser._buf:
+            return None
+        faults = bus.faults
+        if faults.echo or faults.wrong_checksum or faults.stray_byte:
+            return None
+        found = bus._by_id.get(p.id, ())
+        if len(found) != 1:
+            return None
+        s = found[0]
+        if s.status_return_level < 1 or not bus._listening(s):
+            return None
+        parser.counters.packets += 1
+        counters = bus.counters
+        counters.instructions += 1
+        error, data = s.read(p.params[0], p.params[1])
+        if error & dx.ERR_INSTRUCTION:
+            counters.instruction_errors += 1
+        if error & dx.ERR_RANGE:
+            counters.range_errors += 1
+        size = len(data) + 6
+        counters.replies += 1
+        counters.reply_bytes += size
+        self.bytes_written += len(packet)
+        self.bytes_read += size
+        return s.id, error & 0x7F, data
+
     def read(self, size: int = -1) -> bytes:
         ready = self._ready
         if not ready:

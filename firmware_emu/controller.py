@@ -151,6 +151,9 @@ class Controller:
         # bytes, and a walk replays the same planned rows step after step.
         self._guard_reads: dict[int, bytes] = {}
         self._goal_packets: dict[bytes, bytes] = {}
+        # A port that can do a unicast READ's round trip in one call (firmware_emu.bus.LocalBusPort.read_status;
+        # it declines, with None, whenever the general write-read-parse would differ in any counter or byte).
+        self._read_status = getattr(self.bus, "read_status", None)
         self.boot()
 
     # ------------------------------------------------------------------------------------------------- boot
@@ -265,12 +268,24 @@ class Controller:
         packet = self._guard_reads.get(servo_id)
         if packet is None:
             packet = self._guard_reads[servo_id] = dx.read(servo_id, GUARD_READ_ADDR, GUARD_READ_LEN)
-        reply = self._transact(packet)
-        if reply is None or reply.id != servo_id or len(reply.params) != GUARD_READ_LEN:
+        quick = self._read_status(packet) if self._read_status is not None else None
+        if quick is not None:  # the port's fused round trip: what _transact would count and parse
+            reply_id, error, params = quick
+            counters = self.counters
+            counters.bus_bytes_out += len(packet)
+            counters.bus_bytes_in += len(params) + 6
+            self._bus_parser.counters.packets += 1
+        else:
+            reply = self._transact(packet)
+            if reply is None:
+                self.guard.missing(servo_id)
+                return
+            reply_id, error, params = reply.id, reply.error, reply.params
+        if reply_id != servo_id or len(params) != GUARD_READ_LEN:
             self.guard.missing(servo_id)
             return
-        load = reply.params[0] | (reply.params[1] << 8)
-        alarm = self.guard.observe(servo_id, reply.error, load, reply.params[2], reply.params[3])
+        load = params[0] | (params[1] << 8)
+        alarm = self.guard.observe(servo_id, error, load, params[2], params[3])
         if alarm is not None:
             self._raise_alarm(alarm.servo_id, alarm.error_bits, alarm.load, alarm.reason)
 

@@ -315,3 +315,107 @@ def test_a_memory_pipe_still_wakes_a_waiting_reader():
     reader.join(5.0)
     assert got == [b"\x01\x02"] and time.monotonic() - t0 < 2.0
     assert b.read() == b"" and a.write(b"xy") == 2 and b.read() == b"xy"  # nobody waiting: no notify, same bytes
+
+
+def _port_state(port: LocalBusPort) -> tuple:
+    bus = port.bus
+    return (port.bytes_written, port.bytes_read, bus.counters, bus.parser.counters, bus.parser.pending,
+            [_state(s) for s in bus.servos])
+
+
+def test_a_fused_read_round_trip_is_write_read_and_parse():
+    """`LocalBusPort.read_status` against `write` + `read` + a `PacketParser` on a twin bus: the same (id, error,
+    parameters) and every counter and servo state the same; where it declines, the general path is the answer."""
+    rng = random.Random(11)
+    fused, plain = _bank(6), _bank(6)
+    fused_port, plain_port = LocalBusPort(fused), LocalBusPort(plain)
+    for bus in (fused, plain):
+        bus.servos[2].write(ct.STATUS_RETURN_LEVEL, b"\x00")  # answers nothing but PING: declined
+        bus.servos[3].write(ct.ALARM_LED, b"\x7f")
+        bus.servos[4].baud_bps = 57_600  # deaf to this bus: declined (no reindex: the live check must see it)
+        bus.servos[1].id = 2  # two servos answer to id 2 behind the bus's back: declined
+        bus.reindex()
+    taken = declined = 0
+    for step in range(3000):
+        sid = rng.choice([1, 2, 3, 4, 5, 6, 7, dx.BROADCAST_ID])
+        addr, length = rng.choice([(ct.PRESENT_LOAD, 4), (ct.PRESENT_POSITION, 2), (0, 50), (48, 4), (0, 0)])
+        packet = dx.read(sid, addr, length)
+        if rng.random() < 0.05:  # a packet never seen before: declined, then the general path remembers it
+            packet = dx.read(sid, addr, min(50, length + 1))
+        for bus in (fused, plain):  # the same motion on both
+            r = random.Random(step)
+            for s in bus.servos:
+                if r.random() < 0.05:
+                    s.write(ct.TORQUE_ENABLE, b"\x01")
+                    s.write(ct.GOAL_POSITION, dx.u16(r.randrange(0, 1024)))
+                s.external_torque_nm = r.choice([0.0, 0.0, 0.4, -1.6])
+            bus.advance(8000)
+        got = fused_port.read_status(packet)
+        if got is None:
+            declined += 1
+            fused_port.write(packet)
+            reply = fused_port.read()
+            ref = dx.PacketParser().feed(reply)
+            got = (ref[0].id, ref[0].error, ref[0].params) if ref else None
+        else:
+            taken += 1
+        plain_port.write(packet)
+        ref = dx.PacketParser().feed(plain_port.read())
+        assert got == ((ref[0].id, ref[0].error, ref[0].params) if ref else None), step
+        assert _port_state(fused_port) == _port_state(plain_port), step
+    assert taken > 1000 and declined > 500
+
+
+def test_a_fused_read_declines_where_the_wire_would_differ():
+    packet = dx.read(3, ct.PRESENT_LOAD, 4)
+    bus = _bank()
+    port = LocalBusPort(bus)
+    assert port.read_status(packet) is None  # not yet parsed once: the general path first
+    port.write(packet)
+    port.read()
+    assert port.read_status(packet) is not None
+    assert port.read_status(bytearray(packet)) is None
+    port.write(dx.instruction(5, dx.PING))  # a reply still waiting to be read
+    assert port.read_status(packet) is None
+    port.read()
+    port.bus.parser.feed(b"\xff\xff\x03")  # half a packet in the bus's parser
+    assert port.read_status(packet) is None
+    port.bus.parser.reset()
+    for fault in ("echo", "wrong_checksum", "stray_byte"):
+        setattr(bus.faults, fault, True)
+        assert port.read_status(packet) is None
+        setattr(bus.faults, fault, False)
+    tapped = LocalBusPort(bus, tap=lambda d, data: None)
+    assert tapped.read_status(packet) is None
+    port.close()
+    assert port.read_status(packet) is None
+
+
+def test_the_guard_poll_through_the_fused_read_is_the_general_polls():
+    """Two controllers polling the guard, one with the port's fused READ and one without: the same guard state
+    and counters tick after tick, an alarm included (a servo pushed until it overloads)."""
+    from bridge.stream import memory_pair
+
+    ends, ctls = [], []
+    for fused in (True, False):
+        bus = _bank()
+        phone, host = memory_pair("phone", "controller")
+        ctl = Controller(None, LocalBusPort(bus), host)
+        if not fused:
+            ctl._read_status = None
+        ctl.phone_session = True
+        ends.append((bus, phone))
+        ctls.append(ctl)
+    for bus, _ in ends:
+        bus.feed(dx.write(dx.BROADCAST_ID, ct.TORQUE_ENABLE, b"\x01"))
+        bus.feed(dx.write(7, ct.GOAL_POSITION, dx.u16(900)))
+        bus.servos[6].external_torque_nm = -3.0  # stalls and overloads
+    for k in range(400):
+        for ctl, (bus, _) in zip(ctls, ends, strict=True):
+            ctl.tick(k * 8000)
+            bus.advance(8000)
+        a, b = ctls
+        assert (a.guard.last, a.guard.alarm, a.guard.counters, a.counters, a._bus_parser.counters) == \
+            (b.guard.last, b.guard.alarm, b.guard.counters, b.counters, b._bus_parser.counters), k
+    assert ctls[0].guard.alarm is not None
+    assert ends[0][1].read() == ends[1][1].read()  # the same ALARM to the phone
