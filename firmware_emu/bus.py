@@ -17,6 +17,7 @@ checks can be shown to catch such a device.
 from __future__ import annotations
 
 import logging
+import struct
 from array import array
 from collections import deque
 from dataclasses import dataclass, field
@@ -31,6 +32,8 @@ log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
 GOAL_WRITES_KEPT = 1024  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
+# Goal SYNC WRITE parameters after the address and size, by servo count: (id, goal low, goal high) per servo.
+_GOAL_LAYOUTS: dict[int, struct.Struct] = {}
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -373,8 +376,14 @@ class ServoBus:
             if len(self._goal_servos) >= GOAL_WRITES_KEPT:  # a client trying id sets, not a motion tick
                 self._goal_servos.clear()
             servos = self._goal_servos[ids] = tuple(single[sid] for sid in ids if sid in single)
-        goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
-                            if sid in single))
+        if len(servos) == len(ids):  # every id on the bus (the motion tick's packet): one unpack of the goals
+            layout = _GOAL_LAYOUTS.get(len(ids))
+            if layout is None:
+                layout = _GOAL_LAYOUTS[len(ids)] = struct.Struct("<" + "xH" * len(ids))
+            goals = array("H", layout.unpack_from(params, 2))
+        else:
+            goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
+                                if sid in single))
         if len(self._goal_writes) >= GOAL_WRITES_KEPT:
             del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
         self._goal_writes[params] = (servos, goals)

@@ -165,8 +165,9 @@ class AssembledRobot:
         """Present positions indexed by servo id (index 0 unused), as the body reads the shafts."""
         return self.bus.positions()
 
-    def set_joint_torques(self, torques: Mapping[int, float]) -> None:
-        """`set_torques` from {servo id: torque} as the body gives them (an id not there: no torque)."""
+    def set_joint_torques(self, torques: Mapping[int, float] | None) -> None:
+        """`set_torques` from {servo id: torque} as the body gives them (an id not there: no torque; None or an
+        empty mapping: no torque on any)."""
         servos = self.servos
         if not torques:  # the usual tick: nothing pushes on the body
             for servo in servos:

@@ -96,10 +96,10 @@ class Embodiment:
 
     def move(self, t_us: int, joint_positions: Sequence[int], others: Sequence[tuple[float, float]]) -> None:
         """One tick of the shafts' positions: the body recognises completed steps and moves."""
-        x0, y0, _ = self.body.pose
-        events = self.body.update(t_us, joint_positions, others)
-        x1, y1, _ = self.body.pose
-        self.path_length_m += math.hypot(x1 - x0, y1 - y0)
+        body = self.body
+        x0, y0 = body.x, body.y  # what `body.pose` holds, without the tuple
+        events = body.update(t_us, joint_positions, others)
+        self.path_length_m += math.hypot(body.x - x0, body.y - y0)
         if self._step_tap is not None:
             for event in events:
                 self._step_tap(self.name, event)

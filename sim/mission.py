@@ -143,9 +143,12 @@ class Robot(Embodied):
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
         """One tick; `others` are the other robots' positions at the last window boundary."""
-        self.hw.tick_hardware(now_us)
-        self.embodiment.move(now_us, self.hw.joint_positions(), others)
-        self.hw.set_joint_torques(self.body.joint_torques())
+        hw = self.hw
+        hw.tick_hardware(now_us)
+        embodiment = self.embodiment
+        embodiment.move(now_us, hw.joint_positions(), others)
+        body = embodiment.body
+        hw.set_joint_torques(body.joint_torques() if body.pushed else None)  # None: zeros, as the mapping says
         self.phone.tick(now_us)
 
     def judged(self) -> Judged:

@@ -139,6 +139,12 @@ class Body:
         """External torque on each servo (N*m, signed along the servo's position axis) from what the body pushes."""
         return dict(self._torques)
 
+    @property
+    def pushed(self) -> bool:
+        """Something pushes on the joints (a contact's torques are held): False means `joint_torques()` is all
+        0.0, so a caller can hand the servos zeros without the mapping (every tick of a robot walking free)."""
+        return self._torques is not _ZERO_TORQUES
+
     # -- the tick ------------------------------------------------------------------------------------------------
     def update(self, t_us: int, joints: Sequence[int], others: Sequence[tuple[float, float]] = ()) -> list[StepEvent]:
         """Present positions of this tick (index = servo id) -> the steps that completed now (usually none)."""

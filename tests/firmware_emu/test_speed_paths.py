@@ -419,3 +419,20 @@ def test_the_guard_poll_through_the_fused_read_is_the_general_polls():
             (b.guard.last, b.guard.alarm, b.guard.counters, b.counters, b._bus_parser.counters), k
     assert ctls[0].guard.alarm is not None
     assert ends[0][1].read() == ends[1][1].read()  # the same ALARM to the phone
+
+
+def test_goal_writes_decoded_in_one_unpack_are_the_bytewise_decode():
+    """`ServoBus._decode_goals` unpacks a packet to servos it all reaches in one struct call; a packet naming ids
+    the bus lacks takes the per-triple decode. Both against the bytes read one triple at a time."""
+    rng = random.Random(5)
+    bus = _bank()
+    for _ in range(400):
+        ids = rng.sample(range(1, 19), rng.randrange(1, 19)) if rng.random() < 0.7 else \
+            [rng.randrange(0, 40) for _ in range(rng.randrange(1, 19))]
+        goals = [rng.randrange(0, 1 << 16) for _ in ids]
+        triples = [b for sid, g in zip(ids, goals, strict=True) for b in (sid, g & 0xFF, g >> 8)]
+        params = bytes([ct.GOAL_POSITION, 2] + triples)
+        servos, decoded = bus._decode_goals(params)
+        on_bus = [(sid, g) for sid, g in zip(ids, goals, strict=True) if 1 <= sid <= 18]
+        assert [s.id for s in servos] == [sid for sid, _ in on_bus]
+        assert list(decoded) == [g for _, g in on_bus]

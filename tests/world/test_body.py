@@ -396,3 +396,22 @@ def test_accelerometer_reads_gravity_at_rest_gait_while_walking_and_the_fall() -
     assert body.accel_g()[0] < -0.9
     x, y, z, _, pitch, _ = body.camera_pose()
     assert z < 0.1 and pitch > math.radians(70)
+
+
+def test_pushed_says_exactly_when_the_torques_are_not_all_zero() -> None:
+    """`Body.pushed` lets the mission hand the servos zeros without the mapping: it must be False exactly on the
+    ticks whose `joint_torques()` is eighteen 0.0s (a walk into a wall, the push, its release)."""
+    a = arena(cells={(8, c): WALL for c in range(16)})
+    body = Body("r", a, (2.0, 1.0, math.pi / 2), np.random.default_rng(3),
+                NoiseProfile(stumble_prob=0.0, collisions_to_fall=99))
+    run = Runner(body)
+    seen = set()
+    for joints in trajectory("forward", 30) + (stand(),) * 100:
+        run.t += TICK
+        body.update(run.t, joints, [])
+        torques = body.joint_torques()
+        assert body.pushed == any(v != 0.0 for v in torques.values())
+        if not body.pushed:
+            assert torques == dict.fromkeys(range(1, 19), 0.0)
+        seen.add(body.pushed)
+    assert seen == {True, False}
