@@ -199,7 +199,7 @@ class Controller:
         """Serve whatever the host sent (also called between ticks by a server loop, for low latency)."""
         data = self.host.read()
         if not data:
-            if now_us is not None:
+            if now_us is not None and self.mux._buf:  # nothing held: the gap rule has nothing to drop
                 self.mux.feed(b"", now_us)
             return
         for kind, item in self.mux.feed(data, now_us):

@@ -41,8 +41,11 @@ class Accelerometer:
         if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
             raise ValueError(f"Accelerometer: acceleration must be finite, got {accel_g!r}")
         nx, ny, nz = self._noise()
-        return (_digit(ax * 1000.0 / MG_PER_DIGIT + nx), _digit(ay * 1000.0 / MG_PER_DIGIT + ny),
-                _digit(az * 1000.0 / MG_PER_DIGIT + nz))
+        # `_digit` of each axis, written out (three calls fewer a sample): round half to even, then clip.
+        qx, qy, qz = round(ax * 1000.0 / MG_PER_DIGIT + nx), round(ay * 1000.0 / MG_PER_DIGIT + ny), \
+            round(az * 1000.0 / MG_PER_DIGIT + nz)
+        return (-128 if qx < -128 else 127 if qx > 127 else qx, -128 if qy < -128 else 127 if qy > 127 else qy,
+                -128 if qz < -128 else 127 if qz > 127 else qz)
 
     def _noise(self) -> tuple[float, float, float]:
         """Three draws of N(0, noise_digits²): what `rng.normal(0.0, noise_digits, 3)` gives, taken from standard
@@ -56,9 +59,7 @@ class Accelerometer:
         sd, z = self.noise_digits, self._normals
         return 0.0 + sd * z[i], 0.0 + sd * z[i + 1], 0.0 + sd * z[i + 2]
 
-    def sample(self, accel_g: Sequence[float]) -> tuple[int, int, int]:
-        """Alias of `quantise` for a caller that already ticks at 100 Hz."""
-        return self.quantise(accel_g)
+    sample = quantise  # for a caller that already ticks at 100 Hz (the same function: one call fewer a sample)
 
     def read(self, t_us: int, accel_g: Sequence[float]) -> tuple[int, int, int]:
         """The register value at time t_us: a new sample only when a 10 ms output period has passed."""
@@ -71,8 +72,3 @@ class Accelerometer:
         """Quantise a 100 Hz series of accelerations: (n, 3) int8 digits."""
         return np.array([self.quantise(a) for a in accel_series_g], dtype=np.int8).reshape(-1, 3)
 
-
-def _digit(value: float) -> int:
-    """One axis's register value: round half to even (as np.rint), then the 8-bit two's complement range."""
-    q = round(value)
-    return -128 if q < -128 else 127 if q > 127 else q

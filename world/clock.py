@@ -79,13 +79,19 @@ class VirtualClock:
         if period_us <= 0:
             raise ValueError(f"period must be positive, got {period_us} us")
         period_us = int(period_us)
-        push = self._push
+        queue, heappush = self._queue, heapq.heappush
 
         def tick() -> None:
             callback()
-            push(self._now + period_us, tick)  # what schedule_in(period_us, tick) does, without its checks
+            # What schedule_in(period_us, tick) does, without its checks, and with the same event re-armed (no
+            # handle to it exists, so nothing can cancel it or see it change): the same (time, seq) in the heap.
+            seq = self._seq
+            event.time_us = time_us = self._now + period_us
+            event.seq = seq
+            heappush(queue, (time_us, seq, event))
+            self._seq = seq + 1
 
-        self.schedule_at(self._now if start_us is None else start_us, tick)
+        event = self.schedule_at(self._now if start_us is None else start_us, tick)._event
 
     def next_time_us(self) -> int | None:
         queue = self._queue

@@ -73,14 +73,20 @@ class _Endpoint:
         return self.station.counters
 
     def _exchange(self, now_us: int) -> list[LinkEvent]:
-        out: list[bytes] = []
+        station = self.station
         data = self._read_wire()
         if data:
+            out: list[bytes] = []
             for frame in self.rx.feed(data):
-                out += self.station.feed(frame, now_us)
-        out += self.station.tick(now_us)
-        self._transmit(out, now_us)
-        return self.station.pop_events()
+                out += station.feed(frame, now_us)
+            out += station.tick(now_us)
+        else:  # most ticks: nothing arrived, only the station's timers run
+            out = station.tick(now_us)
+        if out or self.pacer is not None:  # `_transmit` returns at once on no frames and no pacer
+            self._transmit(out, now_us)
+        if not station.events:  # `pop_events` with nothing to pop: an empty list either way
+            return []
+        return station.pop_events()
 
     def _transmit(self, frames: list[bytes], now_us: int) -> None:
         if not frames and (self.pacer is None or not self.pacer.queued):
@@ -171,7 +177,11 @@ class Mcp2150Link(_Endpoint):
 
     def pump(self, now_us: int) -> None:
         station, host = self.station, self.host
-        host.advance(now_us)
+        unpaced = host._pacer is None and host._pacer_in is None  # `advance` then only sets the time
+        if unpaced:
+            host._now_us = now_us
+        else:
+            host.advance(now_us)
         if self._turnaround[0] != self._turnaround[1]:
             station.timing.turnaround_us = int(self._rng.integers(self._turnaround[0], self._turnaround[1] + 1))
         if station.connected:
@@ -182,7 +192,8 @@ class Mcp2150Link(_Endpoint):
             host.set_cd(event.kind == "up")
         if station.received and host.in_waiting < HOST_RX_LIMIT:
             host.deliver(station.recv(), now_us)
-        host.advance(now_us)
+        if not unpaced:
+            host.advance(now_us)
 
 
 class HostRelay:
