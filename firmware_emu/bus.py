@@ -449,6 +449,26 @@ class LocalBusPort:
             self._ready.append(((now or 0) + wire_us + reply.delay_us, reply.data))
         return len(data)
 
+    def exchange(self, packet: bytes) -> bytes | None:
+        """`write(packet)` then `read()`: the replies' bytes; None, with nothing done, when only the general path
+        can say. The same `ServoBus.handle` answers (faults and all), with the same counters and byte counts,
+        without the copy, the reply queue and the second call; only for a packet the bus's parser already knows
+        (a whole good packet: its cache) on an idle, untapped, untimed port, which is where the two agree."""
+        if type(packet) is not bytes:
+            return None
+        parser = self.bus.parser
+        p = parser._seen.get(packet)
+        if p is None or self.closed or self.tap is not None or self.clock is not None or self._ready or parser._buf:
+            return None
+        parser.counters.packets += 1
+        replies = self.bus.handle(p)
+        self.bytes_written += len(packet)
+        if not replies:
+            return b""
+        data = replies[0].data if len(replies) == 1 else b"".join(r.data for r in replies)
+        self.bytes_read += len(data)
+        return data
+
     def read_status(self, packet: bytes) -> tuple[int, int, bytes] | None:
         """`write(packet)` then `read()` of a unicast READ's one status, as (id, error, parameters) the way a
         `PacketParser` reads that status; None, with nothing done, when only the general path can say.

@@ -26,6 +26,7 @@ from bridge.phonelink import ErrorCode, Message, MsgType
 from bridge.stream import ByteStream
 from firmware_emu import control_table as ct
 from firmware_emu import flash as fl
+from firmware_emu.bus import LocalBusPort
 from firmware_emu.load_guard import REDUCED_TORQUE_LIMIT, LoadGuard
 from firmware_emu.motion.model import MotionSet
 from firmware_emu.motion.playback import DEFAULT_TICK_US, PlaybackBusyError, PlaybackEngine, UnknownPageError
@@ -151,9 +152,12 @@ class Controller:
         # bytes, and a walk replays the same planned rows step after step.
         self._guard_reads: dict[int, bytes] = {}
         self._goal_packets: dict[bytes, bytes] = {}
-        # A port that can do a unicast READ's round trip in one call (firmware_emu.bus.LocalBusPort.read_status;
-        # it declines, with None, whenever the general write-read-parse would differ in any counter or byte).
-        self._read_status = getattr(self.bus, "read_status", None)
+        # The in-process wire does a round trip in one call: `exchange` (write + read) and `read_status` (a unicast
+        # READ's status, parsed). Each declines, with None, wherever the general path could differ in a byte or a
+        # counter; any other port is written and read.
+        local = isinstance(self.bus, LocalBusPort)
+        self._read_status = self.bus.read_status if local else None
+        self._exchange = self.bus.exchange if local else None
         self.boot()
 
     # ------------------------------------------------------------------------------------------------- boot
@@ -215,9 +219,11 @@ class Controller:
 
     # --------------------------------------------------------------------------------------------- bus I/O
     def _bus_exchange(self, packet: bytes) -> bytes:
-        self.bus.write(packet)
+        reply = self._exchange(packet) if self._exchange is not None else None
+        if reply is None:  # no fused round trip on this port (or it declined): write, then read
+            self.bus.write(packet)
+            reply = self.bus.read()
         self.counters.bus_bytes_out += len(packet)
-        reply = self.bus.read()
         self.counters.bus_bytes_in += len(reply)
         return reply
 

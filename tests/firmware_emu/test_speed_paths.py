@@ -436,3 +436,41 @@ def test_goal_writes_decoded_in_one_unpack_are_the_bytewise_decode():
         on_bus = [(sid, g) for sid, g in zip(ids, goals, strict=True) if 1 <= sid <= 18]
         assert [s.id for s in servos] == [sid for sid, _ in on_bus]
         assert list(decoded) == [g for _, g in on_bus]
+
+
+def test_a_fused_exchange_is_write_then_read():
+    """`LocalBusPort.exchange` against `write` + `read` on a twin bus, over every kind of instruction (replies,
+    none, several, bad checksums, faults switched on and off): the same bytes back, every counter and servo state
+    the same; where it declines (a packet not parsed before), the general path is the answer."""
+    rng = random.Random(21)
+    fused, plain = _bank(6), _bank(6)
+    fused_port, plain_port = LocalBusPort(fused), LocalBusPort(plain)
+    kinds = [lambda: dx.read(rng.randrange(1, 9), rng.choice([0, 24, 30, 36, 40, 46, 49]), rng.randrange(1, 8)),
+             lambda: dx.instruction(rng.choice([1, 2, 6, 9, dx.BROADCAST_ID]), dx.PING),
+             lambda: dx.write(rng.choice([3, dx.BROADCAST_ID]), ct.GOAL_POSITION, dx.u16(rng.randrange(1024))),
+             lambda: dx.write(rng.randrange(1, 7), ct.LED, bytes((rng.randrange(2),))),
+             lambda: Controller._goal_packet(None, {i: rng.choice([500, 512, 530]) for i in range(1, 7)}),
+             lambda: dx.read(4, 40, 4)[:-1] + b"\x00",  # a bad checksum: never remembered, always declined
+             lambda: dx.instruction(2, 0x55)]  # an unknown instruction
+    taken = 0
+    for step in range(3000):
+        packet = rng.choice(kinds)()
+        if rng.random() < 0.02:
+            fault = rng.choice(["echo", "wrong_checksum", "stray_byte", "reply_to_broadcast"])
+            value = not getattr(fused.faults, fault)
+            setattr(fused.faults, fault, value)
+            setattr(plain.faults, fault, value)
+        got = fused_port.exchange(packet)
+        if got is None:
+            fused_port.write(packet)
+            got = fused_port.read()
+        else:
+            taken += 1
+        plain_port.write(packet)
+        assert got == plain_port.read(), step
+        assert _port_state(fused_port) == _port_state(plain_port), step
+        for bus in (fused, plain):
+            bus.advance(8000)
+    assert taken > 1000
+    fused_port.write(dx.instruction(1, dx.PING))  # a reply waiting: declined
+    assert fused_port.exchange(dx.instruction(1, dx.PING)) is None
