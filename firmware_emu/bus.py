@@ -335,6 +335,14 @@ class ServoBus:
         return replies
 
     def _sync_write(self, params: bytes) -> None:
+        writes = self._goal_writes.get(params)
+        if writes is not None and len(self._single) == len(self.servos):
+            # A goal write decoded before: these bytes passed every check below then and nothing they depend on
+            # has changed (a reindex forgets them), so straight to the servos' goal setter.
+            for servo, goal in zip(writes[0], writes[1], strict=True):
+                if goal != servo._goal:
+                    servo._write_goal(goal)
+            return
         if len(params) < 2 or params[1] == 0 or (len(params) - 2) % (params[1] + 1):
             self.counters.malformed_sync_writes += 1
             return
@@ -348,11 +356,9 @@ class ServoBus:
             return
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
-            # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
-            writes = self._goal_writes.get(params)
-            if writes is None:
-                writes = self._decode_goals(params)
-            servos, goals = writes
+            # The motion tick's packet (18 goal positions every 8 ms), not decoded yet (see the top): decoded and
+            # kept, then straight to each servo's goal setter.
+            servos, goals = self._decode_goals(params)
             for servo, goal in zip(servos, goals, strict=True):
                 if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
                     servo._write_goal(goal)
@@ -492,7 +498,8 @@ class LocalBusPort:
         if len(found) != 1:
             return None
         s = found[0]
-        if s.status_return_level < 1 or not bus._listening(s):
+        baud = bus.baud_bps
+        if s.status_return_level < 1 or abs(s.baud_bps - baud) > BAUD_TOLERANCE * baud:  # not `_listening`
             return None
         parser.counters.packets += 1
         counters = bus.counters

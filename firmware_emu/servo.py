@@ -261,8 +261,23 @@ class AX12:
         """(error, data). Reading past address 49 is a range error with no data."""
         if length < 1 or addr + length > ct.TABLE_SIZE:
             return self._errors | ERR_RANGE, b""
+        if addr == _LOAD and length == 4:  # the load guard's poll every tick: Present Load, Voltage, Temperature
+            return self._errors, self._load_block()
         self._sync_present(addr, addr + length)
         return self._errors, bytes(self.table[addr : addr + length])
+
+    def _load_block(self) -> bytes:
+        """`_sync_present(40, 44)` and the four bytes it leaves at 40..43, written out: the same fields by the same
+        arithmetic, without the range tests of the live registers it does not touch."""
+        t = self.table
+        stall = STALL_TORQUE_12V_NM * self.supply.voltage / NOMINAL_SUPPLY_V  # _stall_nm()
+        torque = self.motor_torque_nm
+        load = min(1023, int(round(abs(torque) / stall * 1023))) if stall > 0 else 0
+        v = load | (1024 if torque < 0 and load else 0)
+        t[_LOAD], t[_LOAD + 1] = v & 0xFF, (v >> 8) & 0xFF
+        t[ct.PRESENT_VOLTAGE] = min(255, int(round(self.supply.voltage * 10))) & 0xFF
+        t[ct.PRESENT_TEMPERATURE] = min(255, max(0, int(round(self.temperature_c)))) & 0xFF
+        return bytes(t[_LOAD : _LOAD + 4])
 
     def _check_write(self, addr: int, data: bytes) -> int:
         """0 if `data` may be written at `addr`, else the error bit; nothing is written on error."""

@@ -269,16 +269,20 @@ class Mission:
     # -- scheduling
     def _tick(self) -> None:
         now = self.clock.now_us
+        deploy_at, leave_at = self._deploy_at, self.cfg.leave
         for robot in self.robots:
-            if robot.body is None and not robot.embodiment.gone and self._deploy_at.get(robot.index) == now:
+            embodiment = robot.embodiment
+            if embodiment.body is None and not embodiment.gone and deploy_at.get(robot.index) == now:
                 robot.deploy(now)
-            leave = self.cfg.leave.get(robot.name)
-            if robot.active and leave is not None and now >= leave * US_PER_S:
-                robot.embodiment.gone = True
-                robot.hw.radio.close()
+            if leave_at:  # robots switched off at set times (none in a plain run)
+                leave = leave_at.get(robot.name)
+                if robot.active and leave is not None and now >= leave * US_PER_S:
+                    embodiment.gone = True
+                    robot.hw.radio.close()
         others = self._others
         for robot in self.robots:
-            if robot.active:
+            embodiment = robot.embodiment
+            if embodiment.body is not None and not embodiment.gone:  # `robot.active`
                 robot.tick(now, others[robot.index])
         if self.recorder is not None:
             self.recorder.tick(now)

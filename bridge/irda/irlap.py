@@ -519,7 +519,8 @@ class _Station:
         """Run the current state's timers; returns the frames to send now."""
         self.now = now_us
         self._tick_handlers[self.state](self)
-        return self._flush()
+        out, self._out = self._out, []  # `_flush`, written out: every station runs this every tick
+        return out
 
     def _flush(self) -> list[bytes]:
         out, self._out = self._out, []
@@ -779,10 +780,11 @@ class Primary(_Station):
     # XMIT: we hold the token; poll when there is data or the idle interval is over ------------------------------
 
     def _tick_xmit(self) -> None:
-        if self._link_timed_out():
-            return
         p = self.params
         assert p is not None
+        if self.now - self.last_heard_us >= p.link_disconnect_us:  # what `_link_timed_out` tests first
+            self._link_timed_out()
+            return
         has_work = bool(self.pending) or self.window.sent < len(self.window.frames) or self.seq_error
         if has_work:  # send as soon as the secondary can listen again (its minimum turnaround)
             if self.now < self.last_heard_us + p.peer_min_turnaround_us:
@@ -800,7 +802,8 @@ class Primary(_Station):
     # RECV: the secondary's answer, ending with F -------------------------------------------------------------------
 
     def _tick_recv(self) -> None:
-        if self._link_timed_out():
+        if self.now - self.last_heard_us >= self.params.link_disconnect_us:  # what `_link_timed_out` tests first
+            self._link_timed_out()
             return
         if self.now >= self._deadline:  # the F-timer: the poll or its answer was lost; poll again
             self.counters.f_timer_expiries += 1
@@ -1013,7 +1016,8 @@ class Secondary(_Station):
     def _tick_nrm(self) -> None:
         p = self.params
         assert p is not None
-        what = self._answer_due()
+        at = self._answer_at
+        what = None if at is None or self.now < at else self._answer_due()  # no call while no answer is due
         if what == "poll":
             self._burst(command=False)
         elif what == "ua":  # a repeated SNRM: our first UA was lost

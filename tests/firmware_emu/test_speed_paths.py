@@ -474,3 +474,28 @@ def test_a_fused_exchange_is_write_then_read():
     assert taken > 1000
     fused_port.write(dx.instruction(1, dx.PING))  # a reply waiting: declined
     assert fused_port.exchange(dx.instruction(1, dx.PING)) is None
+
+
+def test_the_load_block_read_is_the_general_live_register_sync():
+    """`AX12.read(40, 4)` (the load guard's poll) takes `_load_block`; the general `_sync_present(40, 44)` must
+    leave the same four bytes, for loads both ways, stalls, a sagging or dead supply and hot or cold cases."""
+    from firmware_emu.servo import Battery, FixedSupply
+
+    rng = random.Random(8)
+    cases = 0
+    for trial in range(300):
+        s = AX12(rng.randrange(1, 19), supply=rng.choice([FixedSupply(), FixedSupply(rng.uniform(7.0, 14.0))]))
+        s.write(ct.TORQUE_ENABLE, b"\x01")
+        s.write(ct.GOAL_POSITION, dx.u16(rng.randrange(1024)))
+        s.external_torque_nm = rng.choice([0.0, 0.3, -0.8, 2.5, -3.0])
+        for _ in range(rng.randrange(0, 40)):
+            s.advance(8000)
+        s.temperature_c = rng.choice([s.temperature_c, -5.0, 260.0, rng.uniform(20, 90)])
+        s.supply = rng.choice([s.supply, FixedSupply(0.0), FixedSupply(30.0), Battery()])  # a dead one too
+        error, data = s.read(ct.PRESENT_LOAD, 4)
+        s.table[ct.PRESENT_LOAD : ct.PRESENT_LOAD + 4] = b"\x00\x00\x00\x00"
+        s._sync_present(ct.PRESENT_LOAD, ct.PRESENT_LOAD + 4)
+        assert data == bytes(s.table[ct.PRESENT_LOAD : ct.PRESENT_LOAD + 4]), trial
+        assert error == s.errors
+        cases += data[1] >= 4  # a CW load (bit 10) among them
+    assert cases > 20
