@@ -473,6 +473,8 @@ class _Station:
         self.pending += data
 
     def recv(self) -> bytes:
+        if not self.received:  # asked every tick, mostly with nothing there: what the copy of nothing gives
+            return b""
         out = bytes(self.received)
         self.received.clear()
         return out

@@ -237,6 +237,8 @@ class BluetoothDevice(ChannelSignalling):
         """Everything that happened since the last poll, in time order. In wall time this also runs the timers."""
         if not self.closed:
             self._pump_arrivals()
+        if not self._events:  # polled every tick, mostly with nothing: an empty list, as the swap would give
+            return []
         events, self._events = self._events, []
         return events
 

@@ -49,6 +49,8 @@ class MeshLinks:
 
     def poll(self) -> list[Event]:
         events = self.device.poll()
+        if not events:
+            return events
         for ev in events:
             if isinstance(ev, PeerFound):
                 self._maybe_connect(ev.addr)
