@@ -195,7 +195,10 @@ class Controller:
             self._send_goals(row)
         if self.phone_session:
             self._poll_guard()
-        for event in self.engine.pop_events():
+        engine = self.engine
+        if not engine._events:  # `pop_events` with nothing to pop (most ticks: no motion ended)
+            return
+        for event in engine.pop_events():
             if event.kind == "done":
                 self._event(pl.motion_done(self._next_event_seq(), event.page, event.result, event.steps))
 

@@ -436,7 +436,7 @@ class AX12:
                 self._overload_us = 0
                 self._asleep = True
                 self._rest_ext = self.external_torque_nm
-                self._rest_present = self.present_position
+                self._rest_present = min(1023, max(0, int(round(self.position))))  # present_position (not wheel)
                 self._slow_us += dt_us
                 if self._slow_us >= SLOW_UPDATE_US:
                     self._slow(0, 0.0)

@@ -146,7 +146,7 @@ class Robot(Embodied):
         hw = self.hw
         hw.tick_hardware(now_us)
         embodiment = self.embodiment
-        embodiment.move(now_us, hw.joint_positions(), others)
+        embodiment.move(now_us, hw.bus.positions(), others)  # hw.joint_positions(), one call fewer
         body = embodiment.body
         hw.set_joint_torques(body.joint_torques() if body.pushed else None)  # None: zeros, as the mapping says
         self.phone.tick(now_us)
