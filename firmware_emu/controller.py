@@ -154,8 +154,8 @@ class Controller:
         self._goal_packets: dict[bytes, bytes] = {}
         # The in-process wire does a round trip in one call: `exchange` (write + read) and `read_status` (a unicast
         # READ's status, parsed). Each declines, with None, wherever the general path could differ in a byte or a
-        # counter; any other port is written and read.
-        local = isinstance(self.bus, LocalBusPort)
+        # counter; any other port (a subclass too, whose write or read may do more) is written and read.
+        local = type(self.bus) is LocalBusPort
         self._read_status = self.bus.read_status if local else None
         self._exchange = self.bus.exchange if local else None
         self.boot()
