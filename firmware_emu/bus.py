@@ -17,6 +17,7 @@ checks can be shown to catch such a device.
 from __future__ import annotations
 
 import logging
+import struct
 from array import array
 from collections import deque
 from dataclasses import dataclass, field
@@ -31,6 +32,8 @@ log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
 GOAL_WRITES_KEPT = 1024  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
+# Goal SYNC WRITE parameters after the address and size, by servo count: (id, goal low, goal high) per servo.
+_GOAL_LAYOUTS: dict[int, struct.Struct] = {}
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -332,6 +335,14 @@ class ServoBus:
         return replies
 
     def _sync_write(self, params: bytes) -> None:
+        writes = self._goal_writes.get(params)
+        if writes is not None and len(self._single) == len(self.servos):
+            # A goal write decoded before: these bytes passed every check below then and nothing they depend on
+            # has changed (a reindex forgets them), so straight to the servos' goal setter.
+            for servo, goal in zip(writes[0], writes[1], strict=True):
+                if goal != servo._goal:
+                    servo._write_goal(goal)
+            return
         if len(params) < 2 or params[1] == 0 or (len(params) - 2) % (params[1] + 1):
             self.counters.malformed_sync_writes += 1
             return
@@ -345,11 +356,9 @@ class ServoBus:
             return
         single, by_id = self._single, self._by_id
         if addr == ct.GOAL_POSITION and size == 2 and len(single) == len(self.servos):
-            # The motion tick's packet (18 goal positions every 8 ms): straight to each servo's goal setter.
-            writes = self._goal_writes.get(params)
-            if writes is None:
-                writes = self._decode_goals(params)
-            servos, goals = writes
+            # The motion tick's packet (18 goal positions every 8 ms), not decoded yet (see the top): decoded and
+            # kept, then straight to each servo's goal setter.
+            servos, goals = self._decode_goals(params)
             for servo, goal in zip(servos, goals, strict=True):
                 if goal != servo._goal:  # the servo skips an unchanged goal anyway; this saves the call
                     servo._write_goal(goal)
@@ -373,8 +382,14 @@ class ServoBus:
             if len(self._goal_servos) >= GOAL_WRITES_KEPT:  # a client trying id sets, not a motion tick
                 self._goal_servos.clear()
             servos = self._goal_servos[ids] = tuple(single[sid] for sid in ids if sid in single)
-        goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
-                            if sid in single))
+        if len(servos) == len(ids):  # every id on the bus (the motion tick's packet): one unpack of the goals
+            layout = _GOAL_LAYOUTS.get(len(ids))
+            if layout is None:
+                layout = _GOAL_LAYOUTS[len(ids)] = struct.Struct("<" + "xH" * len(ids))
+            goals = array("H", layout.unpack_from(params, 2))
+        else:
+            goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
+                                if sid in single))
         if len(self._goal_writes) >= GOAL_WRITES_KEPT:
             del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
         self._goal_writes[params] = (servos, goals)
@@ -439,6 +454,67 @@ class LocalBusPort:
         for reply in replies:
             self._ready.append(((now or 0) + wire_us + reply.delay_us, reply.data))
         return len(data)
+
+    def exchange(self, packet: bytes) -> bytes | None:
+        """`write(packet)` then `read()`: the replies' bytes; None, with nothing done, when only the general path
+        can say. The same `ServoBus.handle` answers (faults and all), with the same counters and byte counts,
+        without the copy, the reply queue and the second call; only for a packet the bus's parser already knows
+        (a whole good packet: its cache) on an idle, untapped, untimed port, which is where the two agree."""
+        if type(packet) is not bytes:
+            return None
+        parser = self.bus.parser
+        p = parser._seen.get(packet)
+        if p is None or self.closed or self.tap is not None or self.clock is not None or self._ready or parser._buf:
+            return None
+        parser.counters.packets += 1
+        replies = self.bus.handle(p)
+        self.bytes_written += len(packet)
+        if not replies:
+            return b""
+        data = replies[0].data if len(replies) == 1 else b"".join(r.data for r in replies)
+        self.bytes_read += len(data)
+        return data
+
+    def read_status(self, packet: bytes) -> tuple[int, int, bytes] | None:
+        """`write(packet)` then `read()` of a unicast READ's one status, as (id, error, parameters) the way a
+        `PacketParser` reads that status; None, with nothing done, when only the general path can say.
+
+        The controller's load guard READs one servo every tick; here the bus's counters, the parser's count and
+        both byte counts move exactly as the two calls move them, without the status bytes being built, queued
+        and parsed again. Only a packet the bus's parser already knows (a whole good packet: its cache) on an
+        idle, untapped, untimed port of a faithful bus, to one listening servo that answers READs, takes it."""
+        if type(packet) is not bytes:
+            return None
+        bus = self.bus
+        parser = bus.parser
+        p = parser._seen.get(packet)
+        if p is None or p.code != dx.READ or p.id == dx.BROADCAST_ID or len(p.params) != 2 or self.closed \
+                or self.tap is not None or self.clock is not None or self._ready or parser._buf:
+            return None
+        faults = bus.faults
+        if faults.echo or faults.wrong_checksum or faults.stray_byte:
+            return None
+        found = bus._by_id.get(p.id, ())
+        if len(found) != 1:
+            return None
+        s = found[0]
+        baud = bus.baud_bps
+        if s.status_return_level < 1 or abs(s.baud_bps - baud) > BAUD_TOLERANCE * baud:  # not `_listening`
+            return None
+        parser.counters.packets += 1
+        counters = bus.counters
+        counters.instructions += 1
+        error, data = s.read(p.params[0], p.params[1])
+        if error & dx.ERR_INSTRUCTION:
+            counters.instruction_errors += 1
+        if error & dx.ERR_RANGE:
+            counters.range_errors += 1
+        size = len(data) + 6
+        counters.replies += 1
+        counters.reply_bytes += size
+        self.bytes_written += len(packet)
+        self.bytes_read += size
+        return s.id, error & 0x7F, data
 
     def read(self, size: int = -1) -> bytes:
         ready = self._ready

@@ -26,6 +26,7 @@ from bridge.phonelink import ErrorCode, Message, MsgType
 from bridge.stream import ByteStream
 from firmware_emu import control_table as ct
 from firmware_emu import flash as fl
+from firmware_emu.bus import LocalBusPort
 from firmware_emu.load_guard import REDUCED_TORQUE_LIMIT, LoadGuard
 from firmware_emu.motion.model import MotionSet
 from firmware_emu.motion.playback import DEFAULT_TICK_US, PlaybackBusyError, PlaybackEngine, UnknownPageError
@@ -151,6 +152,12 @@ class Controller:
         # bytes, and a walk replays the same planned rows step after step.
         self._guard_reads: dict[int, bytes] = {}
         self._goal_packets: dict[bytes, bytes] = {}
+        # The in-process wire does a round trip in one call: `exchange` (write + read) and `read_status` (a unicast
+        # READ's status, parsed). Each declines, with None, wherever the general path could differ in a byte or a
+        # counter; any other port (a subclass too, whose write or read may do more) is written and read.
+        local = type(self.bus) is LocalBusPort
+        self._read_status = self.bus.read_status if local else None
+        self._exchange = self.bus.exchange if local else None
         self.boot()
 
     # ------------------------------------------------------------------------------------------------- boot
@@ -188,7 +195,10 @@ class Controller:
             self._send_goals(row)
         if self.phone_session:
             self._poll_guard()
-        for event in self.engine.pop_events():
+        engine = self.engine
+        if not engine._events:  # `pop_events` with nothing to pop (most ticks: no motion ended)
+            return
+        for event in engine.pop_events():
             if event.kind == "done":
                 self._event(pl.motion_done(self._next_event_seq(), event.page, event.result, event.steps))
 
@@ -196,7 +206,7 @@ class Controller:
         """Serve whatever the host sent (also called between ticks by a server loop, for low latency)."""
         data = self.host.read()
         if not data:
-            if now_us is not None:
+            if now_us is not None and self.mux._buf:  # nothing held: the gap rule has nothing to drop
                 self.mux.feed(b"", now_us)
             return
         for kind, item in self.mux.feed(data, now_us):
@@ -212,9 +222,11 @@ class Controller:
 
     # --------------------------------------------------------------------------------------------- bus I/O
     def _bus_exchange(self, packet: bytes) -> bytes:
-        self.bus.write(packet)
+        reply = self._exchange(packet) if self._exchange is not None else None
+        if reply is None:  # no fused round trip on this port (or it declined): write, then read
+            self.bus.write(packet)
+            reply = self.bus.read()
         self.counters.bus_bytes_out += len(packet)
-        reply = self.bus.read()
         self.counters.bus_bytes_in += len(reply)
         return reply
 
@@ -265,12 +277,24 @@ class Controller:
         packet = self._guard_reads.get(servo_id)
         if packet is None:
             packet = self._guard_reads[servo_id] = dx.read(servo_id, GUARD_READ_ADDR, GUARD_READ_LEN)
-        reply = self._transact(packet)
-        if reply is None or reply.id != servo_id or len(reply.params) != GUARD_READ_LEN:
+        quick = self._read_status(packet) if self._read_status is not None else None
+        if quick is not None:  # the port's fused round trip: what _transact would count and parse
+            reply_id, error, params = quick
+            counters = self.counters
+            counters.bus_bytes_out += len(packet)
+            counters.bus_bytes_in += len(params) + 6
+            self._bus_parser.counters.packets += 1
+        else:
+            reply = self._transact(packet)
+            if reply is None:
+                self.guard.missing(servo_id)
+                return
+            reply_id, error, params = reply.id, reply.error, reply.params
+        if reply_id != servo_id or len(params) != GUARD_READ_LEN:
             self.guard.missing(servo_id)
             return
-        load = reply.params[0] | (reply.params[1] << 8)
-        alarm = self.guard.observe(servo_id, reply.error, load, reply.params[2], reply.params[3])
+        load = params[0] | (params[1] << 8)
+        alarm = self.guard.observe(servo_id, error, load, params[2], params[3])
         if alarm is not None:
             self._raise_alarm(alarm.servo_id, alarm.error_bits, alarm.load, alarm.reason)
 

@@ -143,9 +143,12 @@ class Robot(Embodied):
 
     def tick(self, now_us: int, others: list[tuple[float, float]]) -> None:
         """One tick; `others` are the other robots' positions at the last window boundary."""
-        self.hw.tick_hardware(now_us)
-        self.embodiment.move(now_us, self.hw.joint_positions(), others)
-        self.hw.set_joint_torques(self.body.joint_torques())
+        hw = self.hw
+        hw.tick_hardware(now_us)
+        embodiment = self.embodiment
+        embodiment.move(now_us, hw.bus.positions(), others)  # hw.joint_positions(), one call fewer
+        body = embodiment.body
+        hw.set_joint_torques(body.joint_torques() if body.pushed else None)  # None: zeros, as the mapping says
         self.phone.tick(now_us)
 
     def judged(self) -> Judged:
@@ -266,16 +269,20 @@ class Mission:
     # -- scheduling
     def _tick(self) -> None:
         now = self.clock.now_us
+        deploy_at, leave_at = self._deploy_at, self.cfg.leave
         for robot in self.robots:
-            if robot.body is None and not robot.embodiment.gone and self._deploy_at.get(robot.index) == now:
+            embodiment = robot.embodiment
+            if embodiment.body is None and not embodiment.gone and deploy_at.get(robot.index) == now:
                 robot.deploy(now)
-            leave = self.cfg.leave.get(robot.name)
-            if robot.active and leave is not None and now >= leave * US_PER_S:
-                robot.embodiment.gone = True
-                robot.hw.radio.close()
+            if leave_at:  # robots switched off at set times (none in a plain run)
+                leave = leave_at.get(robot.name)
+                if robot.active and leave is not None and now >= leave * US_PER_S:
+                    embodiment.gone = True
+                    robot.hw.radio.close()
         others = self._others
         for robot in self.robots:
-            if robot.active:
+            embodiment = robot.embodiment
+            if embodiment.body is not None and not embodiment.gone:  # `robot.active`
                 robot.tick(now, others[robot.index])
         if self.recorder is not None:
             self.recorder.tick(now)
