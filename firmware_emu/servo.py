@@ -469,7 +469,7 @@ class AX12:
                 u = 0.0
             span = self._speed_cmd
         pos = old
-        if u > 0.0:
+        if u > 0.0 and stall > 0.0:  # a dead supply (0 V) gives the motor no torque at all
             tmax = u * stall
             resist = FRICTION_NM - ext * direction  # torque the motor must supply along its drive direction
             demand = resist

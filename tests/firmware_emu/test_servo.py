@@ -212,6 +212,21 @@ def test_input_voltage_error_from_supply_and_battery_sag() -> None:
     assert int.from_bytes(s.read(ct.PRESENT_VOLTAGE, 1)[1], "little") == round(bat.voltage * 10)
 
 
+def test_a_dead_supply_leaves_a_commanded_servo_limp_and_flagged() -> None:
+    """0 V is what a pulled battery plug gives: the motor has no torque, so the shaft stays on its gears
+    and nothing divides by the missing stall torque, whether the load helps the commanded move or holds it back."""
+    for push in (0.0, 1.0, -1.0):
+        s = AX12(1, supply=FixedSupply(0.0))
+        assert s.write(ct.TORQUE_ENABLE, b"\x01") & dx.ERR_VOLTAGE  # taken; the status says why it will not move
+        start = s.present_position
+        s.write(ct.GOAL_POSITION, dx.u16(start + 300))
+        s.external_torque_nm = push  # a hand pushing along the move, against it, or none
+        for _ in range(5):
+            s.advance(TICK)
+        assert s.present_position == start and s.motor_torque_nm == 0.0
+        assert s.errors & dx.ERR_VOLTAGE
+
+
 def test_wheel_mode_turns_continuously_both_ways() -> None:
     s = AX12(1)
     s.write(ct.CW_LIMIT, bytes(4))
