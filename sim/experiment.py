@@ -271,13 +271,8 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
     if runs_dir is not None:
         runs_dir.mkdir(parents=True, exist_ok=True)
         if resume:
-            todo = []
-            for job in jobs:
-                saved = _saved_run(runs_dir / f"{job_key(job)}.json", job)
-                if saved is None:
-                    todo.append(job)
-                else:
-                    runs.append(saved)
+            found, todo = saved_runs(jobs, runs_dir)
+            runs = [m for _, m in found]
     with contextlib.ExitStack() as stack:
         if scheduler is None:
             cluster = stack.enter_context(LocalCluster(
@@ -315,12 +310,47 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
                 if stop is not None and stop.is_set() and not told:
                     told = True  # running missions end at their next tick, queued ones return None at once
                     client.run(stop_worker)
-    rank = {}
+    return sort_runs(jobs, runs)
+
+
+def sort_runs(jobs: list[dict], runs: list[dict]) -> list[dict]:
+    """The runs by arena, agents, policy, method in the order the jobs list them (the ablation's rungs), seed."""
+    rank: dict[tuple, int] = {}
     for job in jobs:
         rank.setdefault(tuple(job.get("features") or ()), len(rank))
-    runs.sort(key=lambda m: (m["arena"], m["agents"], m["policy"], rank.get(tuple(m.get("features", ())), 0),
-                             m["seed"]))
-    return runs
+    return sorted(runs, key=lambda m: (m["arena"], m["agents"], m["policy"],
+                                       rank.get(tuple(m.get("features", ())), 0), m["seed"]))
+
+
+def saved_runs(jobs: list[dict], runs_dir: Path) -> tuple[list[tuple[dict, dict]], list[dict]]:
+    """(job, metrics) for each job an earlier sweep finished into `runs_dir`, and the jobs it did not."""
+    found, missing = [], []
+    for job in jobs:
+        saved = _saved_run(runs_dir / f"{job_key(job)}.json", job)
+        if saved is None:
+            missing.append(job)
+        else:
+            found.append((job, saved))
+    return found, missing
+
+
+def _block(job: dict) -> tuple:
+    return (job["arena"], job["agents"], job["seed"])
+
+
+def complete_blocks(jobs: list[dict], found: list[tuple[dict, dict]]) -> list[dict]:
+    """The finished runs of the blocks (one arena, team size and seed) that every compared variant finished: each
+    method, policy and robot kind of the sweep.
+
+    Why: a sweep stopped part way has run some variants on missions others have not reached; pooling those would
+    compare the rungs of an ablation on different arenas and seeds. Kept whole blocks compare like with like."""
+    wanted: dict[tuple, int] = {}
+    for job in jobs:
+        wanted[_block(job)] = wanted.get(_block(job), 0) + 1
+    done: dict[tuple, list[dict]] = {}
+    for job, metrics in found:
+        done.setdefault(_block(job), []).append(metrics)
+    return sort_runs(jobs, [m for block, ms in done.items() if len(ms) == wanted[block] for m in ms])
 
 
 def write_outputs(out: Path, runs: list[dict], rows: list[dict]) -> None:

@@ -44,6 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="reuse the runs an earlier sweep into the same --out finished (OUT/runs/*.json, written "
                              "as each run ends); only for the same code: the files do not record its version")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: write the tables from the runs an earlier sweep with the same settings "
+                             "saved in OUT/runs, pooling only the blocks (arena, agents, seed) every compared variant "
+                             "finished (for a sweep stopped part way; the same code, as for --resume)")
     parser.add_argument("--ablation", action="store_true",
                         help="the ablation ladder: the paper, then one feature added at a time up to the default "
                              "method (phone_app.method.LADDER); prints one table with one row per rung")
@@ -51,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim import experiment, report
+    from sim import experiment
     from world.arena import ArenaFormatError
     from world.arena_gen import arena_specs, load_arena_spec
 
@@ -100,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT or tls://HOST:PORT")
     from sim.signals import StopOnSignals
 
+    if args.report_only:
+        return _report(args, jobs, variants)
     with StopOnSignals() as stop:  # SIGINT/SIGTERM: the running missions stop at their next tick (sim/signals.py)
         try:
             runs = experiment.run_sweep(jobs, args.jobs, progress=not args.no_progress, scheduler=args.scheduler,
@@ -116,6 +122,33 @@ def run(args: argparse.Namespace) -> int:
         print(f"maslam experiment: interrupted by {stop.name}: {len(runs) - cut} of {len(jobs)} runs finished, "
               f"{cut} cut short; {wrote}", file=sys.stderr)
         return stop.exit_code
+    _print_tables(args, runs, rows, variants)
+    return 0
+
+
+def _report(args: argparse.Namespace, jobs: list[dict], variants: list[tuple[str, list[str], str]]) -> int:
+    """--report-only: the tables of the saved runs, whole blocks only, without starting a cluster."""
+    from sim import experiment
+
+    found, missing = experiment.saved_runs(jobs, args.out / "runs")
+    runs = experiment.complete_blocks(jobs, found)
+    if not runs:
+        raise UsageError(f"--report-only: no block (arena, agents, seed) of this sweep is finished in "
+                         f"{args.out / 'runs'} ({len(found)} of {len(jobs)} runs saved; same settings as the sweep "
+                         "that wrote them?)")
+    print(f"maslam experiment: --report-only: {len(found)} of {len(jobs)} runs saved; the tables pool the "
+          f"{len(runs)} of them in blocks every variant finished ({len(missing)} runs not run yet: --resume runs "
+          "them)", file=sys.stderr)
+    rows = experiment.summarise(runs)
+    experiment.write_outputs(args.out, runs, rows)
+    _print_tables(args, runs, rows, variants)
+    return 0
+
+
+def _print_tables(args: argparse.Namespace, runs: list[dict], rows: list[dict],
+                  variants: list[tuple[str, list[str], str]]) -> None:
+    from sim import experiment, report
+
     print(experiment.format_table(rows))
     if args.ablation:
         ablation = experiment.ablation_rows(runs, variants)
@@ -125,7 +158,6 @@ def run(args: argparse.Namespace) -> int:
         print("\n" + text)
     print(f"\nwrote {args.out}/table.csv, table.json, runs.json and coverage-*.png"
           + (", ablation.md, ablation.json" if args.ablation else ""))
-    return 0
 
 
 def _variants(args: argparse.Namespace) -> list[tuple[str, list[str], str]]:

@@ -77,6 +77,33 @@ def test_experiment_compares_policies_and_writes_every_output(tmp_path):
     scores = {m["policy"]: m["accuracy_score"] for m in json.loads((out / "runs.json").read_text())}
     assert scores["paper"] == -999
     assert scores["coordinated"] == next(m["accuracy_score"] for m in runs if m["policy"] == "coordinated")
+    # --report-only runs nothing: the tables come from the saved files (the marked score again) ...
+    (out / "runs.json").unlink()
+    report = subprocess.run(args + ["--report-only"], capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    assert "2 of 2 runs saved" in report.stderr
+    assert {m["policy"]: m["accuracy_score"] for m in json.loads((out / "runs.json").read_text())} == scores
+    # ... and a block one of the compared policies has not finished is not pooled: here the only block
+    paper_file.unlink()
+    partial = subprocess.run(args + ["--report-only"], capture_output=True, text=True, timeout=120)
+    assert partial.returncode == 2 and "1 of 2 runs saved" in partial.stderr and "Traceback" not in partial.stderr
+
+
+def test_a_partial_sweep_pools_only_the_blocks_every_method_finished(tmp_path):
+    """Two methods over two seeds, one run missing: the seed-1 block drops out whole, so both methods are compared
+    on seed 0 alone, not one on two seeds and the other on one."""
+    from sim import report
+    from sim.experiment import complete_blocks, job_key, saved_runs
+
+    jobs = [{"arena": "arena1", "agents": 2, "seed": s, "policy": "paper", "features": f}
+            for f in ([], ["faces"]) for s in (0, 1)]
+    for job in jobs[:3]:  # the second method's seed 1 never finished
+        report.write_json(tmp_path / f"{job_key(job)}.json", {"job": job, "metrics": {
+            "arena": "arena1", "agents": 2, "seed": job["seed"], "policy": "paper", "features": job["features"]}})
+    (tmp_path / f"{job_key(jobs[1])}.json").write_text("{not json")  # a damaged file counts as not finished
+    found, missing = saved_runs(jobs, tmp_path)
+    assert [j["seed"] for j, _ in found] == [0, 0] and missing == [jobs[1], jobs[3]]
+    assert [(m["seed"], m["features"]) for m in complete_blocks(jobs, found)] == [(0, []), (0, ["faces"])]
 
 
 def test_unknown_policy_is_a_usage_error(tmp_path):
