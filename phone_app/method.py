@@ -91,6 +91,9 @@ FEATURES: tuple[Feature, ...] = (
             "PhoneConfig.share_min_recency 144 / _crowded 176 (paper: 1, every landmark)", _no_share_threshold),
     Feature("clear-start", "a robot another follows first walks 40 cm out of the start cell",
             "PhoneConfig.clear_start_mm 400 (paper: 0, explore at once)", _set("phone", clear_start_mm=0)),
+    Feature("near-seen", "count floor as explored only within the mapping range, where an obstacle would be mapped",
+            "RecencyParams.seen_within_mapping_range (paper: every ray's whole length)",
+            _set("recency", seen_within_mapping_range=False)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam

@@ -50,6 +50,11 @@ class RecencyParams:
     # landmark circle: one frame with the pose a little off, or one blurred frame that missed the wall, erased a
     # landmark however often it had been seen.
     max_crossings_per_frame: int = 0
+    # Beyond the paper: mark a cell explored (`seen`) only where a ray passes within `max_range_mm`, the range out to
+    # which an obstacle would have been mapped. Free rays reach 2 m (long vision), so without it a block beyond the
+    # mapping range, or a corner a ray grazed with the heading a little off, counted as explored floor: no frontier
+    # led a robot close enough to map it (False = every ray's whole length, the paper's reading).
+    seen_within_mapping_range: bool = False
 
 
 class RecencyMap:
@@ -168,6 +173,8 @@ class RecencyMap:
                 newv = np.maximum(0, self.grid[lr, lc].astype(np.int64) - count)
                 self.grid[lr, lc] = newv.astype(np.uint8)
                 self.kind[lr[newv == 0], lc[newv == 0]] = FREE
+            if p.seen_within_mapping_range and p.max_range_mm is not None:
+                length = np.minimum(length, p.max_range_mm)
             ray_samples += self._mark_seen(x0, y0, ang, length)
         self.last_cycles = self.cost.map_observe(len(marks), ray_samples, circle_tests)
         return self.last_cycles

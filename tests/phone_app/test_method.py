@@ -259,6 +259,19 @@ def test_switch_clear_start_walks_out_of_the_start_cell_first():
     assert cmd is not None and cmd.kind == "forward" and cmd.reason == "clear_start"
 
 
+def test_switch_near_seen_counts_floor_explored_only_within_the_mapping_range():
+    pose = (125, 2125, 0)  # facing east along row 7 from its first cell
+    frame = VisionResult(detections=[], free_rays=[(0, 2000)])  # the floor seen empty out to 2 m
+    maps = {f: _recency(f) for f in (paper(), paper("near-seen"), paper("near-mapping", "near-seen"))}
+    for m in maps.values():
+        m.observe(pose, frame)
+    explored = {f: int(np.flatnonzero(m.seen[7]).max()) for f, m in maps.items()}  # farthest cell marked seen
+    assert explored[paper()] == 8  # 125 + 2000 mm: cell 8
+    assert explored[paper("near-seen")] == 6  # 125 + 1500 mm (the paper's mapping range): cell 6
+    assert explored[paper("near-mapping", "near-seen")] == 5  # 125 + 1200 mm: cell 5
+    assert all(int(m.seen.sum()) == int(m.seen[7].sum()) for m in maps.values())
+
+
 def test_filter_params_from_the_method_keep_the_missions_resampler():
     cfg = method.apply(base_cfg(resampler="systematic"), paper())
     app = PhoneApp(cfg, FakeLink(), None, None)
