@@ -94,9 +94,6 @@ FEATURES: tuple[Feature, ...] = (
     Feature("near-seen", "count floor as explored only within the mapping range, where an obstacle would be mapped",
             "RecencyParams.seen_within_mapping_range (paper: every ray's whole length)",
             _set("recency", seen_within_mapping_range=False)),
-    Feature("face-behind", "a contact on seen floor just in front of a landmark seen 4 times is that landmark's face",
-            "RecencyParams.face_behind_min_recency 176 (paper: 0, every contact mapped where it lands)",
-            _set("recency", face_behind_min_recency=0)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam

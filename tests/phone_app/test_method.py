@@ -272,22 +272,6 @@ def test_switch_near_seen_counts_floor_explored_only_within_the_mapping_range():
     assert all(int(m.seen.sum()) == int(m.seen[7].sum()) for m in maps.values())
 
 
-def test_switch_face_behind_maps_a_contact_short_of_an_established_face_to_nothing_new():
-    pose = (1000, 2125, 0)  # facing east along row 7
-    frame = VisionResult(detections=[Detection(1100, 0, "wall", 200)], free_rays=[])  # lands in column 8
-    maps = {f: _recency(f) for f in (paper(), paper("face-behind"))}
-    for m in maps.values():
-        m.grid[7, 9] = 200  # a landmark seen several times, just behind where the contact lands
-        m.seen[7, 8] = 1  # ... in front of floor already seen
-        m.observe(pose, frame)
-    assert maps[paper()].grid[7, 8] == 128
-    assert maps[paper("face-behind")].grid[7, 8] == 0 and maps[paper("face-behind")].grid[7, 9] == 200
-    hidden = _recency(paper("face-behind"))  # the far column of a thick block, never seen: mapped as it lands
-    hidden.grid[7, 9] = 200
-    hidden.observe(pose, frame)
-    assert hidden.grid[7, 8] == 128
-
-
 def test_filter_params_from_the_method_keep_the_missions_resampler():
     cfg = method.apply(base_cfg(resampler="systematic"), paper())
     app = PhoneApp(cfg, FakeLink(), None, None)
