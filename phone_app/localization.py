@@ -117,6 +117,12 @@ class FilterParams:
     step_calibration: bool = True
     step_gain_div: int = 8
     step_scale_max_permille: int = 120
+    # Beyond the paper: jitter every particle by this sd (mm; heading roughen_bau) after each resampling
+    # ("roughening"). Select-with-replacement after every frame of a look collapses the cloud onto a few copies,
+    # 20-30 mm wide while the estimate is 0.1-0.2 m off, and a cloud that narrow cannot follow the evidence back.
+    # 0 = off (the paper).
+    roughen_mm: int = 15
+    roughen_bau: int = 91  # 0.5 deg
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
 
@@ -404,6 +410,11 @@ class ParticleFilter:
             return 0
         idx = self._select(self.n)
         self.x, self.y, self.th = self.x[idx], self.y[idx], self.th[idx]
+        if self.params.roughen_mm:
+            self.x = self.x + self.rng.normal(self.n, self.params.roughen_mm)
+            self.y = self.y + self.rng.normal(self.n, self.params.roughen_mm)
+        if self.params.roughen_bau:
+            self.th = (self.th + self.rng.normal(self.n, self.params.roughen_bau)) % BAU_PER_TURN
         self.w = np.full(self.n, WEIGHT_TOTAL // self.n, dtype=np.int64)
         self.resample_count += 1
         return self.cost.resample(self.n)

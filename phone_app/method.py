@@ -94,6 +94,9 @@ FEATURES: tuple[Feature, ...] = (
     Feature("near-seen", "count floor as explored only within the mapping range, where an obstacle would be mapped",
             "RecencyParams.seen_within_mapping_range (paper: every ray's whole length)",
             _set("recency", seen_within_mapping_range=False)),
+    Feature("roughening", "jitter the particles after each resampling (15 mm, 0.5 deg), so the cloud never collapses",
+            "FilterParams.roughen_mm 15 / roughen_bau 91 (paper: 0, copies stay exact)",
+            _set("filter", roughen_mm=0, roughen_bau=0)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam

@@ -272,6 +272,20 @@ def test_switch_near_seen_counts_floor_explored_only_within_the_mapping_range():
     assert all(int(m.seen.sum()) == int(m.seen[7].sum()) for m in maps.values())
 
 
+def test_switch_roughening_jitters_the_resampled_copies():
+    rmap = RecencyMap(16, 16, 250)
+    rmap.grid[8, 12] = 200  # a landmark 1 m east of the cloud
+    frame = VisionResult(detections=[Detection(1000, 0, "wall", 200)], free_rays=[])
+    distinct = {}
+    for f in (paper(), paper("roughening")):
+        pf = _filter(f)
+        pf.update(frame, rmap)
+        assert pf.resample_count == 1
+        distinct[f] = len(set(zip(pf.x.tolist(), pf.y.tolist(), pf.th.tolist())))
+    assert distinct[paper()] < 80  # select-with-replacement: copies of the likely particles
+    assert distinct[paper("roughening")] == 100
+
+
 def test_filter_params_from_the_method_keep_the_missions_resampler():
     cfg = method.apply(base_cfg(resampler="systematic"), paper())
     app = PhoneApp(cfg, FakeLink(), None, None)
