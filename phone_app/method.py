@@ -97,6 +97,9 @@ FEATURES: tuple[Feature, ...] = (
     Feature("roughening", "jitter the particles after each resampling (15 mm, 0.5 deg), so the cloud never collapses",
             "FilterParams.roughen_mm 15 / roughen_bau 91 (paper: 0, copies stay exact)",
             _set("filter", roughen_mm=0, roughen_bau=0)),
+    Feature("face-snap", "a contact one cell short of (or past) a landmark seen 4 times, along the ray, is its face",
+            "RecencyParams.face_snap_min_recency 176 (paper: 0, every contact mapped where it lands)",
+            _set("recency", face_snap_min_recency=0)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam

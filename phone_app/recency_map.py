@@ -55,6 +55,10 @@ class RecencyParams:
     # mapping range, or a corner a ray grazed with the heading a little off, counted as explored floor: no frontier
     # led a robot close enough to map it (False = every ray's whole length, the paper's reading).
     seen_within_mapping_range: bool = False
+    # Beyond the paper: a contact landing one cell short of a landmark of at least this recency (on floor already
+    # seen) or one cell past it, along the ray, is not mapped: it is that landmark's face seen from a pose a little
+    # off, which made one-cell walls two cells thick. 0 = off (the paper: every contact is mapped where it lands).
+    face_snap_min_recency: int = 0
 
 
 class RecencyMap:
@@ -89,17 +93,39 @@ class RecencyMap:
         """Cell behind the face a contact point lies on: snap to the nearest grid line, step into the far side."""
         cell = self.cell_mm
         half = cell >> 1
+        line_x = ((ex + half) // cell) * cell
+        line_y = ((ey + half) // cell) * cell
+        vertical = self._snaps_vertical(ex, ey, dir_x, dir_y)
+        px = np.where(vertical, line_x + np.where(dir_x > 0, half, -half), ex)
+        py = np.where(vertical, ey, line_y + np.where(dir_y > 0, half, -half))
+        return self.cell_of_mm(px, py)
+
+    def _snaps_vertical(self, ex, ey, dir_x, dir_y):
+        """Does `face_cell` snap each point to a vertical grid line (else a horizontal one)? The line it is fewer
+        ray-travel mm from (a range error moves the point along the ray)."""
+        cell = self.cell_mm
         fx = ex % cell
         fy = ey % cell
         dist_x = np.minimum(fx, cell - fx)  # to the nearest vertical edge line
         dist_y = np.minimum(fy, cell - fy)
-        line_x = ((ex + half) // cell) * cell
-        line_y = ((ey + half) // cell) * cell
-        # the line the point is fewer ray-travel mm from (range error moves the point along the ray)
-        vertical = (dist_x * np.abs(dir_y) <= dist_y * np.abs(dir_x)) & (dir_x != 0) | (dir_y == 0)
-        px = np.where(vertical, line_x + np.where(dir_x > 0, half, -half), ex)
-        py = np.where(vertical, ey, line_y + np.where(dir_y > 0, half, -half))
-        return self.cell_of_mm(px, py)
+        return (dist_x * np.abs(dir_y) <= dist_y * np.abs(dir_x)) & (dir_x != 0) | (dir_y == 0)
+
+    def _beside_established(self, r: int, c: int, vertical: bool, dir_x: int, dir_y: int) -> bool:
+        """`face-snap` (beyond the paper): cell (r, c), holding no established landmark, is next to one along the
+        ray, across the grid line the contact snapped to: the landmark just behind it, with (r, c) floor already
+        seen (the pose a little short), or just in front of it (the pose a little long: the ray cannot have passed
+        through a landmark). A contact landing there is most likely that landmark's face, not a new obstacle."""
+        need = self.params.face_snap_min_recency
+        if int(self.grid[r, c]) >= need:
+            return False
+        sc = (1 if dir_x > 0 else -1) if vertical else 0
+        sr = 0 if vertical else (-1 if dir_y > 0 else 1)
+        for k, must_be_seen in ((1, True), (-1, False)):
+            br, bc = r + k * sr, c + k * sc
+            if (0 <= br < self.rows and 0 <= bc < self.cols and int(self.grid[br, bc]) >= need
+                    and (self.seen[r, c] or not must_be_seen)):
+                return True
+        return False
 
     def cell_centre_mm(self, row, col):
         half = self.cell_mm >> 1
@@ -144,8 +170,15 @@ class RecencyMap:
             else:
                 rows, cols = self.cell_of_mm(ex, ey)
             codes = [_CLASS_CODE[d.cls] for d in marks]
-            for r, c, code in zip(rows.tolist(), cols.tolist(), codes, strict=True):
-                if not (0 <= r < self.rows and 0 <= c < self.cols):
+            keep = [True] * len(marks)
+            if p.face_snap_min_recency > 0 and self.depth_mm is None:
+                dxs, dys = cos_q14(ang), sin_q14(ang)
+                vert = self._snaps_vertical(ex, ey, dxs, dys).tolist()
+                for i, (r, c) in enumerate(zip(rows.tolist(), cols.tolist(), strict=True)):
+                    if 0 <= r < self.rows and 0 <= c < self.cols:
+                        keep[i] = not self._beside_established(r, c, vert[i], int(dxs[i]), int(dys[i]))
+            for r, c, code, k in zip(rows.tolist(), cols.tolist(), codes, keep, strict=True):
+                if not (k and 0 <= r < self.rows and 0 <= c < self.cols):
                     continue
                 v = int(self.grid[r, c])
                 self.grid[r, c] = min(255, v + p.increment) if v > 0 else p.new_value

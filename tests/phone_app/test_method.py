@@ -281,9 +281,27 @@ def test_switch_roughening_jitters_the_resampled_copies():
         pf = _filter(f)
         pf.update(frame, rmap)
         assert pf.resample_count == 1
-        distinct[f] = len(set(zip(pf.x.tolist(), pf.y.tolist(), pf.th.tolist())))
+        distinct[f] = len(set(zip(pf.x.tolist(), pf.y.tolist(), pf.th.tolist(), strict=True)))
     assert distinct[paper()] < 80  # select-with-replacement: copies of the likely particles
     assert distinct[paper("roughening")] == 100
+
+
+def test_switch_face_snap_maps_a_contact_beside_an_established_face_to_nothing_new():
+    pose = (1000, 2125, 0)  # facing east along row 7
+    short = VisionResult(detections=[Detection(1100, 0, "wall", 200)], free_rays=[])  # lands in column 8
+    long = VisionResult(detections=[Detection(1350, 0, "wall", 200)], free_rays=[])  # lands in column 9
+    for frame, landmark, lands, seen in ((short, 9, 8, True), (long, 8, 9, False)):
+        maps = {f: _recency(f) for f in (paper(), paper("face-snap"))}
+        for m in maps.values():
+            m.grid[7, landmark] = 200  # a landmark seen several times, just behind / in front of where it lands
+            m.seen[7, lands] = seen
+            m.observe(pose, frame)
+        assert maps[paper()].grid[7, lands] == 128
+        assert maps[paper("face-snap")].grid[7, lands] == 0 and maps[paper("face-snap")].grid[7, landmark] == 200
+    hidden = _recency(paper("face-snap"))  # the far column of a thick block, never seen: mapped where it lands
+    hidden.grid[7, 9] = 200
+    hidden.observe(pose, short)
+    assert hidden.grid[7, 8] == 128
 
 
 def test_filter_params_from_the_method_keep_the_missions_resampler():
