@@ -100,6 +100,9 @@ FEATURES: tuple[Feature, ...] = (
     Feature("face-snap", "a contact one cell short of (or past) a landmark seen 4 times, along the ray, is its face",
             "RecencyParams.face_snap_min_recency 176 (paper: 0, every contact mapped where it lands)",
             _set("recency", face_snap_min_recency=0)),
+    Feature("contact-on-face", "weigh a contact inside a landmark cell by its depth past the exposed face, not as 0",
+            "FilterParams.contact_on_face (paper: the distance to the landmark's box, 0 inside)",
+            _set("filter", contact_on_face=False)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam
