@@ -251,7 +251,7 @@ class ParticleFilter:
             ey = self.y[:, None] + ((rng[None, :] * sin_q14(ang)) >> 14)
             d2 = _box_distance2(ex, ey, occ, cell)
             if p.contact_on_face:
-                d2 = np.maximum(d2, _depth_past_face2(ex, ey, occ, cell))
+                d2 = np.maximum(d2, _depth_past_face2(ex, ey, cos_q14(ang), sin_q14(ang), occ, cell))
             sigma = p.sigma_mm + ((rng * p.sigma_permille) >> 10)
             scores.append(_gauss_q8(d2, (sigma * sigma)[None, :]))
             certs.append(np.array([d.certainty for d in marks], dtype=np.int64))
@@ -484,13 +484,15 @@ def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
     return best
 
 
-def _depth_past_face2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
-    """Squared depth (mm^2) of each point inside a landmark cell past that cell's nearest exposed face (an edge
-    with landmark-free floor across it); 0 outside landmark cells and in cells with no exposed face.
+def _depth_past_face2(ex, ey, dir_x, dir_y, occ: np.ndarray, cell: int) -> np.ndarray:
+    """Squared depth (mm^2) of each point inside a landmark cell past that cell's nearest exposed face the ray
+    (direction dir_x, dir_y) can have entered through: an edge facing the robot with landmark-free floor across
+    it. 0 outside landmark cells and in cells with no such face.
 
     The vision reports a contact on the near face of an obstacle, never inside it: a box distance of 0 inside
     the cell made a pose up to a cell too far forward as likely as the true one, and for a one-cell wall the
-    estimate settled past the face, so its contacts snapped to the far side of the wall.
+    estimate settled past the face, so its contacts snapped to the far side of the wall. Only the faces turned
+    towards the robot count: a one-cell wall's far face is no better a match than its middle.
     """
     rows, cols = occ.shape
     r0 = (rows - 1) - ey // cell
@@ -508,8 +510,8 @@ def _depth_past_face2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
 
     big = cell * cell
     depth = np.full(ex.shape, big, dtype=np.int64)
-    for exposed, d in ((free(rc, cc - 1), fx), (free(rc, cc + 1), cell - fx),
-                       (free(rc + 1, cc), fy), (free(rc - 1, cc), cell - fy)):
+    for exposed, d in (((dir_x > 0) & free(rc, cc - 1), fx), ((dir_x < 0) & free(rc, cc + 1), cell - fx),
+                       ((dir_y > 0) & free(rc + 1, cc), fy), ((dir_y < 0) & free(rc - 1, cc), cell - fy)):
         depth = np.where(exposed, np.minimum(depth, d * d), depth)
     return np.where(inside & (depth < big), depth, 0)
 
