@@ -304,6 +304,23 @@ def test_switch_face_snap_maps_a_contact_beside_an_established_face_to_nothing_n
     assert hidden.grid[7, 8] == 128
 
 
+def test_switch_contact_on_face_weighs_a_contact_inside_a_wall_below_one_on_its_face():
+    rmap = RecencyMap(16, 16, 250)
+    rmap.grid[:, 12] = 200  # a one-cell wall, its west face at x = 3000 mm
+    bearings = [d * 65536 // 360 for d in range(-20, 21, 4)]
+    frame = VisionResult(detections=[Detection(int(1000 / math.cos(b * 2 * math.pi / 65536)), b, "wall", 200)
+                                     for b in bearings], free_rays=[])  # seen from x = 2000 mm, facing east
+    kept = {}
+    for f in (paper(), paper("contact-on-face")):
+        pf = _filter(f)
+        pf.x[:] = np.where(np.arange(pf.n) < pf.n // 2, 2000, 2125)  # half right, half 125 mm too far forward
+        pf.y[:], pf.th[:] = 2000, 0
+        pf.update(frame, rmap)
+        kept[f] = int((pf.x == 2125).sum())  # forward particles left after resampling
+    assert kept[paper()] > 35  # their contacts lie inside the wall's box: a perfect match for the paper
+    assert kept[paper("contact-on-face")] < kept[paper()] - 15
+
+
 def test_filter_params_from_the_method_keep_the_missions_resampler():
     cfg = method.apply(base_cfg(resampler="systematic"), paper())
     app = PhoneApp(cfg, FakeLink(), None, None)
