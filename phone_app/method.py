@@ -103,6 +103,8 @@ FEATURES: tuple[Feature, ...] = (
     Feature("contact-on-face", "weigh a contact inside a landmark cell by its depth past the exposed face, not as 0",
             "FilterParams.contact_on_face (paper: the distance to the landmark's box, 0 inside)",
             _set("filter", contact_on_face=False)),
+    Feature("snap-gate", "map a contact only within 80 mm (along its ray) of a grid line: farther, the cell is a guess",
+            "RecencyParams.snap_max_mm 80 (paper: 0, every contact mapped)", _set("recency", snap_max_mm=0)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam

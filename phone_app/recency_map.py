@@ -59,6 +59,10 @@ class RecencyParams:
     # seen) or one cell past it, along the ray, is not mapped: it is that landmark's face seen from a pose a little
     # off, which made one-cell walls two cells thick. 0 = off (the paper: every contact is mapped where it lands).
     face_snap_min_recency: int = 0
+    # Beyond the paper: map a contact only when it lies within this many mm of ray travel of the grid line it snaps
+    # to. From the right pose it lies on one (walls fill whole cells); half a cell from every line, the pose is
+    # about half a cell off and either cell is a coin toss: the fattening. 0 = off (the paper: every contact).
+    snap_max_mm: int = 0
 
 
 class RecencyMap:
@@ -99,6 +103,19 @@ class RecencyMap:
         px = np.where(vertical, line_x + np.where(dir_x > 0, half, -half), ex)
         py = np.where(vertical, ey, line_y + np.where(dir_y > 0, half, -half))
         return self.cell_of_mm(px, py)
+
+    def _snap_travel_mm(self, ex, ey, dir_x, dir_y):
+        """How far along its ray (mm) each contact point is from the grid line `face_cell` snaps it to. Walls fill
+        whole cells, so from the right pose a contact lies on a grid line, give or take the range error."""
+        cell = self.cell_mm
+        fx = ex % cell
+        fy = ey % cell
+        dist_x = np.minimum(fx, cell - fx)
+        dist_y = np.minimum(fy, cell - fy)
+        far = np.int64(1 << 30)
+        tx = np.where(dir_x != 0, (dist_x << 14) // np.maximum(1, np.abs(dir_x)), far)
+        ty = np.where(dir_y != 0, (dist_y << 14) // np.maximum(1, np.abs(dir_y)), far)
+        return np.minimum(tx, ty)
 
     def _snaps_vertical(self, ex, ey, dir_x, dir_y):
         """Does `face_cell` snap each point to a vertical grid line (else a horizontal one)? The line it is fewer
@@ -177,12 +194,18 @@ class RecencyMap:
                 for i, (r, c) in enumerate(zip(rows.tolist(), cols.tolist(), strict=True)):
                     if 0 <= r < self.rows and 0 <= c < self.cols:
                         keep[i] = not self._beside_established(r, c, vert[i], int(dxs[i]), int(dys[i]))
+            if p.snap_max_mm > 0 and self.depth_mm is None:
+                near = self._snap_travel_mm(ex, ey, cos_q14(ang), sin_q14(ang)) <= p.snap_max_mm
+                keep = [k and bool(n) for k, n in zip(keep, near.tolist(), strict=True)]
             for r, c, code, k in zip(rows.tolist(), cols.tolist(), codes, keep, strict=True):
                 if not (k and 0 <= r < self.rows and 0 <= c < self.cols):
                     continue
                 v = int(self.grid[r, c])
                 self.grid[r, c] = min(255, v + p.increment) if v > 0 else p.new_value
                 self.kind[r, c] = code
+            if p.snap_max_mm > 0:  # a contact not mapped does not mark its cell explored either
+                sel = np.array(keep, dtype=bool)
+                ang, rng = ang[sel], rng[sel]
             ray_samples += self._mark_seen(x0, y0, ang, rng)
         empty = list(result.free_rays)
         if p.clear_before_hits:
