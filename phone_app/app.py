@@ -45,7 +45,6 @@ FALL_POSITION_SD_MM = 60  # ...and the position by about a step
 FALL_SAMPLES = 30  # 0.3 s of lying at 100 Hz
 # The app's recency amounts (the default method's; phone_app.method switches some off): see PhoneConfig.recency.
 APP_RECENCY = RecencyParams(increment=16, decrement=64, max_range_mm=NEAR_MAPPING_RANGE_MM, clear_before_hits=True,
-                            seen_within_mapping_range=True, face_snap_min_recency=176,
                             snap_max_mm=80)
 
 

@@ -117,15 +117,6 @@ class FilterParams:
     step_calibration: bool = True
     step_gain_div: int = 8
     step_scale_max_permille: int = 120
-    # Beyond the paper: jitter every particle by this sd (mm; heading roughen_bau) after each resampling
-    # ("roughening"). Select-with-replacement after every frame of a look collapses the cloud onto a few copies,
-    # 20-30 mm wide while the estimate is 0.1-0.2 m off, and a cloud that narrow cannot follow the evidence back.
-    # 0 = off (the paper).
-    # Beyond the paper: a contact inside a landmark cell is as far from the truth as it lies past the cell's
-    # exposed face, not at distance 0 (see _depth_past_face2). False = the paper's box distance.
-    contact_on_face: bool = True
-    roughen_mm: int = 15
-    roughen_bau: int = 91  # 0.5 deg
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
 
 
@@ -250,8 +241,6 @@ class ParticleFilter:
             ex = self.x[:, None] + ((rng[None, :] * cos_q14(ang)) >> 14)
             ey = self.y[:, None] + ((rng[None, :] * sin_q14(ang)) >> 14)
             d2 = _box_distance2(ex, ey, occ, cell)
-            if p.contact_on_face:
-                d2 = np.maximum(d2, _depth_past_face2(ex, ey, cos_q14(ang), sin_q14(ang), occ, cell))
             sigma = p.sigma_mm + ((rng * p.sigma_permille) >> 10)
             scores.append(_gauss_q8(d2, (sigma * sigma)[None, :]))
             certs.append(np.array([d.certainty for d in marks], dtype=np.int64))
@@ -415,11 +404,6 @@ class ParticleFilter:
             return 0
         idx = self._select(self.n)
         self.x, self.y, self.th = self.x[idx], self.y[idx], self.th[idx]
-        if self.params.roughen_mm:
-            self.x = self.x + self.rng.normal(self.n, self.params.roughen_mm)
-            self.y = self.y + self.rng.normal(self.n, self.params.roughen_mm)
-        if self.params.roughen_bau:
-            self.th = (self.th + self.rng.normal(self.n, self.params.roughen_bau)) % BAU_PER_TURN
         self.w = np.full(self.n, WEIGHT_TOTAL // self.n, dtype=np.int64)
         self.resample_count += 1
         return self.cost.resample(self.n)
@@ -482,38 +466,6 @@ def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
             dy = np.maximum(0, np.maximum(y0 - ey, ey - (y0 + cell)))
             best = np.where(hit, np.minimum(best, dx * dx + dy * dy), best)
     return best
-
-
-def _depth_past_face2(ex, ey, dir_x, dir_y, occ: np.ndarray, cell: int) -> np.ndarray:
-    """Squared depth (mm^2) of each point inside a landmark cell past that cell's nearest exposed face the ray
-    (direction dir_x, dir_y) can have entered through: an edge facing the robot with landmark-free floor across
-    it. 0 outside landmark cells and in cells with no such face.
-
-    The vision reports a contact on the near face of an obstacle, never inside it: a box distance of 0 inside
-    the cell made a pose up to a cell too far forward as likely as the true one, and for a one-cell wall the
-    estimate settled past the face, so its contacts snapped to the far side of the wall. Only the faces turned
-    towards the robot count: a one-cell wall's far face is no better a match than its middle.
-    """
-    rows, cols = occ.shape
-    r0 = (rows - 1) - ey // cell
-    c0 = ex // cell
-    ok = (r0 >= 0) & (r0 < rows) & (c0 >= 0) & (c0 < cols)
-    rc = np.minimum(np.maximum(r0, 0), rows - 1)
-    cc = np.minimum(np.maximum(c0, 0), cols - 1)
-    inside = ok & occ[rc, cc]
-    fx = ex - cc * cell  # 0..cell from the cell's west edge
-    fy = ey - (rows - 1 - rc) * cell  # 0..cell from its south edge
-
-    def free(r, c):  # landmark-free floor across an edge (the arena's outside is no face)
-        ins = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-        return ins & ~occ[np.minimum(np.maximum(r, 0), rows - 1), np.minimum(np.maximum(c, 0), cols - 1)]
-
-    big = cell * cell
-    depth = np.full(ex.shape, big, dtype=np.int64)
-    for exposed, d in (((dir_x > 0) & free(rc, cc - 1), fx), ((dir_x < 0) & free(rc, cc + 1), cell - fx),
-                       ((dir_y > 0) & free(rc + 1, cc), fy), ((dir_y < 0) & free(rc - 1, cc), cell - fy)):
-        depth = np.where(exposed, np.minimum(depth, d * d), depth)
-    return np.where(inside & (depth < big), depth, 0)
 
 
 def _product_update(w, score, cert, crossings, p) -> np.ndarray:

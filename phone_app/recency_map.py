@@ -50,18 +50,9 @@ class RecencyParams:
     # landmark circle: one frame with the pose a little off, or one blurred frame that missed the wall, erased a
     # landmark however often it had been seen.
     max_crossings_per_frame: int = 0
-    # Beyond the paper: mark a cell explored (`seen`) only where a ray passes within `max_range_mm`, the range out to
-    # which an obstacle would have been mapped. Free rays reach 2 m (long vision), so without it a block beyond the
-    # mapping range, or a corner a ray grazed with the heading a little off, counted as explored floor: no frontier
-    # led a robot close enough to map it (False = every ray's whole length, the paper's reading).
-    seen_within_mapping_range: bool = False
-    # Beyond the paper: a contact landing one cell short of a landmark of at least this recency (on floor already
-    # seen) or one cell past it, along the ray, is not mapped: it is that landmark's face seen from a pose a little
-    # off, which made one-cell walls two cells thick. 0 = off (the paper: every contact is mapped where it lands).
-    face_snap_min_recency: int = 0
     # Beyond the paper: map a contact only when it lies within this many mm of ray travel of the grid line it snaps
     # to. From the right pose it lies on one (walls fill whole cells); half a cell from every line, the pose is
-    # about half a cell off and either cell is a coin toss: the fattening. 0 = off (the paper: every contact).
+    # about half a cell off and either cell is a guess: the fattening. 0 = off (the paper: every contact).
     snap_max_mm: int = 0
 
 
@@ -97,16 +88,22 @@ class RecencyMap:
         """Cell behind the face a contact point lies on: snap to the nearest grid line, step into the far side."""
         cell = self.cell_mm
         half = cell >> 1
+        fx = ex % cell
+        fy = ey % cell
+        dist_x = np.minimum(fx, cell - fx)  # to the nearest vertical edge line
+        dist_y = np.minimum(fy, cell - fy)
         line_x = ((ex + half) // cell) * cell
         line_y = ((ey + half) // cell) * cell
-        vertical = self._snaps_vertical(ex, ey, dir_x, dir_y)
+        # the line the point is fewer ray-travel mm from (range error moves the point along the ray)
+        vertical = (dist_x * np.abs(dir_y) <= dist_y * np.abs(dir_x)) & (dir_x != 0) | (dir_y == 0)
         px = np.where(vertical, line_x + np.where(dir_x > 0, half, -half), ex)
         py = np.where(vertical, ey, line_y + np.where(dir_y > 0, half, -half))
         return self.cell_of_mm(px, py)
 
-    def _snap_travel_mm(self, ex, ey, dir_x, dir_y):
-        """How far along its ray (mm) each contact point is from the grid line `face_cell` snaps it to. Walls fill
-        whole cells, so from the right pose a contact lies on a grid line, give or take the range error."""
+    def snap_travel_mm(self, ex, ey, dir_x, dir_y):
+        """How far along its ray (mm) each contact point is from the nearest grid line it could snap to (the one
+        `face_cell` picks). Walls fill whole cells, so from the right pose a contact lies on a grid line, give or
+        take the range error."""
         cell = self.cell_mm
         fx = ex % cell
         fy = ey % cell
@@ -116,33 +113,6 @@ class RecencyMap:
         tx = np.where(dir_x != 0, (dist_x << 14) // np.maximum(1, np.abs(dir_x)), far)
         ty = np.where(dir_y != 0, (dist_y << 14) // np.maximum(1, np.abs(dir_y)), far)
         return np.minimum(tx, ty)
-
-    def _snaps_vertical(self, ex, ey, dir_x, dir_y):
-        """Does `face_cell` snap each point to a vertical grid line (else a horizontal one)? The line it is fewer
-        ray-travel mm from (a range error moves the point along the ray)."""
-        cell = self.cell_mm
-        fx = ex % cell
-        fy = ey % cell
-        dist_x = np.minimum(fx, cell - fx)  # to the nearest vertical edge line
-        dist_y = np.minimum(fy, cell - fy)
-        return (dist_x * np.abs(dir_y) <= dist_y * np.abs(dir_x)) & (dir_x != 0) | (dir_y == 0)
-
-    def _beside_established(self, r: int, c: int, vertical: bool, dir_x: int, dir_y: int) -> bool:
-        """`face-snap` (beyond the paper): cell (r, c), holding no established landmark, is next to one along the
-        ray, across the grid line the contact snapped to: the landmark just behind it, with (r, c) floor already
-        seen (the pose a little short), or just in front of it (the pose a little long: the ray cannot have passed
-        through a landmark). A contact landing there is most likely that landmark's face, not a new obstacle."""
-        need = self.params.face_snap_min_recency
-        if int(self.grid[r, c]) >= need:
-            return False
-        sc = (1 if dir_x > 0 else -1) if vertical else 0
-        sr = 0 if vertical else (-1 if dir_y > 0 else 1)
-        for k, must_be_seen in ((1, True), (-1, False)):
-            br, bc = r + k * sr, c + k * sc
-            if (0 <= br < self.rows and 0 <= bc < self.cols and int(self.grid[br, bc]) >= need
-                    and (self.seen[r, c] or not must_be_seen)):
-                return True
-        return False
 
     def cell_centre_mm(self, row, col):
         half = self.cell_mm >> 1
@@ -182,30 +152,21 @@ class RecencyMap:
                 rng = rng + self.depth_mm
             ex = x0 + ((rng * cos_q14(ang)) >> 14)
             ey = y0 + ((rng * sin_q14(ang)) >> 14)
+            if p.snap_max_mm > 0 and self.depth_mm is None:  # snap-gate: a contact off every line is not mapped,
+                near = self.snap_travel_mm(ex, ey, cos_q14(ang), sin_q14(ang)) <= p.snap_max_mm  # nor explored
+                marks = [d for d, k in zip(marks, near.tolist(), strict=True) if k]
+                ang, rng, ex, ey = ang[near], rng[near], ex[near], ey[near]
             if self.depth_mm is None:
                 rows, cols = self.face_cell(ex, ey, cos_q14(ang), sin_q14(ang))
             else:
                 rows, cols = self.cell_of_mm(ex, ey)
             codes = [_CLASS_CODE[d.cls] for d in marks]
-            keep = [True] * len(marks)
-            if p.face_snap_min_recency > 0 and self.depth_mm is None:
-                dxs, dys = cos_q14(ang), sin_q14(ang)
-                vert = self._snaps_vertical(ex, ey, dxs, dys).tolist()
-                for i, (r, c) in enumerate(zip(rows.tolist(), cols.tolist(), strict=True)):
-                    if 0 <= r < self.rows and 0 <= c < self.cols:
-                        keep[i] = not self._beside_established(r, c, vert[i], int(dxs[i]), int(dys[i]))
-            if p.snap_max_mm > 0 and self.depth_mm is None:
-                near = self._snap_travel_mm(ex, ey, cos_q14(ang), sin_q14(ang)) <= p.snap_max_mm
-                keep = [k and bool(n) for k, n in zip(keep, near.tolist(), strict=True)]
-            for r, c, code, k in zip(rows.tolist(), cols.tolist(), codes, keep, strict=True):
-                if not (k and 0 <= r < self.rows and 0 <= c < self.cols):
+            for r, c, code in zip(rows.tolist(), cols.tolist(), codes, strict=True):
+                if not (0 <= r < self.rows and 0 <= c < self.cols):
                     continue
                 v = int(self.grid[r, c])
                 self.grid[r, c] = min(255, v + p.increment) if v > 0 else p.new_value
                 self.kind[r, c] = code
-            if p.snap_max_mm > 0:  # a contact not mapped does not mark its cell explored either
-                sel = np.array(keep, dtype=bool)
-                ang, rng = ang[sel], rng[sel]
             ray_samples += self._mark_seen(x0, y0, ang, rng)
         empty = list(result.free_rays)
         if p.clear_before_hits:
@@ -229,8 +190,6 @@ class RecencyMap:
                 newv = np.maximum(0, self.grid[lr, lc].astype(np.int64) - count)
                 self.grid[lr, lc] = newv.astype(np.uint8)
                 self.kind[lr[newv == 0], lc[newv == 0]] = FREE
-            if p.seen_within_mapping_range and p.max_range_mm is not None:
-                length = np.minimum(length, p.max_range_mm)
             ray_samples += self._mark_seen(x0, y0, ang, length)
         self.last_cycles = self.cost.map_observe(len(marks), ray_samples, circle_tests)
         return self.last_cycles

@@ -259,68 +259,6 @@ def test_switch_clear_start_walks_out_of_the_start_cell_first():
     assert cmd is not None and cmd.kind == "forward" and cmd.reason == "clear_start"
 
 
-def test_switch_near_seen_counts_floor_explored_only_within_the_mapping_range():
-    pose = (125, 2125, 0)  # facing east along row 7 from its first cell
-    frame = VisionResult(detections=[], free_rays=[(0, 2000)])  # the floor seen empty out to 2 m
-    maps = {f: _recency(f) for f in (paper(), paper("near-seen"), paper("near-mapping", "near-seen"))}
-    for m in maps.values():
-        m.observe(pose, frame)
-    explored = {f: int(np.flatnonzero(m.seen[7]).max()) for f, m in maps.items()}  # farthest cell marked seen
-    assert explored[paper()] == 8  # 125 + 2000 mm: cell 8
-    assert explored[paper("near-seen")] == 6  # 125 + 1500 mm (the paper's mapping range): cell 6
-    assert explored[paper("near-mapping", "near-seen")] == 5  # 125 + 1200 mm: cell 5
-    assert all(int(m.seen.sum()) == int(m.seen[7].sum()) for m in maps.values())
-
-
-def test_switch_roughening_jitters_the_resampled_copies():
-    rmap = RecencyMap(16, 16, 250)
-    rmap.grid[8, 12] = 200  # a landmark 1 m east of the cloud
-    frame = VisionResult(detections=[Detection(1000, 0, "wall", 200)], free_rays=[])
-    distinct = {}
-    for f in (paper(), paper("roughening")):
-        pf = _filter(f)
-        pf.update(frame, rmap)
-        assert pf.resample_count == 1
-        distinct[f] = len(set(zip(pf.x.tolist(), pf.y.tolist(), pf.th.tolist(), strict=True)))
-    assert distinct[paper()] < 80  # select-with-replacement: copies of the likely particles
-    assert distinct[paper("roughening")] == 100
-
-
-def test_switch_face_snap_maps_a_contact_beside_an_established_face_to_nothing_new():
-    pose = (1000, 2125, 0)  # facing east along row 7
-    short = VisionResult(detections=[Detection(1100, 0, "wall", 200)], free_rays=[])  # lands in column 8
-    long = VisionResult(detections=[Detection(1350, 0, "wall", 200)], free_rays=[])  # lands in column 9
-    for frame, landmark, lands, seen in ((short, 9, 8, True), (long, 8, 9, False)):
-        maps = {f: _recency(f) for f in (paper(), paper("face-snap"))}
-        for m in maps.values():
-            m.grid[7, landmark] = 200  # a landmark seen several times, just behind / in front of where it lands
-            m.seen[7, lands] = seen
-            m.observe(pose, frame)
-        assert maps[paper()].grid[7, lands] == 128
-        assert maps[paper("face-snap")].grid[7, lands] == 0 and maps[paper("face-snap")].grid[7, landmark] == 200
-    hidden = _recency(paper("face-snap"))  # the far column of a thick block, never seen: mapped where it lands
-    hidden.grid[7, 9] = 200
-    hidden.observe(pose, short)
-    assert hidden.grid[7, 8] == 128
-
-
-def test_switch_contact_on_face_weighs_a_contact_inside_a_wall_below_one_on_its_face():
-    rmap = RecencyMap(16, 16, 250)
-    rmap.grid[:, 12] = 200  # a one-cell wall, its west face at x = 3000 mm
-    bearings = [d * 65536 // 360 for d in range(-20, 21, 4)]
-    frame = VisionResult(detections=[Detection(int(1000 / math.cos(b * 2 * math.pi / 65536)), b, "wall", 200)
-                                     for b in bearings], free_rays=[])  # seen from x = 2000 mm, facing east
-    kept = {}
-    for f in (paper(), paper("contact-on-face")):
-        pf = _filter(f)
-        pf.x[:] = np.where(np.arange(pf.n) < pf.n // 2, 2000, 2125)  # half right, half 125 mm too far forward
-        pf.y[:], pf.th[:] = 2000, 0
-        pf.update(frame, rmap)
-        kept[f] = int((pf.x == 2125).sum())  # forward particles left after resampling
-    assert kept[paper()] > 35  # their contacts lie inside the wall's box: a perfect match for the paper
-    assert kept[paper("contact-on-face")] < kept[paper()] - 15
-
-
 def test_switch_snap_gate_maps_only_contacts_near_a_grid_line():
     pose = (1000, 2125, 0)  # facing east along row 7
     on_line = VisionResult(detections=[Detection(1240, 0, "wall", 200)], free_rays=[])  # 10 mm short of x = 2250
