@@ -10,6 +10,7 @@ Rules, exactly as the paper states them, with the free choices as documented par
 - detections beyond `max_range_mm` (default 1500 mm) are not mapped: a 0.7 deg pitch sway is a 6 % range error
   there, enough to land a contact in the wrong cell (they still count for the filter and free rays keep 2 m).
 - `clear_before_hits` (off = the paper) also treats the ray up to each detection, less a margin, as empty.
+- `snap_max_mm` (off = the paper) maps a contact only when it lies that close (mm of ray travel) to a grid line.
 Step sizes 4/4 and the 1.5 m mapping range were chosen on arena1-3 with the true pose (docs/perception.md).
 Where the detection lands: vision reports the ground contact on the obstacle's near face. By default
 (`depth_offset_mm=None`) the point is snapped to the cell edge line it is fewest mm of ray travel away from (a
