@@ -44,8 +44,7 @@ FALL_HEADING_SD_BAU = 2731  # after a fall and a getup the heading is uncertain 
 FALL_POSITION_SD_MM = 60  # ...and the position by about a step
 FALL_SAMPLES = 30  # 0.3 s of lying at 100 Hz
 # The app's recency amounts (the default method's; phone_app.method switches some off): see PhoneConfig.recency.
-APP_RECENCY = RecencyParams(increment=16, decrement=64, max_range_mm=NEAR_MAPPING_RANGE_MM, clear_before_hits=True,
-                            snap_max_mm=80)
+APP_RECENCY = RecencyParams(increment=16, decrement=64, max_range_mm=NEAR_MAPPING_RANGE_MM, clear_before_hits=True)
 
 
 @dataclass

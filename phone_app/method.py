@@ -91,8 +91,6 @@ FEATURES: tuple[Feature, ...] = (
             "PhoneConfig.share_min_recency 144 / _crowded 176 (paper: 1, every landmark)", _no_share_threshold),
     Feature("clear-start", "a robot another follows first walks 40 cm out of the start cell",
             "PhoneConfig.clear_start_mm 400 (paper: 0, explore at once)", _set("phone", clear_start_mm=0)),
-    Feature("snap-gate", "map a contact only within 80 mm (along its ray) of a grid line: farther, the cell is a guess",
-            "RecencyParams.snap_max_mm 80 (paper: 0, every contact mapped)", _set("recency", snap_max_mm=0)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam

@@ -10,7 +10,6 @@ Rules, exactly as the paper states them, with the free choices as documented par
 - detections beyond `max_range_mm` (default 1500 mm) are not mapped: a 0.7 deg pitch sway is a 6 % range error
   there, enough to land a contact in the wrong cell (they still count for the filter and free rays keep 2 m).
 - `clear_before_hits` (off = the paper) also treats the ray up to each detection, less a margin, as empty.
-- `snap_max_mm` (off = the paper) maps a contact only when it lies that close (mm of ray travel) to a grid line.
 Step sizes 4/4 and the 1.5 m mapping range were chosen on arena1-3 with the true pose (docs/perception.md).
 Where the detection lands: vision reports the ground contact on the obstacle's near face. By default
 (`depth_offset_mm=None`) the point is snapped to the cell edge line it is fewest mm of ray travel away from (a
@@ -51,10 +50,6 @@ class RecencyParams:
     # landmark circle: one frame with the pose a little off, or one blurred frame that missed the wall, erased a
     # landmark however often it had been seen.
     max_crossings_per_frame: int = 0
-    # Beyond the paper: map a contact only when it lies within this many mm of ray travel of the grid line it snaps
-    # to. From the right pose it lies on one (walls fill whole cells); half a cell from every line, the pose is
-    # about half a cell off and either cell is a guess: the fattening. 0 = off (the paper: every contact).
-    snap_max_mm: int = 0
 
 
 class RecencyMap:
@@ -101,20 +96,6 @@ class RecencyMap:
         py = np.where(vertical, ey, line_y + np.where(dir_y > 0, half, -half))
         return self.cell_of_mm(px, py)
 
-    def snap_travel_mm(self, ex, ey, dir_x, dir_y):
-        """How far along its ray (mm) each contact point is from the nearest grid line it could snap to (the one
-        `face_cell` picks). Walls fill whole cells, so from the right pose a contact lies on a grid line, give or
-        take the range error."""
-        cell = self.cell_mm
-        fx = ex % cell
-        fy = ey % cell
-        dist_x = np.minimum(fx, cell - fx)
-        dist_y = np.minimum(fy, cell - fy)
-        far = np.int64(1 << 30)
-        tx = np.where(dir_x != 0, (dist_x << 14) // np.maximum(1, np.abs(dir_x)), far)
-        ty = np.where(dir_y != 0, (dist_y << 14) // np.maximum(1, np.abs(dir_y)), far)
-        return np.minimum(tx, ty)
-
     def cell_centre_mm(self, row, col):
         half = self.cell_mm >> 1
         return col * self.cell_mm + half, (self.rows - 1 - row) * self.cell_mm + half
@@ -153,10 +134,6 @@ class RecencyMap:
                 rng = rng + self.depth_mm
             ex = x0 + ((rng * cos_q14(ang)) >> 14)
             ey = y0 + ((rng * sin_q14(ang)) >> 14)
-            if p.snap_max_mm > 0 and self.depth_mm is None:  # snap-gate: a contact off every line is not mapped,
-                near = self.snap_travel_mm(ex, ey, cos_q14(ang), sin_q14(ang)) <= p.snap_max_mm  # nor explored
-                marks = [d for d, k in zip(marks, near.tolist(), strict=True) if k]
-                ang, rng, ex, ey = ang[near], rng[near], ex[near], ey[near]
             if self.depth_mm is None:
                 rows, cols = self.face_cell(ex, ey, cos_q14(ang), sin_q14(ang))
             else:

@@ -259,19 +259,6 @@ def test_switch_clear_start_walks_out_of_the_start_cell_first():
     assert cmd is not None and cmd.kind == "forward" and cmd.reason == "clear_start"
 
 
-def test_switch_snap_gate_maps_only_contacts_near_a_grid_line():
-    pose = (1000, 2125, 0)  # facing east along row 7
-    on_line = VisionResult(detections=[Detection(1240, 0, "wall", 200)], free_rays=[])  # 10 mm short of x = 2250
-    mid_cell = VisionResult(detections=[Detection(1125, 0, "wall", 200)], free_rays=[])  # x = 2125: 125 mm from both
-    for frame, mapped_with_gate in ((on_line, True), (mid_cell, False)):
-        maps = {f: _recency(f) for f in (paper(), paper("snap-gate"))}
-        for m in maps.values():
-            m.observe(pose, frame)
-        assert int((maps[paper()].grid > 0).sum()) == 1
-        assert int((maps[paper("snap-gate")].grid > 0).sum()) == int(mapped_with_gate)
-        assert bool(maps[paper("snap-gate")].seen[7, 8]) == mapped_with_gate  # nor is its cell marked explored
-
-
 def test_filter_params_from_the_method_keep_the_missions_resampler():
     cfg = method.apply(base_cfg(resampler="systematic"), paper())
     app = PhoneApp(cfg, FakeLink(), None, None)
