@@ -281,7 +281,10 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
                 # the scheduler's HTTP endpoint (health, metrics) is up even without a dashboard, by default on
                 # 8787: a second sweep on the host then warned and moved. Any free loopback port, no dashboard.
                 scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
-                silence_logs=logging.ERROR))
+                # CRITICAL, not ERROR: when a sweep is interrupted the scheduler may close before a worker's next
+                # heartbeat, which Dask logs as an ERROR with a traceback on the user's terminal; a run's own
+                # failure still reaches us through its future.
+                silence_logs=logging.CRITICAL))
             client = stack.enter_context(Client(cluster))
         else:
             client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT_S))
