@@ -155,6 +155,7 @@ class PacketParser:
     max_params: int = DEFAULT_MAX_PARAMS
     keep_bad: bool = False
     gap_us: int = INTRA_PACKET_GAP_US
+    kept: int = PARSED_KEPT  # whole good packets remembered by their bytes (`_seen`), the oldest forgotten first
     counters: ParserCounters = field(default_factory=ParserCounters)
     _buf: bytearray = field(default_factory=bytearray)
     _last_us: int | None = None
@@ -195,7 +196,7 @@ class PacketParser:
                     counters.packets += 1
                     packet = Packet(body[0], body[2], body[3:])
                     if type(data) is bytes:
-                        if len(seen) >= PARSED_KEPT:
+                        if len(seen) >= self.kept:
                             del seen[next(iter(seen))]  # the oldest
                         seen[data] = packet
                     return [packet]

@@ -31,7 +31,12 @@ from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
-GOAL_WRITES_KEPT = 1024  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
+# Decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write), and whole packets its parser remembers (the goal
+# writes again, the guard's READs and the rest). A walk's playback sends about 1300 distinct goal rows in its first
+# simulated minute and about 1400 in five (counted on arena1), so both hold a whole walk: with fewer, the oldest
+# are forgotten while they are still in use, and each forgotten packet is parsed, checked and decoded again.
+GOAL_WRITES_KEPT = 2048
+PACKETS_KEPT = GOAL_WRITES_KEPT + 256
 # Goal SYNC WRITE parameters after the address and size, by servo count: (id, goal low, goal high) per servo.
 _GOAL_LAYOUTS: dict[int, struct.Struct] = {}
 
@@ -96,7 +101,7 @@ class ServoBus:
             for s in self.servos:
                 s.supply = self.battery
                 s._update_conditions()
-        self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True)
+        self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True, kept=PACKETS_KEPT)
         self.reindex()
 
     @classmethod
@@ -458,16 +463,20 @@ class LocalBusPort:
     def exchange(self, packet: bytes) -> bytes | None:
         """`write(packet)` then `read()`: the replies' bytes; None, with nothing done, when only the general path
         can say. The same `ServoBus.handle` answers (faults and all), with the same counters and byte counts,
-        without the copy, the reply queue and the second call; only for a packet the bus's parser already knows
-        (a whole good packet: its cache) on an idle, untapped, untimed port, which is where the two agree."""
-        if type(packet) is not bytes:
+        without the copy, the reply queue and the second call; only on an idle (no reply waiting), untapped,
+        untimed port, which is where the two agree. A packet the bus's parser already knows whole (its cache) on
+        an empty parser goes straight to `handle`; any other bytes go through `feed_timed` as `write` feeds them
+        (with no clock, `write` passes no time either)."""
+        if type(packet) is not bytes or self.closed or self.tap is not None or self.clock is not None or self._ready:
             return None
-        parser = self.bus.parser
+        bus = self.bus
+        parser = bus.parser
         p = parser._seen.get(packet)
-        if p is None or self.closed or self.tap is not None or self.clock is not None or self._ready or parser._buf:
-            return None
-        parser.counters.packets += 1
-        replies = self.bus.handle(p)
+        if p is not None and not parser._buf:
+            parser.counters.packets += 1
+            replies = bus.handle(p)
+        else:  # a packet not parsed before (a new goal row), or bytes joining half a packet: as `write` feeds them
+            replies = bus.feed_timed(packet)
         self.bytes_written += len(packet)
         if not replies:
             return b""

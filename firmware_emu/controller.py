@@ -38,7 +38,7 @@ FIRMWARE_VERSION = (1, 0)
 JOINTS = tuple(range(1, 19))
 FLASH_READ_MAX = 512
 GUARD_READ_ADDR, GUARD_READ_LEN = ct.PRESENT_LOAD, 4  # load (2), voltage, temperature
-GOAL_PACKETS_KEPT = 1024  # built goal SYNC WRITEs kept per controller (a walk replays a few hundred rows)
+GOAL_PACKETS_KEPT = 2048  # built goal SYNC WRITEs kept per controller (a walk's ~1400 distinct rows: bus.py)
 
 
 class HostMux:

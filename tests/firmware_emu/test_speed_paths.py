@@ -441,7 +441,8 @@ def test_goal_writes_decoded_in_one_unpack_are_the_bytewise_decode():
 def test_a_fused_exchange_is_write_then_read():
     """`LocalBusPort.exchange` against `write` + `read` on a twin bus, over every kind of instruction (replies,
     none, several, bad checksums, faults switched on and off): the same bytes back, every counter and servo state
-    the same; where it declines (a packet not parsed before), the general path is the answer."""
+    the same, packets never seen before and packets cut in two included; where it declines (a reply waiting),
+    the general path is the answer."""
     rng = random.Random(21)
     fused, plain = _bank(6), _bank(6)
     fused_port, plain_port = LocalBusPort(fused), LocalBusPort(plain)
@@ -453,8 +454,13 @@ def test_a_fused_exchange_is_write_then_read():
              lambda: dx.read(4, 40, 4)[:-1] + b"\x00",  # a bad checksum: never remembered, always declined
              lambda: dx.instruction(2, 0x55)]  # an unknown instruction
     taken = 0
+    rest = b""
     for step in range(3000):
-        packet = rng.choice(kinds)()
+        packet = rest or rng.choice(kinds)()
+        rest = b""
+        if rng.random() < 0.03:  # half a packet now, the rest next step: the parser holds it in between
+            cut = rng.randrange(1, len(packet))
+            packet, rest = packet[:cut], packet[cut:]
         if rng.random() < 0.02:
             fault = rng.choice(["echo", "wrong_checksum", "stray_byte", "reply_to_broadcast"])
             value = not getattr(fused.faults, fault)
@@ -471,7 +477,7 @@ def test_a_fused_exchange_is_write_then_read():
         assert _port_state(fused_port) == _port_state(plain_port), step
         for bus in (fused, plain):
             bus.advance(8000)
-    assert taken > 1000
+    assert taken == 3000
     fused_port.write(dx.instruction(1, dx.PING))  # a reply waiting: declined
     assert fused_port.exchange(dx.instruction(1, dx.PING)) is None
 
