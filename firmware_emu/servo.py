@@ -114,6 +114,9 @@ class AX12:
         self._asleep = False
         self._rest_present = position
         self._rest_ext = 0.0
+        # The Present Voltage and Present Temperature bytes of the last guard poll, with their floats (`_load_block`).
+        self._volts_byte: tuple[float | None, int] = (None, 0)
+        self._temperature_byte: tuple[float | None, int] = (None, 0)
         self.power_on()
 
     # ------------------------------------------------------------------------------------------------ loads
@@ -268,15 +271,32 @@ class AX12:
 
     def _load_block(self) -> bytes:
         """`_sync_present(40, 44)` and the four bytes it leaves at 40..43, written out: the same fields by the same
-        arithmetic, without the range tests of the live registers it does not touch."""
+        arithmetic, without the range tests of the live registers it does not touch.
+
+        Most polls find the motor idle (torque 0.0: a servo at rest, 73 % of a mission's polls) and the supply
+        and the case where they were at the last poll, so those three cases skip their float-to-byte arithmetic:
+        a torque of 0.0 (or -0.0) is a load of 0 whatever the stall (0 / stall rounds to 0, and a stall of 0 or
+        less gives 0 too); the voltage and temperature bytes are kept with the float each came from and taken
+        again while the float is equal (equal floats give equal bytes; a NaN is never equal and still raises)."""
         t = self.table
-        stall = STALL_TORQUE_12V_NM * self.supply.voltage / NOMINAL_SUPPLY_V  # _stall_nm()
         torque = self.motor_torque_nm
-        load = min(1023, int(round(abs(torque) / stall * 1023))) if stall > 0 else 0
-        v = load | (1024 if torque < 0 and load else 0)
-        t[_LOAD], t[_LOAD + 1] = v & 0xFF, (v >> 8) & 0xFF
-        t[ct.PRESENT_VOLTAGE] = min(255, int(round(self.supply.voltage * 10))) & 0xFF
-        t[ct.PRESENT_TEMPERATURE] = min(255, max(0, int(round(self.temperature_c)))) & 0xFF
+        volts = self.supply.voltage
+        if torque:
+            stall = STALL_TORQUE_12V_NM * volts / NOMINAL_SUPPLY_V  # _stall_nm()
+            load = min(1023, int(round(abs(torque) / stall * 1023))) if stall > 0 else 0
+            v = load | (1024 if torque < 0 and load else 0)
+            t[_LOAD], t[_LOAD + 1] = v & 0xFF, (v >> 8) & 0xFF
+        else:
+            t[_LOAD] = t[_LOAD + 1] = 0
+        memo = self._volts_byte
+        if volts != memo[0]:
+            memo = self._volts_byte = (volts, min(255, int(round(volts * 10))) & 0xFF)
+        t[ct.PRESENT_VOLTAGE] = memo[1]
+        temperature = self.temperature_c
+        memo = self._temperature_byte
+        if temperature != memo[0]:
+            memo = self._temperature_byte = (temperature, min(255, max(0, int(round(temperature)))) & 0xFF)
+        t[ct.PRESENT_TEMPERATURE] = memo[1]
         return bytes(t[_LOAD : _LOAD + 4])
 
     def _check_write(self, addr: int, data: bytes) -> int:

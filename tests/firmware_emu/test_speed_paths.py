@@ -505,3 +505,33 @@ def test_the_load_block_read_is_the_general_live_register_sync():
         assert error == s.errors
         cases += data[1] >= 4  # a CW load (bit 10) among them
     assert cases > 20
+
+
+def test_the_load_block_kept_bytes_are_the_arithmetic_poll_after_poll():
+    """`_load_block` skips the load arithmetic for an idle motor and keeps the voltage and temperature bytes with
+    their floats: polled again and again while torque, supply and temperature change (often back to a value seen
+    before, 0.0 and -0.0 among them, a dead supply too), every poll's four bytes are `_sync_present(40, 44)`'s."""
+    from firmware_emu.servo import FixedSupply
+
+    rng = random.Random(12)
+    s = AX12(7)
+    supplies = [FixedSupply(), FixedSupply(11.96), FixedSupply(0.0), FixedSupply(7.04)]
+    kept = 0
+    for poll in range(3000):
+        if rng.random() < 0.3:
+            s.motor_torque_nm = rng.choice([0.0, -0.0, 0.0, 0.7, -0.7, 1.4999, -2.2, 1e-12])
+        if rng.random() < 0.1:
+            s.supply = rng.choice(supplies)
+        if rng.random() < 0.2:
+            s.temperature_c = rng.choice([32.0, 32.4999, 32.5, 70.2, -3.0, 300.0])
+        before = (s._volts_byte, s._temperature_byte)
+        error, data = s.read(ct.PRESENT_LOAD, 4)
+        kept += before == (s._volts_byte, s._temperature_byte)
+        s.table[ct.PRESENT_LOAD : ct.PRESENT_LOAD + 4] = b"\xaa\xaa\xaa\xaa"
+        s._sync_present(ct.PRESENT_LOAD, ct.PRESENT_LOAD + 4)
+        assert data == bytes(s.table[ct.PRESENT_LOAD : ct.PRESENT_LOAD + 4]), poll
+        assert error == s.errors
+    assert kept > 1000
+    s.supply = FixedSupply(math.nan)  # the arithmetic raises on a NaN: so does the kept path
+    with pytest.raises(ValueError):
+        s.read(ct.PRESENT_LOAD, 4)
