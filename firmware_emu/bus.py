@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import struct
-from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -39,6 +38,8 @@ GOAL_WRITES_KEPT = 2048
 PACKETS_KEPT = GOAL_WRITES_KEPT + 256
 # Goal SYNC WRITE parameters after the address and size, by servo count: (id, goal low, goal high) per servo.
 _GOAL_LAYOUTS: dict[int, struct.Struct] = {}
+# One int object per goal in range, shared by every decoded goal write (a kept write then holds references only).
+_GOAL_INTS = tuple(range(1024))
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -131,7 +132,7 @@ class ServoBus:
         self._top_id = max((s.id for s in self.servos), default=0)
         # Goal SYNC WRITEs decoded to (servo, goal) pairs, by their parameter bytes (the same packet comes back
         # while a pose is held or a step replays); valid until the next reindex.
-        self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], array]] = {}
+        self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], tuple[int, ...]]] = {}
         self._goal_servos: dict[bytes, tuple[AX12, ...]] = {}  # by the packet's id bytes
 
     def _listening(self, servo: AX12) -> bool:
@@ -344,7 +345,7 @@ class ServoBus:
         if writes is not None and len(self._single) == len(self.servos):
             # A goal write decoded before: these bytes passed every check below then and nothing they depend on
             # has changed (a reindex forgets them), so straight to the servos' goal setter.
-            for servo, goal in zip(writes[0], writes[1], strict=True):
+            for servo, goal in zip(*writes, strict=True):
                 if goal != servo._goal:
                     servo._write_goal(goal)
             return
@@ -377,10 +378,11 @@ class ServoBus:
                     if self._listening(s):
                         s.write(addr, params[i + 1 : i + 1 + size])
 
-    def _decode_goals(self, params: bytes) -> tuple[tuple[AX12, ...], array]:
-        """A goal SYNC WRITE's (servos, goals) in packet order, ids not on the bus left out; kept by its bytes. The
-        servos tuple is shared by every packet to the same ids and the goals are 2 bytes each, so the 1024 kept
-        cost about 250 bytes apiece."""
+    def _decode_goals(self, params: bytes) -> tuple[tuple[AX12, ...], tuple[int, ...]]:
+        """A goal SYNC WRITE's (servos, goals) in packet order, ids not on the bus left out, the two tuples as long
+        as each other; kept by its bytes. The servos tuple is shared by every packet to the same ids and the goals
+        are references to shared ints, so a kept write costs about 200 bytes for its goals (a tuple, not an
+        `array`: the goal loop every tick then takes ints as they are instead of making one per servo)."""
         single, ids = self._single, params[2::3]
         servos = self._goal_servos.get(ids)
         if servos is None:
@@ -391,10 +393,10 @@ class ServoBus:
             layout = _GOAL_LAYOUTS.get(len(ids))
             if layout is None:
                 layout = _GOAL_LAYOUTS[len(ids)] = struct.Struct("<" + "xH" * len(ids))
-            goals = array("H", layout.unpack_from(params, 2))
+            raw = layout.unpack_from(params, 2)
         else:
-            goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
-                                if sid in single))
+            raw = [lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True) if sid in single]
+        goals = tuple([_GOAL_INTS[g] if g < 1024 else g for g in raw])
         if len(self._goal_writes) >= GOAL_WRITES_KEPT:
             del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
         self._goal_writes[params] = (servos, goals)

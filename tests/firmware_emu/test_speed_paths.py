@@ -435,7 +435,7 @@ def test_goal_writes_decoded_in_one_unpack_are_the_bytewise_decode():
         servos, decoded = bus._decode_goals(params)
         on_bus = [(sid, g) for sid, g in zip(ids, goals, strict=True) if 1 <= sid <= 18]
         assert [s.id for s in servos] == [sid for sid, _ in on_bus]
-        assert list(decoded) == [g for _, g in on_bus]
+        assert type(decoded) is tuple and list(decoded) == [g for _, g in on_bus]
 
 
 def test_a_fused_exchange_is_write_then_read():
