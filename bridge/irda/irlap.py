@@ -158,6 +158,18 @@ def s_frame(conn: int, command: bool, stype: SType, nr: int, pf: bool) -> Frame:
 _s_frames: dict[tuple[int, bool, int], Frame] = {}
 
 
+def s_frame_bytes(conn: int, command: bool, stype: SType, nr: int) -> bytes:
+    """`s_frame(conn, command, stype, nr, True).encode()`, built once per frame (a poll or an idle answer)."""
+    key = (conn, command, ((nr % MOD) << 5) | PF | int(stype))
+    data = _s_frame_bytes.get(key)
+    if data is None:
+        data = _s_frame_bytes[key] = s_frame(conn, command, stype, nr, True).encode()
+    return data
+
+
+_s_frame_bytes: dict[tuple[int, bool, int], bytes] = {}  # as many as `_s_frames`
+
+
 def u_frame(conn: int, command: bool, utype: UType, pf: bool, info: bytes = b"") -> Frame:
     return Frame(conn, command, int(utype) | (PF if pf else 0), info)
 
@@ -416,6 +428,9 @@ class _Window:
     def ack(self, nr: int) -> int | None:
         """Drop frames the peer has acknowledged; None when Nr acknowledges something never sent."""
         k = (nr - self.va) % MOD
+        if not k:  # nothing newly acknowledged (every idle poll and answer): what the general lines leave
+            self.va = nr % MOD
+            return 0
         if k > self.high:
             return None
         acked = sum(len(f) for f in self.frames[:k])
@@ -504,9 +519,15 @@ class _Station:
 
     def _emit(self, frame: Frame) -> None:
         self.counters.tx_frames += 1
-        if frame.kind == "I":
+        if not frame.control & 0x01:  # `frame.kind == "I"`
             self.counters.tx_i_frames += 1
         self._out.append(frame.encode())
+
+    def _emit_supervisory(self, command: bool, stype: SType, nr: int) -> None:
+        """`_emit(s_frame(self.conn, command, stype, nr, True))`: a supervisory frame is never an I-frame, and its
+        bytes are built once (`s_frame_bytes`)."""
+        self.counters.tx_frames += 1
+        self._out.append(s_frame_bytes(self.conn, command, stype, nr))
 
     # Both stations are tables of per-state handlers (`_rx_handlers`, `_tick_handlers`, set by each subclass).
     def feed(self, raw: bytes, now_us: int) -> list[bytes]:
@@ -590,7 +611,7 @@ class _Station:
             w.sent = len(w.frames)
             w.high = max(w.high, w.sent)
         else:
-            self._emit(s_frame(self.conn, command, self._supervisory(), self.vr, True))
+            self._emit_supervisory(command, self._supervisory(), self.vr)
         self.seq_error = False
 
     def _supervisory(self) -> SType:
@@ -809,7 +830,7 @@ class Primary(_Station):
             return
         if self.now >= self._deadline:  # the F-timer: the poll or its answer was lost; poll again
             self.counters.f_timer_expiries += 1
-            self._emit(s_frame(self.conn, True, self._supervisory(), self.vr, True))
+            self._emit_supervisory(True, self._supervisory(), self.vr)
             self._deadline = self.now + self.f_timer_us
 
     def _rx_recv(self, frame: Frame) -> None:

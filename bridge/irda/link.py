@@ -91,7 +91,11 @@ class _Endpoint:
     def _transmit(self, frames: list[bytes], now_us: int) -> None:
         if not frames and (self.pacer is None or not self.pacer.queued):
             return
-        data = b"".join(sir.wrap(f, self.station.xbofs) for f in frames)
+        if len(frames) == 1:  # one frame (a poll, an answer): its SIR bytes are the join of one
+            data = sir.wrap(frames[0], self.station.xbofs)
+        else:
+            xbofs = self.station.xbofs
+            data = b"".join([sir.wrap(f, xbofs) for f in frames])
         if self.pacer is not None:
             self.pacer.set_baud(self.station.baud)
             self.pacer.push(data, now_us)
@@ -184,9 +188,9 @@ class Mcp2150Link(_Endpoint):
             host.advance(now_us)
         if self._turnaround[0] != self._turnaround[1]:
             station.timing.turnaround_us = int(self._rng.integers(self._turnaround[0], self._turnaround[1] + 1))
-        if station.connected:
+        if host.pending_for_ir and station.params is not None:  # `connected`, after the cheaper test
             room = min(station.params.tx_window, station.tx_window_cap) * DATA_SIZE - len(station.pending)
-            if room > 0 and host.pending_for_ir:
+            if room > 0:
                 station.send(host.take_for_ir(room))
         for event in self._exchange(now_us):
             host.set_cd(event.kind == "up")

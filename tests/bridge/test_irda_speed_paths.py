@@ -8,6 +8,7 @@ import random
 import pytest
 
 from bridge.irda.faults import WireFaults
+from bridge.irda.irlap import MOD, SType, _Window, s_frame, s_frame_bytes
 from bridge.irda.link import DATA_SIZE, HOST_RX_LIMIT, IrdaPair, read_wire
 
 
@@ -87,3 +88,50 @@ def test_pumps_are_the_general_steps(paced: bool, ber: float) -> None:
     finally:
         for pair in pairs:
             pair.close()
+
+
+def test_supervisory_frame_bytes_are_the_frames_encoding():
+    """`s_frame_bytes` (built once, what a poll or an idle answer puts on the wire) is the encoding of the
+    `s_frame` it stands for, for every connection address, direction, kind and Nr."""
+    for conn in range(128):
+        for command in (False, True):
+            for stype in SType:
+                for nr in range(-1, MOD + 1):
+                    frame = s_frame(conn, command, stype, nr, True)
+                    assert s_frame_bytes(conn, command, stype, nr) == frame.encode()
+                    assert frame.control & 0x01  # never counted as an I-frame
+
+
+def test_an_ack_of_nothing_new_is_the_general_ack():
+    """`_Window.ack` with Nr at the window's start returns at once: the same result and window as the general
+    lines (drop k frames, move va, sent and high back by k), over random windows and every Nr."""
+
+    def general(w: _Window, nr: int) -> int | None:
+        k = (nr - w.va) % MOD
+        if k > w.high:
+            return None
+        acked = sum(len(f) for f in w.frames[:k])
+        del w.frames[:k]
+        w.va = nr % MOD
+        w.sent = max(0, w.sent - k)
+        w.high -= k
+        return acked
+
+    rng = random.Random(3)
+    quick = 0
+    for _ in range(3000):
+        frames = [bytes(rng.randrange(1, 60)) for _ in range(rng.randrange(0, 8))]
+        high = rng.randrange(0, len(frames) + 1)
+        sent = rng.randrange(0, high + 1)
+        va = rng.randrange(MOD)
+        nr = rng.choice([va, va + MOD, rng.randrange(-MOD, 2 * MOD)])
+        windows = []
+        for _ in range(2):
+            w = _Window()
+            w.va, w.frames, w.sent, w.high = va, list(frames), sent, high
+            windows.append(w)
+        fast, ref = windows
+        quick += (nr - va) % MOD == 0
+        assert fast.ack(nr) == general(ref, nr)
+        assert (fast.va, fast.frames, fast.sent, fast.high) == (ref.va, ref.frames, ref.sent, ref.high)
+    assert quick > 1000
