@@ -165,7 +165,7 @@ class ServoBus:
             if s._asleep:  # at rest since its last physics step: the shaft has not moved
                 out[s.id] = s._rest_present
                 continue
-            p = int(round(s.position))
+            p = round(s.position)  # an int already (round of a float)
             if s.wheel_mode:
                 p %= 1024
             elif p > 1023:

@@ -278,24 +278,33 @@ class AX12:
         a torque of 0.0 (or -0.0) is a load of 0 whatever the stall (0 / stall rounds to 0, and a stall of 0 or
         less gives 0 too); the voltage and temperature bytes are kept with the float each came from and taken
         again while the float is equal (equal floats give equal bytes; a NaN is never equal and still raises)."""
+        # The clamps as comparisons, not min/max calls, on the int that round() gives: the same ints.
         t = self.table
         torque = self.motor_torque_nm
         volts = self.supply.voltage
         if torque:
             stall = STALL_TORQUE_12V_NM * volts / NOMINAL_SUPPLY_V  # _stall_nm()
-            load = min(1023, int(round(abs(torque) / stall * 1023))) if stall > 0 else 0
+            if stall > 0:
+                load = round(abs(torque) / stall * 1023)
+                if load > 1023:
+                    load = 1023
+            else:
+                load = 0
             v = load | (1024 if torque < 0 and load else 0)
             t[_LOAD], t[_LOAD + 1] = v & 0xFF, (v >> 8) & 0xFF
         else:
             t[_LOAD] = t[_LOAD + 1] = 0
         memo = self._volts_byte
         if volts != memo[0]:
-            memo = self._volts_byte = (volts, min(255, int(round(volts * 10))) & 0xFF)
+            decivolts = round(volts * 10)
+            memo = self._volts_byte = (volts, (255 if decivolts > 255 else decivolts) & 0xFF)
         t[ct.PRESENT_VOLTAGE] = memo[1]
         temperature = self.temperature_c
         memo = self._temperature_byte
         if temperature != memo[0]:
-            memo = self._temperature_byte = (temperature, min(255, max(0, int(round(temperature)))) & 0xFF)
+            celsius = round(temperature)
+            celsius = 255 if celsius > 255 else 0 if celsius < 0 else celsius
+            memo = self._temperature_byte = (temperature, celsius & 0xFF)
         t[ct.PRESENT_TEMPERATURE] = memo[1]
         return bytes(t[_LOAD : _LOAD + 4])
 
@@ -456,7 +465,8 @@ class AX12:
                 self._overload_us = 0
                 self._asleep = True
                 self._rest_ext = self.external_torque_nm
-                self._rest_present = min(1023, max(0, int(round(self.position))))  # present_position (not wheel)
+                p = round(self.position)  # present_position (not wheel), the clamp as comparisons
+                self._rest_present = 1023 if p > 1023 else 0 if p < 0 else p
                 self._slow_us += dt_us
                 if self._slow_us >= SLOW_UPDATE_US:
                     self._slow(0, 0.0)

@@ -594,8 +594,12 @@ class _Station:
         params = self.params
         assert params is not None
         w = self.window
-        size = min(params.tx_data_size, self.tx_data_cap)
-        window = min(params.tx_window, self.tx_window_cap)
+        size, cap = params.tx_data_size, self.tx_data_cap  # min() of each pair, as comparisons
+        if cap < size:
+            size = cap
+        window, cap = params.tx_window, self.tx_window_cap
+        if cap < window:
+            window = cap
         if not self.peer_busy:
             while len(w.frames) < window and self.pending:
                 chunk = bytes(self.pending[:size])
