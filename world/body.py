@@ -125,6 +125,10 @@ class Body:
         self._still_ticks = 0
         self._blocked_run = 0
         self._history: deque[tuple[int, ...]] = deque(maxlen=_ACCEL_SPAN * 2 + 1)
+        # Each history entry's upright torso once asked for (None until then), in step with `_history`: the
+        # accelerometer asks for an entry as the newest, the middle and the oldest of its span, and the joint
+        # tuple's hash (19 ints, never cached by a tuple) was then taken for the memo below at each of them.
+        self._uprights: deque[tuple[float, float, float, float] | None] = deque(maxlen=_ACCEL_SPAN * 2 + 1)
         self._t_us = 0
         # Upright torso geometry per joint tuple: the accelerometer asks for three history entries every 10 ms,
         # and a standing robot's entries repeat, so most of them were already worked out.
@@ -154,6 +158,7 @@ class Body:
         if self._torque_until:
             self._contact_tick(t_us, joints)
         self._history.append(tuple(joints))
+        self._uprights.append(None)
         kind = self.detector.feed(t_us, joints)
         if self.fallen:
             if self._getup is not None and self._getup.feed(t_us, joints):
@@ -346,7 +351,7 @@ class Body:
         """
         if not self._history:
             return (self.x, self.y, CAMERA_HEIGHT_M, self.theta, 0.0, 0.0)
-        z, yaw_off, pitch, roll = self._torso(self._history[-1])
+        z, yaw_off, pitch, roll = self._torso_at(-1)
         return (self.x, self.y, z, _wrap(self.theta + yaw_off), pitch, roll)
 
     def camera_rate(self) -> float:
@@ -357,14 +362,25 @@ class Body:
         hist = self._history
         if len(hist) < 2 or self.fallen:
             return 0.0
-        _, y1, p1, r1 = self._torso(hist[-1])
-        _, y0, p0, r0 = self._torso(hist[-2])
+        _, y1, p1, r1 = self._torso_at(-1)
+        _, y0, p0, r0 = self._torso_at(-2)
         return math.sqrt((y1 - y0) ** 2 + (p1 - p0) ** 2 + (r1 - r0) ** 2) / _TICK_S
 
     @property
     def stepping(self) -> bool:
         """Standing on one foot mid-step, where the real phone's frames were badly blurred."""
         return self.detector.in_step
+
+    def _torso_at(self, i: int) -> tuple[float, float, float, float]:
+        """`_torso(self._history[i])`: upright, the entry's torso is kept with it (a pure function of its joints:
+        `_upright_torso`), so each entry is looked up once however often the accelerometer asks for it."""
+        if self.fallen:
+            return self._torso(self._history[i])
+        uprights = self._uprights
+        got = uprights[i]
+        if got is None:
+            got = uprights[i] = self._torso(self._history[i])
+        return got
 
     def _torso(self, j: Sequence[int]) -> tuple[float, float, float, float]:
         """Camera height, yaw offset, pitch and roll of the torso for one set of joint positions."""
@@ -410,14 +426,14 @@ class Body:
         hist = self._history
         if not hist:
             return (0.0, 0.0, 1.0)
-        z2, _, pitch, roll = self._torso(hist[-1])
+        z2, _, pitch, roll = self._torso_at(-1)
         gx = -math.sin(pitch)
         gy = math.sin(roll) * math.cos(pitch)
         gz = math.cos(roll) * math.cos(pitch)
         if len(hist) < 2 * _ACCEL_SPAN + 1 or self.fallen:
             return (gx, gy, gz)
-        z1, _, p1, r1 = self._torso(hist[-1 - _ACCEL_SPAN])
-        z0, _, p0, r0 = self._torso(hist[0])
+        z1, _, p1, r1 = self._torso_at(-1 - _ACCEL_SPAN)
+        z0, _, p0, r0 = self._torso_at(0)
         span2 = (_ACCEL_SPAN * _TICK_S) ** 2 * 9.80665
         lever = SWAY_LEVER_M
         ax = lever * (pitch - 2.0 * p1 + p0) / span2

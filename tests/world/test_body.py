@@ -415,3 +415,42 @@ def test_pushed_says_exactly_when_the_torques_are_not_all_zero() -> None:
             assert torques == dict.fromkeys(range(1, 19), 0.0)
         seen.add(body.pushed)
     assert seen == {True, False}
+
+
+def test_torsos_kept_with_the_history_are_the_torsos_worked_out_again() -> None:
+    """The accelerometer, the camera pose and the camera rate read each history entry's torso kept with the entry
+    (`_torso_at`); against the same body with every kept torso forgotten before each reading (each entry worked
+    out again through `_torso`), the readings are identical, through walking, standing, repeats of a pose, falls
+    both ways and getting up."""
+    import random
+    from collections import deque
+
+    rng = random.Random(4)
+    body = big_body(seed=2)
+    run = Runner(body)
+    walk = list(trajectory("forward", 3)) + list(trajectory("turn_left", 2))
+    kept = 0
+    for tick in range(1500):
+        roll = rng.random()
+        if roll < 0.6:
+            joints = walk[tick % len(walk)]
+        elif roll < 0.8:
+            joints = stand()
+        else:
+            joints = tuple([0] + [512 + rng.randrange(-300, 300) for _ in range(18)])
+        run.t += TICK
+        body.update(run.t, joints, [])
+        if tick % 300 == 150:
+            body.knock_over(run.t, face_down=rng.random() < 0.5)
+        elif tick % 300 == 220:
+            body.fallen = False  # up again
+        got = (body.accel_g(), body.camera_pose(), body.camera_rate())
+        kept += sum(t is not None for t in body._uprights)
+        saved = body._uprights
+        body._uprights = deque([None] * len(saved), maxlen=saved.maxlen)
+        again = (body.accel_g(), body.camera_pose(), body.camera_rate())
+        body._uprights = saved
+        assert got == again, tick
+        for joints_kept, torso in zip(body._history, body._uprights, strict=True):
+            assert torso is None or torso == Body._upright_torso(joints_kept)
+    assert kept > 3000
