@@ -143,6 +143,15 @@ class MemoryStream(StreamBase):
             raise StreamClosedError(f"write on stream {self.name} whose peer is closed")
         return super().write(data)
 
+    def read(self, size: int = -1, timeout: float = 0.0) -> bytes:
+        """`StreamBase.read`, with nothing there and no wait answered before the call to `_read` (an IrDA end
+        reads its wire every tick, and most ticks nothing has arrived): b"", and no bytes to count."""
+        if not self._inbox.size and timeout <= 0:
+            return b""
+        out = self._read(size, timeout)
+        self.bytes_read += len(out)
+        return out
+
     def _write(self, data: bytes) -> int:
         with self._outbox.ready:
             self._outbox.chunks.append(data)

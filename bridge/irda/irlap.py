@@ -560,7 +560,7 @@ class _Station:
         return frame
 
     def _take_ack(self, frame: Frame) -> bool:
-        acked = self.window.ack(frame.nr)
+        acked = self.window.ack(frame.control >> 5)  # `frame.nr`
         if acked is None:
             self.counters.invalid_nr += 1
             log.debug("%s: Nr %d outside va=%d..vs=%d", self.role, frame.nr, self.window.va, self.window.vs)
@@ -582,9 +582,10 @@ class _Station:
         self.vr = (self.vr + 1) % MOD
 
     def _take_supervisory(self, frame: Frame) -> None:
-        if frame.stype == SType.REJ:
+        stype = frame.control & 0x0F  # `frame.stype`
+        if stype == SType.REJ:
             self.counters.rej_received += 1
-        self.peer_busy = frame.stype == SType.RNR
+        self.peer_busy = stype == SType.RNR
         if self.peer_busy:
             self.counters.rnr_received += 1
 
@@ -841,18 +842,19 @@ class Primary(_Station):
         if frame.conn != self.conn or frame.command:
             self.counters.ignored += 1
             return
-        if frame.kind == "U":
+        control = frame.control  # the kind and P/F from its bits (`Frame.kind`, `Frame.pf`), read once
+        if control & 0x03 == 0x03:  # U
             self._rx_recv_unnumbered(frame)
             return
         if not self._take_ack(frame):
             return
         self.last_heard_us = self.now
-        if frame.kind == "I":
+        if not control & 0x01:  # I
             self._answer_had_data = True
             self._take_data(frame)
         else:
             self._take_supervisory(frame)
-        if frame.pf:  # the token is back: resend whatever is still unacknowledged (go-back-N)
+        if control & PF:  # the token is back: resend whatever is still unacknowledged (go-back-N)
             self.window.go_back()
             self.state = PrimaryState.XMIT
             # a secondary that just sent data may have more: poll again at once, else back off
@@ -1063,13 +1065,15 @@ class Secondary(_Station):
             self.state = SecondaryState.NDM
 
     def _rx_nrm(self, frame: Frame) -> None:
-        if frame.kind == "U" and frame.command and frame.utype in (UType.XID_CMD, UType.SNRM):
+        control = frame.control  # the kind and P/F from its bits (`Frame.kind`, `Frame.pf`), read once
+        unnumbered = control & 0x03 == 0x03
+        if unnumbered and frame.command and frame.utype in (UType.XID_CMD, UType.SNRM):
             self._rx_nrm_restart(frame)
             return
         if frame.conn != self.conn or not frame.command:
             self.counters.ignored += 1
             return
-        if frame.kind == "U":
+        if unnumbered:
             if frame.utype == UType.DISC:
                 self.last_heard_us = self.now
                 self._schedule("disc")
@@ -1079,11 +1083,11 @@ class Secondary(_Station):
         if not self._take_ack(frame):
             return
         self.last_heard_us = self.now
-        if frame.kind == "I":
+        if not control & 0x01:  # I
             self._take_data(frame)
         else:
             self._take_supervisory(frame)
-        if frame.pf:  # our turn: everything still unacknowledged goes again (go-back-N)
+        if control & PF:  # our turn: everything still unacknowledged goes again (go-back-N)
             self.window.go_back()
             self._schedule("poll")
 
