@@ -40,6 +40,7 @@ PACKETS_KEPT = GOAL_WRITES_KEPT + 256
 _GOAL_LAYOUTS: dict[int, struct.Struct] = {}
 # One int object per goal in range, shared by every decoded goal write (a kept write then holds references only).
 _GOAL_INTS = tuple(range(1024))
+_GUARD_READ = bytes((ct.PRESENT_LOAD, 4))  # a READ's parameters for the load guard's block (AX12._load_block)
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -256,6 +257,9 @@ class ServoBus:
             self.counters.broadcasts += 1
             if not p.checksum_ok:
                 self.counters.checksum_errors += 1
+                return []
+            if inst == dx.SYNC_WRITE:  # `_broadcast`'s first case, the motion tick's packet: one call fewer
+                self._sync_write(params)
                 return []
             return self._broadcast(inst, params)
         if inst == dx.READ and p.checksum_ok and len(params) == 2:
@@ -510,12 +514,16 @@ class LocalBusPort:
             return None
         s = found[0]
         baud = bus.baud_bps
-        if s.status_return_level < 1 or abs(s.baud_bps - baud) > BAUD_TOLERANCE * baud:  # not `_listening`
-            return None
+        if s.status_return_level < 1 or (s.baud_bps != baud and abs(s.baud_bps - baud) > BAUD_TOLERANCE * baud):
+            return None  # not `_listening` (a servo at the bus's own rate always is)
         parser.counters.packets += 1
         counters = bus.counters
         counters.instructions += 1
-        error, data = s.read(p.params[0], p.params[1])
+        params = p.params
+        if params == _GUARD_READ:  # `AX12.read(40, 4)` takes `_load_block` (the load guard's poll)
+            error, data = s._errors, s._load_block()
+        else:
+            error, data = s.read(params[0], params[1])
         if error & dx.ERR_INSTRUCTION:
             counters.instruction_errors += 1
         if error & dx.ERR_RANGE:
