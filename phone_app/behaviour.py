@@ -203,5 +203,6 @@ def fall_side_from_accel(ax: int, ay: int, az: int) -> tuple[bool, str]:
     """(fallen, side) from an accelerometer reading in any integer unit, body frame x forward, z up, reading
     +1 g on z when upright. Fallen when gravity is mostly not along z; lying face down puts gravity's reaction on
     -x ("front"), lying on the back on +x ("back")."""
-    fallen = abs(az) * 2 < abs(ax) + abs(ay) or az < 0
+    # abs() written out (this runs for every 100 Hz sample): an upside-down reading is a fall whatever the rest
+    fallen = az < 0 or az * 2 < (ax if ax >= 0 else -ax) + (ay if ay >= 0 else -ay)
     return fallen, ("front" if ax < 0 else "back")

@@ -427,9 +427,10 @@ class Body:
         if not hist:
             return (0.0, 0.0, 1.0)
         z2, _, pitch, roll = self._torso_at(-1)
+        cos_pitch = math.cos(pitch)  # the same double each time it is asked for
         gx = -math.sin(pitch)
-        gy = math.sin(roll) * math.cos(pitch)
-        gz = math.cos(roll) * math.cos(pitch)
+        gy = math.sin(roll) * cos_pitch
+        gz = math.cos(roll) * cos_pitch
         if len(hist) < 2 * _ACCEL_SPAN + 1 or self.fallen:
             return (gx, gy, gz)
         z1, _, p1, r1 = self._torso_at(-1 - _ACCEL_SPAN)

@@ -163,7 +163,9 @@ class StepDetector:
         self.low = low = kr >= sig.crawl_knee and kl >= sig.crawl_knee
         if prev is not None:
             v = sig.max_rate
-            if abs(lean - prev[0]) > v or abs(p - prev[1]) > v or abs(w - prev[2]) > v or abs(yaw - prev[3]) > v:
+            # abs(d) > v for each change, as comparisons (ints: four calls fewer a tick)
+            d0, d1, d2, d3 = lean - prev[0], p - prev[1], w - prev[2], yaw - prev[3]
+            if d0 > v or -d0 > v or d1 > v or -d1 > v or d2 > v or -d2 > v or d3 > v or -d3 > v:
                 if self._state == _EXCURSION or self._crawl_side:
                     self.counters.implausible_rate += 1
                 self._state = _UNARMED

@@ -116,3 +116,14 @@ def test_back_off_moves_away_from_what_was_hit():
     b.next_command(0, _pose(b, 8, 3, 0), _path((8, 3), (7, 3)))  # side_left
     assert b.last_kind == "side_left"
     assert b.next_command(0, pose, None, bumped=True).kind == "side_right"
+
+
+def test_fall_side_is_the_abs_rule_on_every_reading() -> None:
+    """`fall_side_from_accel` (abs() written out) against the rule as stated, |az| * 2 < |ax| + |ay| or az < 0,
+    over int8 readings on every axis (in steps of 5, both ends and zero included) and a few large units."""
+    values = sorted(set(range(-128, 128, 5)) | {-128, -1, 0, 1, 127}) + [-40_000, 40_000]
+    for ax in values:
+        for ay in values:
+            for az in values:
+                want = abs(az) * 2 < abs(ax) + abs(ay) or az < 0
+                assert fall_side_from_accel(ax, ay, az) == (want, "front" if ax < 0 else "back")
