@@ -230,6 +230,22 @@ def test_remembered_goal_writes_follow_an_id_change():
     assert bus.servos[-1].goal_position == 700
 
 
+def test_goal_packets_packed_from_a_row_are_the_dictionary_build():
+    """`Controller._goal_packet_row` (one struct call for a playback row) against `_goal_packet` of the same goals
+    as a dictionary, for joint orders of 1 to 83 unique ids and goals over the whole uint16 range; the orders the
+    dictionary path must take (a repeated id, an id outside a byte, too many joints) get no row layout."""
+    rng = random.Random(9)
+    for _ in range(600):
+        ids = rng.sample(range(0, 256), rng.choice([1, 2, 17, 18, 18, 40, 83]))
+        goals = [rng.choice([0, 1, 255, 256, 511, 512, 1023, 1024, 65535, rng.randrange(65536)]) for _ in ids]
+        layout = Controller._row_layout(ids)
+        by_dict = Controller._goal_packet(None, dict(zip(ids, goals, strict=True)))
+        assert Controller._goal_packet_row(layout, goals) == by_dict
+    assert Controller._row_layout([1, 2, 2]) is None
+    assert Controller._row_layout([1, 256]) is None
+    assert Controller._row_layout(list(range(84))) is None
+
+
 def test_goal_packets_from_playback_rows_are_the_dictionary_paths():
     from bridge import phonelink
     from bridge.stream import memory_pair
