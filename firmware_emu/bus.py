@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import struct
-from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -31,9 +30,17 @@ from firmware_emu.servo import AX12, SLOW_UPDATE_US, Battery
 log = logging.getLogger(__name__)
 
 BAUD_TOLERANCE = 0.03  # a UART still decodes bytes within about 3 % of its own rate
-GOAL_WRITES_KEPT = 1024  # decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write)
+# Decoded goal SYNC WRITEs a bus keeps (ServoBus._sync_write), and whole packets its parser remembers (the goal
+# writes again, the guard's READs and the rest). A walk's playback sends about 1300 distinct goal rows in its first
+# simulated minute and about 1400 in five (counted on arena1), so both hold a whole walk: with fewer, the oldest
+# are forgotten while they are still in use, and each forgotten packet is parsed, checked and decoded again.
+GOAL_WRITES_KEPT = 2048
+PACKETS_KEPT = GOAL_WRITES_KEPT + 256
 # Goal SYNC WRITE parameters after the address and size, by servo count: (id, goal low, goal high) per servo.
 _GOAL_LAYOUTS: dict[int, struct.Struct] = {}
+# One int object per goal in range, shared by every decoded goal write (a kept write then holds references only).
+_GOAL_INTS = tuple(range(1024))
+_GUARD_READ = bytes((ct.PRESENT_LOAD, 4))  # a READ's parameters for the load guard's block (AX12._load_block)
 
 
 #: Pendulum load coefficients (N·m at 90° from 512) for `ServoBus.humanoid(gravity=True)`: a ~1.7 kg Bioloid
@@ -96,7 +103,7 @@ class ServoBus:
             for s in self.servos:
                 s.supply = self.battery
                 s._update_conditions()
-        self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True)
+        self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True, kept=PACKETS_KEPT)
         self.reindex()
 
     @classmethod
@@ -126,7 +133,7 @@ class ServoBus:
         self._top_id = max((s.id for s in self.servos), default=0)
         # Goal SYNC WRITEs decoded to (servo, goal) pairs, by their parameter bytes (the same packet comes back
         # while a pose is held or a step replays); valid until the next reindex.
-        self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], array]] = {}
+        self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], tuple[int, ...]]] = {}
         self._goal_servos: dict[bytes, tuple[AX12, ...]] = {}  # by the packet's id bytes
 
     def _listening(self, servo: AX12) -> bool:
@@ -159,7 +166,7 @@ class ServoBus:
             if s._asleep:  # at rest since its last physics step: the shaft has not moved
                 out[s.id] = s._rest_present
                 continue
-            p = int(round(s.position))
+            p = round(s.position)  # an int already (round of a float)
             if s.wheel_mode:
                 p %= 1024
             elif p > 1023:
@@ -251,6 +258,9 @@ class ServoBus:
             if not p.checksum_ok:
                 self.counters.checksum_errors += 1
                 return []
+            if inst == dx.SYNC_WRITE:  # `_broadcast`'s first case, the motion tick's packet: one call fewer
+                self._sync_write(params)
+                return []
             return self._broadcast(inst, params)
         if inst == dx.READ and p.checksum_ok and len(params) == 2:
             # The load guard's poll every tick: one servo, a READ changes nothing, so no reindex.
@@ -339,7 +349,7 @@ class ServoBus:
         if writes is not None and len(self._single) == len(self.servos):
             # A goal write decoded before: these bytes passed every check below then and nothing they depend on
             # has changed (a reindex forgets them), so straight to the servos' goal setter.
-            for servo, goal in zip(writes[0], writes[1], strict=True):
+            for servo, goal in zip(*writes, strict=True):
                 if goal != servo._goal:
                     servo._write_goal(goal)
             return
@@ -372,10 +382,11 @@ class ServoBus:
                     if self._listening(s):
                         s.write(addr, params[i + 1 : i + 1 + size])
 
-    def _decode_goals(self, params: bytes) -> tuple[tuple[AX12, ...], array]:
-        """A goal SYNC WRITE's (servos, goals) in packet order, ids not on the bus left out; kept by its bytes. The
-        servos tuple is shared by every packet to the same ids and the goals are 2 bytes each, so the 1024 kept
-        cost about 250 bytes apiece."""
+    def _decode_goals(self, params: bytes) -> tuple[tuple[AX12, ...], tuple[int, ...]]:
+        """A goal SYNC WRITE's (servos, goals) in packet order, ids not on the bus left out, the two tuples as long
+        as each other; kept by its bytes. The servos tuple is shared by every packet to the same ids and the goals
+        are references to shared ints, so a kept write costs about 200 bytes for its goals (a tuple, not an
+        `array`: the goal loop every tick then takes ints as they are instead of making one per servo)."""
         single, ids = self._single, params[2::3]
         servos = self._goal_servos.get(ids)
         if servos is None:
@@ -386,10 +397,10 @@ class ServoBus:
             layout = _GOAL_LAYOUTS.get(len(ids))
             if layout is None:
                 layout = _GOAL_LAYOUTS[len(ids)] = struct.Struct("<" + "xH" * len(ids))
-            goals = array("H", layout.unpack_from(params, 2))
+            raw = layout.unpack_from(params, 2)
         else:
-            goals = array("H", (lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True)
-                                if sid in single))
+            raw = [lo | (hi << 8) for sid, lo, hi in zip(ids, params[3::3], params[4::3], strict=True) if sid in single]
+        goals = tuple([_GOAL_INTS[g] if g < 1024 else g for g in raw])
         if len(self._goal_writes) >= GOAL_WRITES_KEPT:
             del self._goal_writes[next(iter(self._goal_writes))]  # the oldest
         self._goal_writes[params] = (servos, goals)
@@ -458,16 +469,20 @@ class LocalBusPort:
     def exchange(self, packet: bytes) -> bytes | None:
         """`write(packet)` then `read()`: the replies' bytes; None, with nothing done, when only the general path
         can say. The same `ServoBus.handle` answers (faults and all), with the same counters and byte counts,
-        without the copy, the reply queue and the second call; only for a packet the bus's parser already knows
-        (a whole good packet: its cache) on an idle, untapped, untimed port, which is where the two agree."""
-        if type(packet) is not bytes:
+        without the copy, the reply queue and the second call; only on an idle (no reply waiting), untapped,
+        untimed port, which is where the two agree. A packet the bus's parser already knows whole (its cache) on
+        an empty parser goes straight to `handle`; any other bytes go through `feed_timed` as `write` feeds them
+        (with no clock, `write` passes no time either)."""
+        if type(packet) is not bytes or self.closed or self.tap is not None or self.clock is not None or self._ready:
             return None
-        parser = self.bus.parser
+        bus = self.bus
+        parser = bus.parser
         p = parser._seen.get(packet)
-        if p is None or self.closed or self.tap is not None or self.clock is not None or self._ready or parser._buf:
-            return None
-        parser.counters.packets += 1
-        replies = self.bus.handle(p)
+        if p is not None and not parser._buf:
+            parser.counters.packets += 1
+            replies = bus.handle(p)
+        else:  # a packet not parsed before (a new goal row), or bytes joining half a packet: as `write` feeds them
+            replies = bus.feed_timed(packet)
         self.bytes_written += len(packet)
         if not replies:
             return b""
@@ -499,12 +514,16 @@ class LocalBusPort:
             return None
         s = found[0]
         baud = bus.baud_bps
-        if s.status_return_level < 1 or abs(s.baud_bps - baud) > BAUD_TOLERANCE * baud:  # not `_listening`
-            return None
+        if s.status_return_level < 1 or (s.baud_bps != baud and abs(s.baud_bps - baud) > BAUD_TOLERANCE * baud):
+            return None  # not `_listening` (a servo at the bus's own rate always is)
         parser.counters.packets += 1
         counters = bus.counters
         counters.instructions += 1
-        error, data = s.read(p.params[0], p.params[1])
+        params = p.params
+        if params == _GUARD_READ:  # `AX12.read(40, 4)` takes `_load_block` (the load guard's poll)
+            error, data = s._errors, s._load_block()
+        else:
+            error, data = s.read(params[0], params[1])
         if error & dx.ERR_INSTRUCTION:
             counters.instruction_errors += 1
         if error & dx.ERR_RANGE:

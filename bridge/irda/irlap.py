@@ -158,6 +158,18 @@ def s_frame(conn: int, command: bool, stype: SType, nr: int, pf: bool) -> Frame:
 _s_frames: dict[tuple[int, bool, int], Frame] = {}
 
 
+def s_frame_bytes(conn: int, command: bool, stype: SType, nr: int) -> bytes:
+    """`s_frame(conn, command, stype, nr, True).encode()`, built once per frame (a poll or an idle answer)."""
+    key = (conn, command, ((nr % MOD) << 5) | PF | int(stype))
+    data = _s_frame_bytes.get(key)
+    if data is None:
+        data = _s_frame_bytes[key] = s_frame(conn, command, stype, nr, True).encode()
+    return data
+
+
+_s_frame_bytes: dict[tuple[int, bool, int], bytes] = {}  # as many as `_s_frames`
+
+
 def u_frame(conn: int, command: bool, utype: UType, pf: bool, info: bytes = b"") -> Frame:
     return Frame(conn, command, int(utype) | (PF if pf else 0), info)
 
@@ -416,6 +428,9 @@ class _Window:
     def ack(self, nr: int) -> int | None:
         """Drop frames the peer has acknowledged; None when Nr acknowledges something never sent."""
         k = (nr - self.va) % MOD
+        if not k:  # nothing newly acknowledged (every idle poll and answer): what the general lines leave
+            self.va = nr % MOD
+            return 0
         if k > self.high:
             return None
         acked = sum(len(f) for f in self.frames[:k])
@@ -504,9 +519,15 @@ class _Station:
 
     def _emit(self, frame: Frame) -> None:
         self.counters.tx_frames += 1
-        if frame.kind == "I":
+        if not frame.control & 0x01:  # `frame.kind == "I"`
             self.counters.tx_i_frames += 1
         self._out.append(frame.encode())
+
+    def _emit_supervisory(self, command: bool, stype: SType, nr: int) -> None:
+        """`_emit(s_frame(self.conn, command, stype, nr, True))`: a supervisory frame is never an I-frame, and its
+        bytes are built once (`s_frame_bytes`)."""
+        self.counters.tx_frames += 1
+        self._out.append(s_frame_bytes(self.conn, command, stype, nr))
 
     # Both stations are tables of per-state handlers (`_rx_handlers`, `_tick_handlers`, set by each subclass).
     def feed(self, raw: bytes, now_us: int) -> list[bytes]:
@@ -539,7 +560,7 @@ class _Station:
         return frame
 
     def _take_ack(self, frame: Frame) -> bool:
-        acked = self.window.ack(frame.nr)
+        acked = self.window.ack(frame.control >> 5)  # `frame.nr`
         if acked is None:
             self.counters.invalid_nr += 1
             log.debug("%s: Nr %d outside va=%d..vs=%d", self.role, frame.nr, self.window.va, self.window.vs)
@@ -561,9 +582,10 @@ class _Station:
         self.vr = (self.vr + 1) % MOD
 
     def _take_supervisory(self, frame: Frame) -> None:
-        if frame.stype == SType.REJ:
+        stype = frame.control & 0x0F  # `frame.stype`
+        if stype == SType.REJ:
             self.counters.rej_received += 1
-        self.peer_busy = frame.stype == SType.RNR
+        self.peer_busy = stype == SType.RNR
         if self.peer_busy:
             self.counters.rnr_received += 1
 
@@ -573,8 +595,12 @@ class _Station:
         params = self.params
         assert params is not None
         w = self.window
-        size = min(params.tx_data_size, self.tx_data_cap)
-        window = min(params.tx_window, self.tx_window_cap)
+        size, cap = params.tx_data_size, self.tx_data_cap  # min() of each pair, as comparisons
+        if cap < size:
+            size = cap
+        window, cap = params.tx_window, self.tx_window_cap
+        if cap < window:
+            window = cap
         if not self.peer_busy:
             while len(w.frames) < window and self.pending:
                 chunk = bytes(self.pending[:size])
@@ -590,7 +616,7 @@ class _Station:
             w.sent = len(w.frames)
             w.high = max(w.high, w.sent)
         else:
-            self._emit(s_frame(self.conn, command, self._supervisory(), self.vr, True))
+            self._emit_supervisory(command, self._supervisory(), self.vr)
         self.seq_error = False
 
     def _supervisory(self) -> SType:
@@ -809,25 +835,26 @@ class Primary(_Station):
             return
         if self.now >= self._deadline:  # the F-timer: the poll or its answer was lost; poll again
             self.counters.f_timer_expiries += 1
-            self._emit(s_frame(self.conn, True, self._supervisory(), self.vr, True))
+            self._emit_supervisory(True, self._supervisory(), self.vr)
             self._deadline = self.now + self.f_timer_us
 
     def _rx_recv(self, frame: Frame) -> None:
         if frame.conn != self.conn or frame.command:
             self.counters.ignored += 1
             return
-        if frame.kind == "U":
+        control = frame.control  # the kind and P/F from its bits (`Frame.kind`, `Frame.pf`), read once
+        if control & 0x03 == 0x03:  # U
             self._rx_recv_unnumbered(frame)
             return
         if not self._take_ack(frame):
             return
         self.last_heard_us = self.now
-        if frame.kind == "I":
+        if not control & 0x01:  # I
             self._answer_had_data = True
             self._take_data(frame)
         else:
             self._take_supervisory(frame)
-        if frame.pf:  # the token is back: resend whatever is still unacknowledged (go-back-N)
+        if control & PF:  # the token is back: resend whatever is still unacknowledged (go-back-N)
             self.window.go_back()
             self.state = PrimaryState.XMIT
             # a secondary that just sent data may have more: poll again at once, else back off
@@ -1038,13 +1065,15 @@ class Secondary(_Station):
             self.state = SecondaryState.NDM
 
     def _rx_nrm(self, frame: Frame) -> None:
-        if frame.kind == "U" and frame.command and frame.utype in (UType.XID_CMD, UType.SNRM):
+        control = frame.control  # the kind and P/F from its bits (`Frame.kind`, `Frame.pf`), read once
+        unnumbered = control & 0x03 == 0x03
+        if unnumbered and frame.command and frame.utype in (UType.XID_CMD, UType.SNRM):
             self._rx_nrm_restart(frame)
             return
         if frame.conn != self.conn or not frame.command:
             self.counters.ignored += 1
             return
-        if frame.kind == "U":
+        if unnumbered:
             if frame.utype == UType.DISC:
                 self.last_heard_us = self.now
                 self._schedule("disc")
@@ -1054,11 +1083,11 @@ class Secondary(_Station):
         if not self._take_ack(frame):
             return
         self.last_heard_us = self.now
-        if frame.kind == "I":
+        if not control & 0x01:  # I
             self._take_data(frame)
         else:
             self._take_supervisory(frame)
-        if frame.pf:  # our turn: everything still unacknowledged goes again (go-back-N)
+        if control & PF:  # our turn: everything still unacknowledged goes again (go-back-N)
             self.window.go_back()
             self._schedule("poll")
 

@@ -230,6 +230,22 @@ def test_remembered_goal_writes_follow_an_id_change():
     assert bus.servos[-1].goal_position == 700
 
 
+def test_goal_packets_packed_from_a_row_are_the_dictionary_build():
+    """`Controller._goal_packet_row` (one struct call for a playback row) against `_goal_packet` of the same goals
+    as a dictionary, for joint orders of 1 to 83 unique ids and goals over the whole uint16 range; the orders the
+    dictionary path must take (a repeated id, an id outside a byte, too many joints) get no row layout."""
+    rng = random.Random(9)
+    for _ in range(600):
+        ids = rng.sample(range(0, 256), rng.choice([1, 2, 17, 18, 18, 40, 83]))
+        goals = [rng.choice([0, 1, 255, 256, 511, 512, 1023, 1024, 65535, rng.randrange(65536)]) for _ in ids]
+        layout = Controller._row_layout(ids)
+        by_dict = Controller._goal_packet(None, dict(zip(ids, goals, strict=True)))
+        assert Controller._goal_packet_row(layout, goals) == by_dict
+    assert Controller._row_layout([1, 2, 2]) is None
+    assert Controller._row_layout([1, 256]) is None
+    assert Controller._row_layout(list(range(84))) is None
+
+
 def test_goal_packets_from_playback_rows_are_the_dictionary_paths():
     from bridge import phonelink
     from bridge.stream import memory_pair
@@ -435,13 +451,14 @@ def test_goal_writes_decoded_in_one_unpack_are_the_bytewise_decode():
         servos, decoded = bus._decode_goals(params)
         on_bus = [(sid, g) for sid, g in zip(ids, goals, strict=True) if 1 <= sid <= 18]
         assert [s.id for s in servos] == [sid for sid, _ in on_bus]
-        assert list(decoded) == [g for _, g in on_bus]
+        assert type(decoded) is tuple and list(decoded) == [g for _, g in on_bus]
 
 
 def test_a_fused_exchange_is_write_then_read():
     """`LocalBusPort.exchange` against `write` + `read` on a twin bus, over every kind of instruction (replies,
     none, several, bad checksums, faults switched on and off): the same bytes back, every counter and servo state
-    the same; where it declines (a packet not parsed before), the general path is the answer."""
+    the same, packets never seen before and packets cut in two included; where it declines (a reply waiting),
+    the general path is the answer."""
     rng = random.Random(21)
     fused, plain = _bank(6), _bank(6)
     fused_port, plain_port = LocalBusPort(fused), LocalBusPort(plain)
@@ -453,8 +470,13 @@ def test_a_fused_exchange_is_write_then_read():
              lambda: dx.read(4, 40, 4)[:-1] + b"\x00",  # a bad checksum: never remembered, always declined
              lambda: dx.instruction(2, 0x55)]  # an unknown instruction
     taken = 0
+    rest = b""
     for step in range(3000):
-        packet = rng.choice(kinds)()
+        packet = rest or rng.choice(kinds)()
+        rest = b""
+        if rng.random() < 0.03:  # half a packet now, the rest next step: the parser holds it in between
+            cut = rng.randrange(1, len(packet))
+            packet, rest = packet[:cut], packet[cut:]
         if rng.random() < 0.02:
             fault = rng.choice(["echo", "wrong_checksum", "stray_byte", "reply_to_broadcast"])
             value = not getattr(fused.faults, fault)
@@ -471,7 +493,7 @@ def test_a_fused_exchange_is_write_then_read():
         assert _port_state(fused_port) == _port_state(plain_port), step
         for bus in (fused, plain):
             bus.advance(8000)
-    assert taken > 1000
+    assert taken == 3000
     fused_port.write(dx.instruction(1, dx.PING))  # a reply waiting: declined
     assert fused_port.exchange(dx.instruction(1, dx.PING)) is None
 
@@ -499,3 +521,33 @@ def test_the_load_block_read_is_the_general_live_register_sync():
         assert error == s.errors
         cases += data[1] >= 4  # a CW load (bit 10) among them
     assert cases > 20
+
+
+def test_the_load_block_kept_bytes_are_the_arithmetic_poll_after_poll():
+    """`_load_block` skips the load arithmetic for an idle motor and keeps the voltage and temperature bytes with
+    their floats: polled again and again while torque, supply and temperature change (often back to a value seen
+    before, 0.0 and -0.0 among them, a dead supply too), every poll's four bytes are `_sync_present(40, 44)`'s."""
+    from firmware_emu.servo import FixedSupply
+
+    rng = random.Random(12)
+    s = AX12(7)
+    supplies = [FixedSupply(), FixedSupply(11.96), FixedSupply(0.0), FixedSupply(7.04)]
+    kept = 0
+    for poll in range(3000):
+        if rng.random() < 0.3:
+            s.motor_torque_nm = rng.choice([0.0, -0.0, 0.0, 0.7, -0.7, 1.4999, -2.2, 1e-12])
+        if rng.random() < 0.1:
+            s.supply = rng.choice(supplies)
+        if rng.random() < 0.2:
+            s.temperature_c = rng.choice([32.0, 32.4999, 32.5, 70.2, -3.0, 300.0])
+        before = (s._volts_byte, s._temperature_byte)
+        error, data = s.read(ct.PRESENT_LOAD, 4)
+        kept += before == (s._volts_byte, s._temperature_byte)
+        s.table[ct.PRESENT_LOAD : ct.PRESENT_LOAD + 4] = b"\xaa\xaa\xaa\xaa"
+        s._sync_present(ct.PRESENT_LOAD, ct.PRESENT_LOAD + 4)
+        assert data == bytes(s.table[ct.PRESENT_LOAD : ct.PRESENT_LOAD + 4]), poll
+        assert error == s.errors
+    assert kept > 1000
+    s.supply = FixedSupply(math.nan)  # the arithmetic raises on a NaN: so does the kept path
+    with pytest.raises(ValueError):
+        s.read(ct.PRESENT_LOAD, 4)
