@@ -144,7 +144,7 @@ class Welcome:
     start_pose: Pose
     agents: int
     phone_khz: int
-    particles: int
+    particles: int | None  # None: the robot's method's count (0 on the wire)
     policy: str = "paper"
     resampler: str = "select"
     # The phone camera's calibration (the lab measures it on the standing robot, `sim.mission.calibrated_camera`):
@@ -164,7 +164,7 @@ class Welcome:
         if self.resampler not in RESAMPLERS:
             raise WireError(f"WELCOME: resampler {self.resampler!r} not one of {RESAMPLERS}")
         return self._S.pack(self.index, self.seed, self.rows, self.cols, self.cell_mm, _pack_pose(self.start_pose),
-                            self.agents, self.phone_khz, self.particles, POLICIES.index(self.policy),
+                            self.agents, self.phone_khz, self.particles or 0, POLICIES.index(self.policy),
                             RESAMPLERS.index(self.resampler), self.camera_height_m, self.camera_pitch_deg) \
             + self._features_payload()
 
@@ -196,16 +196,16 @@ class Welcome:
          pitch) = cls._S.unpack(p[:fixed])
         if rows == 0 or cols == 0 or cell_mm == 0:
             raise WireError(f"WELCOME: empty arena {rows}x{cols} cells of {cell_mm} mm")
-        if khz == 0 or particles == 0:
-            raise WireError(f"WELCOME: phone clock {khz} kHz, {particles} particles")
+        if khz == 0:
+            raise WireError(f"WELCOME: phone clock {khz} kHz")
         if policy >= len(POLICIES):
             raise WireError(f"WELCOME: unknown policy {policy}")
         if resampler >= len(RESAMPLERS):
             raise WireError(f"WELCOME: unknown resampler {resampler}")
         if not (0.0 < height < 10.0 and -90.0 < pitch < 90.0):
             raise WireError(f"WELCOME: camera {height} m high pitched {pitch} deg is not a robot's camera")
-        return cls(index, seed, rows, cols, cell_mm, _POSE.unpack(pose), agents, khz, particles, POLICIES[policy],
-                   RESAMPLERS[resampler], height, pitch, features)
+        return cls(index, seed, rows, cols, cell_mm, _POSE.unpack(pose), agents, khz, particles or None,
+                   POLICIES[policy], RESAMPLERS[resampler], height, pitch, features)
 
 
 @dataclass

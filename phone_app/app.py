@@ -29,7 +29,7 @@ from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_sid
 from phone_app.budget import PHONE_MHZ
 from phone_app.explore import Explorer, OtherRobot, unit_vector_1024
 from phone_app.fixedpoint import BAU_PER_TURN
-from phone_app.localization import PARTICLES, FilterParams, ParticleFilter
+from phone_app.localization import MORE_PARTICLES, FilterParams, ParticleFilter
 from phone_app.ranges import MAX_SENSOR_RANGE_MM, NEAR_MAPPING_RANGE_MM
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
@@ -58,7 +58,7 @@ class PhoneConfig:
     commands: dict[str, int]  # motion kind -> controller page
     seed: int = 0
     mhz: float = float(PHONE_MHZ)
-    particles: int = PARTICLES
+    particles: int = MORE_PARTICLES  # the paper: PARTICLES (phone_app.method `more-particles`)
     policy: str = "paper"
     resampler: str = "select"  # the paper's select-with-replacement, or "systematic" (N_eff-gated, low variance)
     team_period_us: int = 1_000_000

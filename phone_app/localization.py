@@ -85,7 +85,10 @@ class FilterParams:
     sigma_mm: int = 50  # match sd of a contact point: sigma_mm + range * sigma_permille / 1024
     sigma_permille: int = 60
     weighting: str = "paper"  # "paper" (multiplicative reading) | "additive" (decay + gain reading); see docstring
-    temper_q8: int = 64  # paper weighting: log-likelihood x 64/256 (a tempered likelihood)
+    # paper weighting: log-likelihood x 128/256 (a tempered likelihood). The paper's amount chosen for both methods
+    # is 64 (phone_app.method's `sharper-likelihood` switch): with faces and the border as well as the contacts,
+    # a quarter left the cloud trailing the evidence, which kept detections off the map and slowed the cover.
+    temper_q8: int = 128
     floor_q8: int = 24  # paper weighting: the constant decay factor of an unmatched observation, 24/256
     free_ray_penalty_q8: int = 32  # weight x (256 - 32 k)/256 when free rays cross mapped landmarks k times
     free_ray_floor_q8: int = 32
@@ -105,8 +108,9 @@ class FilterParams:
     # its first sighting lands in the right cell. The centroid's sd is face_offset_sigma_mm + range x permille/1024.
     use_face_offsets: bool = True
     face_offset_weight_q8: int = 256
-    face_offset_sigma_mm: int = 50
-    face_offset_permille: int = 60
+    # 25 mm + 3 % of the range: a face line is fitted from dozens of columns (`tight-face-offsets`; 50 + 6 % before).
+    face_offset_sigma_mm: int = 25
+    face_offset_permille: int = 30
     face_offset_max_range_mm: int = 1000
     # Beyond the paper: learn this robot's step length. Each robot's steps are systematically a few per cent long
     # or short (the body: up to +-10 %); the motion model's noise covers it only by widening the cloud, and along a
@@ -121,6 +125,7 @@ class FilterParams:
 
 
 PARTICLES = 100  # the paper's particle count
+MORE_PARTICLES = 300  # the default method's (phone_app.method `more-particles`): the ARM9 budget holds them
 
 
 class ParticleFilter:

@@ -20,7 +20,7 @@ import dataclasses
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from phone_app.localization import FilterParams
+from phone_app.localization import MORE_PARTICLES, PARTICLES, FilterParams
 from phone_app.ranges import MAX_SENSOR_RANGE_MM
 from phone_app.vision import VisionParams
 
@@ -91,6 +91,14 @@ FEATURES: tuple[Feature, ...] = (
             "PhoneConfig.share_min_recency 144 / _crowded 176 (paper: 1, every landmark)", _no_share_threshold),
     Feature("clear-start", "a robot another follows first walks 40 cm out of the start cell",
             "PhoneConfig.clear_start_mm 400 (paper: 0, explore at once)", _set("phone", clear_start_mm=0)),
+    # Added after the ladder above was measured in full, so at its end: its rungs stay the missions measured.
+    Feature("tight-face-offsets", "weigh a face's position at sd 25 mm + 3 % of its range, not 50 mm + 6 %",
+            "FilterParams.face_offset_sigma_mm 25, face_offset_permille 30 (before: 50, 60)",
+            _set("filter", face_offset_sigma_mm=50, face_offset_permille=60)),
+    Feature("more-particles", "300 particles a robot, not the paper's 100 (an explicit --particles N wins)",
+            "PhoneConfig.particles 300 (paper: 100)", _set("phone", particles=PARTICLES)),
+    Feature("sharper-likelihood", "temper the filter's log-likelihood by 1/2, not the paper amount's 1/4",
+            "FilterParams.temper_q8 128 (paper: 64)", _set("filter", temper_q8=64)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam
@@ -103,6 +111,14 @@ def profile(method: str) -> frozenset[str]:
     if method == MASLAM:
         return frozenset(LADDER)
     raise ValueError(f"unknown method {method!r} (one of {', '.join(METHODS)})")
+
+
+def particle_count(features: Iterable[str], explicit: int | None = None) -> int:
+    """A robot's particles: an explicit count wins; otherwise the method's (300 with `more-particles`, else the
+    paper's 100). A sweep records the count it ran, so a saved run is found again whatever the default."""
+    if explicit is not None:
+        return int(explicit)
+    return MORE_PARTICLES if "more-particles" in set(features) else PARTICLES
 
 
 def check_names(names: Iterable[str]) -> list[str]:

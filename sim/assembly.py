@@ -12,6 +12,7 @@ and hands the body's reaction torques back with `set_torques()`.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -30,7 +31,6 @@ from firmware_emu.servo import AX12
 from phone_app import method
 from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
 from phone_app.budget import PHONE_MHZ
-from phone_app.localization import PARTICLES
 from phone_app.vision import Vision
 from sim.metrics import PhoneRecord
 from sim.phone_units import PhonePose
@@ -83,7 +83,7 @@ class RobotSpec:
     camera: CameraModel  # the phone's calibrated camera model
     tick_us: int
     phone_mhz: float = float(PHONE_MHZ)
-    particles: int = PARTICLES
+    particles: int | None = None  # None: the method's count; a number wins over it
     policy: str = "paper"
     resampler: str = "select"
     name: str | None = None  # default: robot_name(index)
@@ -136,8 +136,10 @@ class AssembledRobot:
         cfg = method.apply(PhoneConfig(
             robot_id=spec.index, name=self.name, rows=spec.rows, cols=spec.cols, cell_mm=spec.cell_mm,
             start_pose=spec.start_pose, commands=motion_set.commands, seed=streams.int_seed("phone"),
-            mhz=spec.phone_mhz, particles=spec.particles, policy=spec.policy, resampler=spec.resampler,
+            mhz=spec.phone_mhz, policy=spec.policy, resampler=spec.resampler,
             clear_start_mm=clear_start_mm_for(spec.index, spec.agents)), features)
+        if spec.particles is not None:  # an explicit count wins over the method's
+            cfg = dataclasses.replace(cfg, particles=spec.particles)
         self.phone = PhoneApp(cfg, self.ir_phone, None, Vision(spec.camera, method.vision_params(features)))
         self.radio: BluetoothDevice | None = None
         self._radio_seed = streams.int_seed("radio")

@@ -31,7 +31,6 @@ from firmware_emu.servo import AX12
 from motions import default_motion_path
 from phone_app import method
 from phone_app.budget import PHONE_MHZ
-from phone_app.localization import PARTICLES
 from sim.assembly import SERVOS, LinkFaults, RobotSpec, build_robot
 from sim.embodiment import Embodied, Embodiment, StepTap, body_colour
 from sim.metrics import Judged, Scoreboard
@@ -61,7 +60,7 @@ class MissionConfig:
     minutes: float = 5.0
     seed: int = 0
     phone_mhz: float = float(PHONE_MHZ)
-    particles: int = PARTICLES
+    particles: int | None = None  # None: the method's count (300 with `more-particles`, the paper's 100 without)
     policy: str = "paper"
     deploy_interval_s: float = 5.0
     resampler: str = "select"  # the paper's select-with-replacement, or "systematic"

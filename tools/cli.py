@@ -126,13 +126,14 @@ def int_list(text: str) -> list[int]:
 def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by `run`, `world` and `experiment`."""
     from phone_app.budget import PHONE_MHZ
-    from phone_app.localization import PARTICLES
+    from phone_app.localization import MORE_PARTICLES, PARTICLES
 
     parser.add_argument("--minutes", type=positive_float, default=5.0, help="simulated minutes (default 5)")
     parser.add_argument("--phone-mhz", type=positive_float, default=float(PHONE_MHZ),
                         help=f"phone CPU clock in MHz for the ARM9 cycle budget (default {PHONE_MHZ})")
-    parser.add_argument("--particles", type=positive_int, default=PARTICLES,
-                        help=f"particles per robot (default {PARTICLES})")
+    parser.add_argument("--particles", type=positive_int, default=None,
+                        help=f"particles per robot (default: the method's, {MORE_PARTICLES} with more-particles, the "
+                             f"paper's {PARTICLES} without)")
     parser.add_argument("--policy", choices=("paper", "coordinated"), default="paper",
                         help="frontier target policy (default: the paper's rule)")
     parser.add_argument("--resampler", choices=("select", "systematic"), default="select",

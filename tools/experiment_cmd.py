@@ -55,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from phone_app import method
     from sim import experiment
     from world.arena import ArenaFormatError
     from world.arena_gen import arena_specs, load_arena_spec
@@ -92,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     humanoids = "humanoid" in robots
     jobs = [{"arena": a, "agents": n, "seed": s, "minutes": args.minutes, "cover_minutes": cover or None,
              "phone_mhz": args.phone_mhz,
-             "particles": args.particles, "policy": pol, "deploy_interval": args.deploy_interval,
+             "particles": method.particle_count(features, args.particles), "policy": pol,
+             "deploy_interval": args.deploy_interval,
              "resampler": args.resampler, "features": features, "stop_when_covered": args.stop_when_covered}
             for a in arenas for n in args.agents for pol in policies for _, features, _ in variants
             for s in range(args.first_seed, args.first_seed + args.seeds) if humanoids]

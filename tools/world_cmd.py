@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--listen ENDPOINT is required (where robots connect), e.g. --listen tcp/127.0.0.1:7447")
     if args.agents > 254:
         raise UsageError(f"--agents {args.agents}: at most 254 robots")
-    if args.particles > 65535 or args.phone_mhz > 4_000_000:
+    if (args.particles or 0) > 65535 or args.phone_mhz > 4_000_000:
         raise UsageError(f"--particles {args.particles} / --phone-mhz {args.phone_mhz}: too large for the world link")
     key = key_from_args(args)
     access = zenoh_access_from_args(args)

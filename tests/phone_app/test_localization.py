@@ -98,7 +98,8 @@ def float_match(d_mm, range_mm, p):
 
 def five_particles(weighting):
     pf = ParticleFilter(5, (0, 0, 0), seed=2, start_sd_mm=0, start_sd_bau=0,
-                        params=FilterParams(resampler="systematic", use_border=False, weighting=weighting))
+                        params=FilterParams(resampler="systematic", use_border=False, weighting=weighting,
+                                            temper_q8=64))  # the paper amount, as in the paper profile
     pf.x[:] = [1000, 1040, 960, 1100, 700]
     pf.y[:] = 2000
     pf.th[:] = 0

@@ -153,6 +153,38 @@ def test_switch_step_calibration_learns_the_step_length_from_the_evidence():
         assert (pf.step_scale_q10 < 1024) is learns and (pf.step_scale_q10 == 1024) is not learns
 
 
+def test_switch_tight_face_offsets_weighs_a_face_off_the_grid_line_less():
+    faces = [FACE]
+    loose = _filter(paper("face-offsets"))
+    tight = _filter(paper("face-offsets", "tight-face-offsets"))
+    assert np.array_equal(loose.x, tight.x) and np.array_equal(loose.th, tight.th)  # the same particles
+    s_loose = loose._face_offset_scores(faces, 250)[:, 0]
+    s_tight = tight._face_offset_scores(faces, 250)[:, 0]
+    assert (s_tight <= s_loose).all() and int(s_tight.sum()) < int(s_loose.sum()) * 3 // 4
+    assert not _moved(_filter(paper("tight-face-offsets")), VisionResult(faces=faces))  # it sharpens, not adds
+
+
+def test_switch_more_particles_runs_300_and_the_paper_100():
+    assert app_for(paper()).pf.n == PARTICLES == 100
+    assert app_for(paper("more-particles")).pf.n == 300 == app_for(method.profile("maslam")).pf.n
+
+
+def test_switch_sharper_likelihood_doubles_the_log_weight_ratio():
+    from phone_app.localization import _product_update
+
+    score = np.array([[256] * 4, [128] * 4, [32] * 4], dtype=np.int64)  # particles matching well, so-so, poorly
+    cert = np.full(4, 200, dtype=np.int64)
+    w = np.full(3, 1000, dtype=np.int64)
+    none = np.zeros(3, dtype=np.int64)
+    ratios = {}
+    for f in (paper(), paper("sharper-likelihood")):
+        params = method.apply(base_cfg(), f).filter_params
+        out = _product_update(w, score, cert, none, params)
+        ratios[f] = math.log2(int(out[0]) / int(out[2]))
+    assert ratios[paper()] > 1.0
+    assert ratios[paper("sharper-likelihood")] == pytest.approx(2 * ratios[paper()], rel=0.05)
+
+
 def _spread(app: PhoneApp, mm: int) -> None:
     rng = np.random.default_rng(0)
     app.pf.x = app.pf.x + rng.integers(-mm, mm + 1, app.pf.n)

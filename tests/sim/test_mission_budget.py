@@ -23,3 +23,18 @@ def test_an_overloaded_phone_sheds_particles_before_vision():
     robot = run(25.0)  # a frame's work now takes longer than the camera's frame period
     assert robot["particles_final"] < 100
     assert robot["frames_processed"] > 0
+
+
+def test_an_explicit_particle_count_wins_over_the_methods():
+    """--particles N is the user's: the paper profile and the default method both run N; without it each runs its own
+    (the paper's 100, the default method's 300)."""
+    from phone_app import method
+
+    for features, particles, want in ((frozenset(), None, 100), (method.profile("maslam"), None, 300),
+                                      (frozenset(), 40, 40), (method.profile("maslam"), 40, 40)):
+        mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=2, minutes=0.1, seed=0, particles=particles,
+                                        features=features, video_path=None))
+        try:
+            assert [r.phone.pf.n for r in mission.robots] == [want, want], (sorted(features), particles)
+        finally:
+            mission.close()

@@ -20,11 +20,11 @@ def test_parse_set_refuses_what_is_not_part_name_value(bad):
 
 def test_overridden_writes_over_the_method_and_restores_it():
     before = method.settings
-    with paper_filter.overridden({"filter": {"temper_q8": 256}}):
-        assert method.settings(frozenset()).filter["temper_q8"] == 256
+    with paper_filter.overridden({"filter": {"floor_q8": 4}}):
+        assert method.settings(frozenset()).filter["floor_q8"] == 4
         assert method.settings(frozenset()).filter["use_border"] is False  # the paper's own choices stay
     assert method.settings is before
-    assert "temper_q8" not in method.settings(frozenset()).filter
+    assert "floor_q8" not in method.settings(frozenset()).filter
 
 
 def test_main_exits_2_on_a_bad_set(capsys):
