@@ -114,11 +114,12 @@ def profile(method: str) -> frozenset[str]:
 
 
 def particle_count(features: Iterable[str], explicit: int | None = None) -> int:
-    """A robot's particles: an explicit count wins; otherwise the method's (300 with `more-particles`, else the
-    paper's 100). A sweep records the count it ran, so a saved run is found again whatever the default."""
+    """A robot's particles: an explicit count wins; otherwise the method's, read from the switches' own settings
+    (`more-particles` off writes the paper's count; on, PhoneConfig's default stands). A sweep records the count it
+    ran, so a saved run is found again whatever the default."""
     if explicit is not None:
         return int(explicit)
-    return MORE_PARTICLES if "more-particles" in set(features) else PARTICLES
+    return settings(frozenset(check_names(features))).phone.get("particles", MORE_PARTICLES)
 
 
 def check_names(names: Iterable[str]) -> list[str]:

@@ -167,6 +167,8 @@ def test_switch_tight_face_offsets_weighs_a_face_off_the_grid_line_less():
 def test_switch_more_particles_runs_300_and_the_paper_100():
     assert app_for(paper()).pf.n == PARTICLES == 100
     assert app_for(paper("more-particles")).pf.n == 300 == app_for(method.profile("maslam")).pf.n
+    assert (method.particle_count(paper()), method.particle_count(method.profile("maslam"))) == (100, 300)
+    assert method.particle_count(method.profile("maslam"), 40) == 40 == method.particle_count(paper(), 40)
 
 
 def test_switch_sharper_likelihood_doubles_the_log_weight_ratio():
