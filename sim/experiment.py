@@ -223,6 +223,13 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def job_cost(job: dict) -> int:
+    """A run's expected cost, for ordering a sweep: deployed robots times the simulated seconds it may run (the
+    cover horizon included), in whole seconds. Only the order matters, not the unit."""
+    minutes = max(job["minutes"], job.get("cover_minutes") or 0)
+    return int(job["agents"] * minutes * 60)
+
+
 def job_key(job: dict) -> str:
     """A finished run's file name under `runs/`: the job's settings hashed, so the same job finds it again."""
     text = json.dumps(job, sort_keys=True, default=list)
@@ -289,7 +296,11 @@ def run_sweep(jobs: list[dict], workers: int, progress: bool = True, scheduler: 
         else:
             client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT_S))
         client.run(reset_worker)  # an existing cluster's workers may carry the stop of an earlier sweep
-        futures = client.map(one_run, todo, pure=False)
+        # Longest first: a 4-robot run left for last would run alone on one core while the others idle. Submitted
+        # in that order (the first ones start as soon as they arrive) and with that priority (Dask runs higher
+        # priorities first among those queued). The order runs start in changes no result (each has its seed).
+        todo = sorted(todo, key=job_cost, reverse=True)
+        futures = [client.submit(one_run, job, pure=False, priority=job_cost(job)) for job in todo]
         job_of = {fut.key: job for fut, job in zip(futures, todo, strict=True)}
         finished = as_completed(futures)
         told = False
