@@ -24,7 +24,8 @@ a microsecond) lands in the caller, mostly the "mission loop" row, which is why 
 separate, uninstrumented runs. On a busy host "off CPU" is mostly time the process was runnable but not running.
 
 Robots deploy one every 5 s (sequential deployment), so a short run has fewer robot-seconds than robots × seconds;
-each row's name carries the deployed robot-seconds. `MASLAM_BENCH_MISSION_SECONDS` (default 60, long enough for
+each row's name carries the deployed robot-seconds. Each real-time factor is the median of 5 runs (`--repeat N`
+or `MASLAM_BENCH_MISSION_REPEAT`), taken in rounds. `MASLAM_BENCH_MISSION_SECONDS` (default 60, long enough for
 all eight robots to be out) sets the simulated duration; `python -m benchmarks.bench_mission --seconds 120
 --agents 1,2 --procs 2x2` runs it on its own.
 """
@@ -35,6 +36,7 @@ import argparse
 import functools
 import importlib
 import os
+import statistics
 import sys
 import time
 from collections import defaultdict
@@ -45,6 +47,7 @@ from world.arena import load_arena
 
 TICK_US = 8_000
 DEFAULT_SECONDS = 60.0
+DEFAULT_REPEAT = 5  # the issue's "median of 5"
 AGENTS = (1, 2, 4, 8)
 PROCS = ((2, 2), (8, 2), (8, 4))  # (robots, processes) of the lockstep rows
 SPLIT_AGENTS = 2
@@ -213,10 +216,21 @@ def measure_split(agents: int, seconds: float) -> dict:
             "split": split, "waits": waits}
 
 
+def median_of(results: list[dict]) -> dict:
+    """The runs of one configuration as one result: the median wall and the median CPU seconds (each on its own:
+    the run with the median wall time need not be the one with the median CPU time), and how many runs."""
+    out = dict(results[0])
+    for key in ("wall_s", "cpu_s"):
+        out[key] = statistics.median(r[key] for r in results)
+    out["runs"] = len(results)
+    return out
+
+
 def rtf_rows(result: dict) -> list[dict]:
     n, secs = result["agents"], result["seconds"]
     procs = f", --procs {result['procs']}" if result.get("procs") else ""
-    label = f"mission {n} robot{'s' if n > 1 else ''}{procs}, {secs:g} s ({result['robot_s']:.0f} robot-s)"
+    runs = f", median of {result['runs']}" if result.get("runs", 1) > 1 else ""
+    label = f"mission {n} robot{'s' if n > 1 else ''}{procs}, {secs:g} s ({result['robot_s']:.0f} robot-s{runs})"
     wall_x, cpu_x = secs / result["wall_s"], secs / result["cpu_s"]
     return [
         {"name": f"{label}: virtual s / wall s", "value": round(wall_x, 2), "unit": "x real time",
@@ -245,16 +259,26 @@ def split_rows(result: dict) -> list[dict]:
 
 
 def run(seconds: float | None = None, agents: Sequence[int] = AGENTS,
-        split_agents: int | None = SPLIT_AGENTS, procs: Sequence[tuple[int, int]] = PROCS) -> list[dict]:
+        split_agents: int | None = SPLIT_AGENTS, procs: Sequence[tuple[int, int]] = PROCS,
+        repeat: int | None = None) -> list[dict]:
     """The benchmark's rows: real-time factors for each robot count, in one process and over processes (the
-    CPU figure of a lockstep run includes its workers' start-up), then the per-subsystem split."""
+    CPU figure of a lockstep run includes its workers' start-up), each the median of `repeat` runs taken in
+    rounds (every configuration once per round, so a host that slows down part way slows every row alike), then
+    the per-subsystem split."""
     if seconds is None:
         seconds = float(os.environ.get("MASLAM_BENCH_MISSION_SECONDS", DEFAULT_SECONDS))
+    if repeat is None:
+        repeat = int(os.environ.get("MASLAM_BENCH_MISSION_REPEAT", DEFAULT_REPEAT))
+    if repeat < 1:
+        raise ValueError(f"repeat must be >= 1, got {repeat}")
+    configs = [(measure_rtf, (n, seconds)) for n in agents] + [(measure_procs, (n, p, seconds)) for n, p in procs]
+    results: list[list[dict]] = [[] for _ in configs]
+    for _ in range(repeat):
+        for i, (measure, args) in enumerate(configs):
+            results[i].append(measure(*args))
     rows: list[dict] = []
-    for n in agents:
-        rows.extend(rtf_rows(measure_rtf(n, seconds)))
-    for n, p in procs:
-        rows.extend(rtf_rows(measure_procs(n, p, seconds)))
+    for runs in results:
+        rows.extend(rtf_rows(median_of(runs)))
     if split_agents:
         rows.extend(split_rows(measure_split(split_agents, seconds)))
     return rows
@@ -267,12 +291,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", type=int, default=SPLIT_AGENTS, help="robots in the instrumented run (0 = none)")
     parser.add_argument("--procs", default=",".join(f"{n}x{p}" for n, p in PROCS),
                         help="lockstep rows as ROBOTSxPROCS, comma-separated (empty: none)")
+    parser.add_argument("--repeat", type=int, default=None,
+                        help=f"runs per row, the median reported (default {DEFAULT_REPEAT})")
     args = parser.parse_args(argv)
+    if args.repeat is not None and args.repeat < 1:
+        parser.error(f"--repeat {args.repeat}: must be at least 1")
     from benchmarks.__main__ import format_table
 
     agents = [int(a) for a in args.agents.split(",") if a]
     procs = [tuple(int(x) for x in item.split("x")) for item in args.procs.split(",") if item]
-    print(format_table(run(args.seconds, agents, args.split, procs)))
+    print(format_table(run(args.seconds, agents, args.split, procs, args.repeat)))
     return 0
 
 
