@@ -271,20 +271,11 @@ class ParticleFilter:
             certs.append(np.full(len(near), 255 * p.face_offset_weight_q8 >> 8, dtype=np.int64))
         if result.free_rays and occ.any():
             fr = np.array(result.free_rays, dtype=np.int64)
-            step = p.free_ray_step_mm
-            k = np.arange(1, int(fr[:, 1].max()) // step + 1, dtype=np.int64) * step  # (K,)
-            if k.size:
-                ang = self.th[:, None] + fr[None, :, 0]  # (n, R)
-                cs, sn = cos_q14(ang), sin_q14(ang)
-                ex = self.x[:, None, None] + ((k[None, None, :] * cs[..., None]) >> 14)
-                ey = self.y[:, None, None] + ((k[None, None, :] * sn[..., None]) >> 14)
-                valid = k[None, None, :] <= fr[None, :, 1, None]
-                r = (rows - 1) - ey // cell
-                c = ex // cell
-                inside = valid & (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-                crossed = inside & occ[np.minimum(np.maximum(r, 0), rows - 1), np.minimum(np.maximum(c, 0), cols - 1)]
-                crossings = crossed.sum(axis=(1, 2)).astype(np.int64)
-                ray_cells += int(valid.sum())
+            found = _free_ray_crossings(self.x, self.y, self.th, fr, occ, cell, p.free_ray_step_mm)
+            if found is None:  # particles or rays beyond what the padded grid and int32 hold
+                found = _free_ray_crossings_general(self.x, self.y, self.th, fr, occ, cell, p.free_ray_step_mm)
+            if found[1]:
+                crossings, ray_cells = found
         n_obs = sum(len(c) for c in certs)
         cycles = self.cost.update(n, n_obs + len(result.free_rays), ray_cells // max(1, n) if ray_cells else 0)
         if n_obs or int(crossings.max(initial=0)):
@@ -449,12 +440,35 @@ def _gauss_q8(d2, sigma2):
     return _GAUSS_Q8[x]
 
 
+# The 3 x 3 neighbourhood's row and column offsets, in `_box_distance2_general`'s loop order, for broadcasting.
+_NEIGHBOUR_DR = np.repeat(np.arange(-1, 2, dtype=np.int64), 3)[:, None, None]
+_NEIGHBOUR_DC = np.tile(np.arange(-1, 2, dtype=np.int64), 3)[:, None, None]
+
+
 def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
     """Squared distance (mm^2) from each point to the nearest landmark cell in its 3x3 cell neighbourhood.
 
     The contact point lies on a landmark's face, so the distance to the cell's box (0 inside) is what matters.
     No landmark nearby gives cell^2 (one cell away: the Gaussian is then ~0 at the default sigma).
+    `_box_distance2_general` with the nine neighbours as one more array axis: the same integers (a minimum does
+    not depend on the order it is taken in) in a fifteenth of the numpy calls, which on a few hundred
+    particles cost more than their arithmetic.
     """
+    rows, cols = occ.shape
+    r = ((rows - 1) - ey // cell)[None] + _NEIGHBOUR_DR  # (9, n, k)
+    c = (ex // cell)[None] + _NEIGHBOUR_DC
+    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    hit = inside & occ[np.minimum(np.maximum(r, 0), rows - 1), np.minimum(np.maximum(c, 0), cols - 1)]
+    x0 = c * cell
+    y0 = (rows - 1 - r) * cell
+    dx = np.maximum(0, np.maximum(x0 - ex, ex - (x0 + cell)))
+    dy = np.maximum(0, np.maximum(y0 - ey, ey - (y0 + cell)))
+    none = cell * cell
+    return np.minimum(np.where(hit, dx * dx + dy * dy, none).min(axis=0), none)
+
+
+def _box_distance2_general(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
+    """`_box_distance2` one neighbour at a time: the definition it is held to."""
     rows, cols = occ.shape
     r0 = (rows - 1) - ey // cell
     c0 = ex // cell
@@ -471,6 +485,80 @@ def _box_distance2(ex, ey, occ: np.ndarray, cell: int) -> np.ndarray:
             dy = np.maximum(0, np.maximum(y0 - ey, ey - (y0 + cell)))
             best = np.where(hit, np.minimum(best, dx * dx + dy * dy), best)
     return best
+
+
+def _free_ray_crossings_general(x, y, th, fr, occ: np.ndarray, cell: int, step: int) -> tuple[np.ndarray, int]:
+    """(crossings, points): how many points of the free rays `fr` ((R, 2): bearing bau, range mm), taken every
+    `step` mm out to each ray's range, fall on an occupied cell of `occ` in each particle's frame; and how many
+    points there are per particle. The (n, R, K) form, K = the longest ray's points: the definition that
+    `_free_ray_crossings` is held to."""
+    rows, cols = occ.shape
+    k = np.arange(1, int(fr[:, 1].max()) // step + 1, dtype=np.int64) * step  # (K,)
+    if not k.size:
+        return np.zeros(len(x), dtype=np.int64), 0
+    ang = th[:, None] + fr[None, :, 0]  # (n, R)
+    cs, sn = cos_q14(ang), sin_q14(ang)
+    ex = x[:, None, None] + ((k[None, None, :] * cs[..., None]) >> 14)
+    ey = y[:, None, None] + ((k[None, None, :] * sn[..., None]) >> 14)
+    valid = k[None, None, :] <= fr[None, :, 1, None]
+    r = (rows - 1) - ey // cell
+    c = ex // cell
+    inside = valid & (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    crossed = inside & occ[np.minimum(np.maximum(r, 0), rows - 1), np.minimum(np.maximum(c, 0), cols - 1)]
+    return crossed.sum(axis=(1, 2)).astype(np.int64), int(valid.sum())
+
+
+_INT32_MAX = (1 << 31) - 1
+_PAD_MAX_CELLS = 64  # a margin wider than this (particles far off the grid): the general form instead
+
+
+def _free_ray_crossings(x, y, th, fr, occ: np.ndarray, cell: int, step: int) -> tuple[np.ndarray, int] | None:
+    """`_free_ray_crossings_general` in less work (7 times faster on a mission's frames, 300 particles): only the
+    points a ray has (no (n, R, K) box and validity mask), looked up by one flat index into the grid padded with
+    free cells wide enough for every point (no inside test, no clamps), in int32 (every value bounded below).
+    The same integers by the same floor shifts and divisions; None when a bound does not hold (the caller then
+    takes the general form)."""
+    rows, cols = occ.shape
+    counts = fr[:, 1] // step
+    counts[counts < 0] = 0  # a negative range has no points, as `k <= range` says
+    points = int(counts.sum())
+    if not points:
+        return np.zeros(len(x), dtype=np.int64), 0
+    ends = np.cumsum(counts)
+    ray = np.repeat(np.arange(len(fr)), counts)  # (V,): each point's ray
+    k = (np.arange(1, points + 1) - np.repeat(ends - counts, counts)) * step  # (V,): its distance, step..range
+    reach = int(k.max())
+    x_lo, x_hi, y_lo, y_hi = int(x.min()), int(x.max()), int(y.min()), int(y.max())
+    # |k * cos| <= reach << 14 and every coordinate within int32; the products' shifts then never overflow
+    if (reach << 14) > _INT32_MAX or max(-x_lo, x_hi, -y_lo, y_hi) + reach + cell > _INT32_MAX:
+        return None
+    # The points lie within `reach` mm of their particle, so their cells within these bounds.
+    c_lo, c_hi = (x_lo - reach) // cell, (x_hi + reach) // cell
+    r_lo, r_hi = (rows - 1) - (y_hi + reach) // cell, (rows - 1) - (y_lo - reach) // cell
+    m = max(0, -c_lo, c_hi - cols + 1, -r_lo, r_hi - rows + 1)
+    if m > _PAD_MAX_CELLS:
+        return None
+    width = cols + 2 * m
+    padded = np.zeros((rows + 2 * m, width), dtype=bool)
+    padded[m:m + rows, m:m + cols] = occ
+    ang = th[:, None] + fr[None, :, 0]  # (n, R)
+    k32 = k.astype(np.int32)
+    # In place on two (n, V) buffers: a fresh array per operation costs more than the arithmetic (new pages).
+    ex = cos_q14(ang).astype(np.int32)[:, ray]  # (n, V)
+    ex *= k32
+    ex >>= 14
+    ex += x.astype(np.int32)[:, None]
+    ex //= cell  # the column c
+    ey = sin_q14(ang).astype(np.int32)[:, ray]
+    ey *= k32
+    ey >>= 14
+    ey += y.astype(np.int32)[:, None]
+    ey //= cell
+    np.subtract(rows - 1 + m, ey, out=ey)  # the row r, moved by the margin m
+    ey *= width
+    ey += ex
+    ey += m  # the flat index of row r + m, column c + m of `padded`
+    return np.count_nonzero(padded.ravel().take(ey), axis=1).astype(np.int64), points
 
 
 def _product_update(w, score, cert, crossings, p) -> np.ndarray:

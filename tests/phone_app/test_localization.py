@@ -315,3 +315,72 @@ def test_step_calibration_learns_a_robot_whose_steps_are_short_or_long(truth_per
             assert abs(pf.step_scale_q10 - 1024 * truth_permille // 1000) <= 25
         else:
             assert pf.step_scale_q10 == 1024
+
+
+def _random_cloud(rng, n, spread_mm, centre_mm):
+    x = rng.integers(centre_mm - spread_mm, centre_mm + spread_mm + 1, n).astype(np.int64)
+    y = rng.integers(centre_mm - spread_mm, centre_mm + spread_mm + 1, n).astype(np.int64)
+    th = rng.integers(-200_000, 200_000, n).astype(np.int64)  # headings unwrapped, as the filter lets them run
+    return x, y, th
+
+
+def test_free_ray_crossings_are_the_general_box_form():
+    """The flat, padded, int32 count of free-ray points on mapped cells against the (n, R, K) definition: random
+    grids, clouds on and far off the grid, rays shorter than a step, of zero and of negative range."""
+    from phone_app.localization import _free_ray_crossings, _free_ray_crossings_general
+
+    rng = np.random.default_rng(7)
+    taken = 0
+    for trial in range(300):
+        rows, cols = int(rng.integers(1, 30)), int(rng.integers(1, 30))
+        cell = int(rng.choice([1, 7, 100, 250, 333]))
+        step = int(rng.choice([1, 50, 125, 400]))
+        occ = rng.random((rows, cols)) < rng.random()
+        n = int(rng.integers(1, 60))
+        spread = cell * int(rng.choice([0, 1, 5, 40, 200]))  # 200 cells: often past the pad, declined
+        x, y, th = _random_cloud(rng, n, spread, cell * int(rng.integers(-10, 35)))
+        rays = int(rng.integers(1, 20))
+        reach = int(rng.choice([3000, 12 * cell]))
+        fr = np.stack([rng.integers(-70_000, 70_000, rays), rng.integers(-300, reach, rays)], axis=1).astype(np.int64)
+        if trial % 10 == 0:
+            fr[:, 1] = rng.integers(-step, step, rays)  # no ray reaches its first point
+        want_c, want_points = _free_ray_crossings_general(x, y, th, fr.copy(), occ, cell, step)
+        got = _free_ray_crossings(x, y, th, fr.copy(), occ, cell, step)
+        if got is None:
+            continue
+        taken += 1
+        assert got[1] == want_points
+        assert got[0].dtype == np.int64 and np.array_equal(got[0], want_c)
+    assert taken > 150, taken
+
+
+def test_free_ray_crossings_decline_where_the_bounds_fail():
+    from phone_app.localization import _free_ray_crossings, _free_ray_crossings_general
+
+    occ = np.ones((4, 4), dtype=bool)
+    th = np.zeros(3, dtype=np.int64)
+    near = np.array([100, 200, 300], dtype=np.int64)
+    fr = np.array([[0, 500], [16384, 900]], dtype=np.int64)
+    assert _free_ray_crossings(near, near, th, fr, occ, 100, 50) is not None
+    far = np.array([100, 200, 10**12], dtype=np.int64)  # beyond int32, and a margin wider than the pad allows
+    assert _free_ray_crossings(far, near, th, fr, occ, 100, 50) is None
+    assert _free_ray_crossings(near, near, th, np.array([[0, 1 << 20]], dtype=np.int64), occ, 100, 50) is None
+    # the filter then counts by the general form: a particle far off the grid crosses nothing
+    crossings, points = _free_ray_crossings_general(far, near, th, fr, occ, 100, 50)
+    assert points == 28 and crossings[2] == 0 and crossings[0] > 0
+
+
+def test_box_distance_over_the_neighbourhood_at_once_is_the_neighbour_loop():
+    from phone_app.localization import _box_distance2, _box_distance2_general
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        rows, cols = int(rng.integers(1, 25)), int(rng.integers(1, 25))
+        cell = int(rng.choice([1, 9, 100, 250]))
+        occ = rng.random((rows, cols)) < rng.random()
+        shape = (int(rng.integers(1, 50)), int(rng.integers(1, 6)))
+        lo, hi = -2 * cell, (max(rows, cols) + 2) * cell
+        ex = rng.integers(lo, hi, shape).astype(np.int64)
+        ey = rng.integers(lo, hi, shape).astype(np.int64)
+        got = _box_distance2(ex, ey, occ, cell)
+        assert got.dtype == np.int64 and np.array_equal(got, _box_distance2_general(ex, ey, occ, cell))
