@@ -16,6 +16,7 @@ checks can be shown to catch such a device.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import struct
 from collections import deque
@@ -104,6 +105,14 @@ class ServoBus:
                 s.supply = self.battery
                 s._update_conditions()
         self.parser = dx.PacketParser(max_params=self.max_params, keep_bad=True, kept=PACKETS_KEPT)
+        # Servos asleep at rest are out of the physics step and the positions loop (`advance`, `AX12._wake`):
+        # the time this bus has advanced, the servos that take the step, when each sleeper's slow update falls due
+        # (time, order, servo, its sleep token), and the present positions the sleepers hold.
+        self.elapsed_us = 0
+        self._awake: list[AX12] = []
+        self._due: list[tuple[int, int, AX12, int]] = []
+        self._due_seq = 0
+        self._held: list[int] = []
         self.reindex()
 
     @classmethod
@@ -131,6 +140,15 @@ class ServoBus:
         self._single = {i: found[0] for i, found in self._by_id.items()
                         if len(found) == 1 and self._listening(found[0])}
         self._top_id = max((s.id for s in self.servos), default=0)
+        # Sleepers under this bus stay asleep (their ids cannot have changed: a table write wakes a servo); the
+        # held positions are for a chain of distinct ids 1..18, the usual one, else `positions` takes every servo.
+        self._awake = [s for s in self.servos if s._sleep_bus is not self]
+        self._held = [0] * 19
+        self._holds = self._top_id <= 18 and len(self._by_id) == len(self.servos)
+        if self._holds:
+            for s in self.servos:
+                if s._sleep_bus is self:
+                    self._held[s.id] = s._rest_present
         # Goal SYNC WRITEs decoded to (servo, goal) pairs, by their parameter bytes (the same packet comes back
         # while a pose is held or a step replays); valid until the next reindex.
         self._goal_writes: dict[bytes, tuple[tuple[AX12, ...], tuple[int, ...]]] = {}
@@ -148,7 +166,23 @@ class ServoBus:
     def positions(self) -> list[int]:
         """Present positions, index = servo id (index 0 and absent ids are 0)."""
         # Called every tick for every robot: `AX12.present_position` inlined (same rounding and clamping), and the
-        # list is new each call because the body keeps it in its joint history.
+        # list is new each call because the body keeps it in its joint history. On the usual chain the sleepers'
+        # positions are held (a sleeper's shaft does not move) and only the awake servos are visited.
+        if self._holds:
+            out = self._held[:]
+            for s in self._awake:
+                if s._asleep:  # asleep by a step asked of it directly, not under this bus
+                    out[s.id] = s._rest_present
+                    continue
+                p = round(s.position)
+                if s.wheel_mode:
+                    p %= 1024
+                elif p > 1023:
+                    p = 1023
+                elif p < 0:
+                    p = 0
+                out[s.id] = p
+            return out
         servos = self.servos
         if self._top_id <= 18:
             out = [0] * 19  # the usual chain; an id above 18 set behind the bus's back raises and takes the long way
@@ -177,20 +211,56 @@ class ServoBus:
 
     # ------------------------------------------------------------------------------------------------ time
     def advance(self, dt_us: int) -> None:
-        """One physics step for every servo; an asleep one (at rest, nothing changed since) only counts its time
-        towards the slow thermal update, exactly as its at-rest step would."""
-        for s in self.servos:
-            if s._asleep and s.external_torque_nm == s._rest_ext:
-                s._slow_us += dt_us
-                if s._slow_us >= SLOW_UPDATE_US:
-                    s._slow(0, 0.0)
-            else:
-                s.advance(dt_us)
+        """One physics step for every servo, but an asleep one (at rest, nothing changed since: `AX12._wake`) only
+        has its time counted towards the slow thermal update, exactly as its at-rest step would count it: here
+        once for all sleepers (`elapsed_us`), and its slow update run on the step at which its count reaches
+        SLOW_UPDATE_US. The servos step independently of each other (the supply's voltage moves only after the
+        step), so the order they are stepped in does not matter."""
+        now = self.elapsed_us = self.elapsed_us + dt_us
+        fell = False
+        for s in self._awake:
+            s.advance(dt_us)
+            if s._asleep:
+                fell = True
+        if fell:  # at rest now: out of the step, its slow update due when its count reaches SLOW_UPDATE_US
+            awake = []
+            held, holds = self._held, self._holds
+            for s in self._awake:
+                if s._asleep:
+                    self._sleep(s, now)
+                    if holds:
+                        held[s.id] = s._rest_present
+                else:
+                    awake.append(s)
+            self._awake = awake
+        due = self._due
+        while due and due[0][0] <= now:
+            _, _, s, token = heapq.heappop(due)
+            if s._sleep_bus is not self or s._sleep_token != token:
+                continue  # woken since (the entry is stale)
+            s._slow_us += now - s._slept_us
+            s._slept_us = now
+            s._slow(0, 0.0)  # may shut the servo down, which wakes it
+            if s._sleep_bus is self:
+                self._due_seq += 1
+                heapq.heappush(due, (now + SLOW_UPDATE_US - s._slow_us, self._due_seq, s, token))
         if self.battery is not None:  # only a battery needs the servos' summed current
             total = 0.0
             for s in self.servos:
                 total += s.current_a
             self.battery.draw(total, dt_us)
+
+    def _sleep(self, s: AX12, now: int) -> None:
+        s._sleep_bus = self
+        s._slept_us = now
+        s._sleep_token += 1
+        self._due_seq += 1
+        heapq.heappush(self._due, (now + SLOW_UPDATE_US - s._slow_us, self._due_seq, s, s._sleep_token))
+
+    def _woken(self, s: AX12) -> None:
+        """`AX12._wake` of a servo this bus kept asleep: it takes the step again from the next `advance`."""
+        if any(s is t for t in self.servos):
+            self._awake.append(s)
 
     def reply_delay_us(self, servo: AX12, reply_len: int) -> int:
         """Return Delay Time plus the reply's own time on the wire at the bus baud rate."""

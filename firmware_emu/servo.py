@@ -106,12 +106,17 @@ class AX12:
         self.velocity = 0.0  # units/s, CCW positive
         self.motor_torque_nm = 0.0  # what the motor delivers, CCW positive
         self.current_a = IDLE_CURRENT_A
-        self.external_torque_nm = 0.0  # set by the world each tick: CCW positive torque on the output shaft
+        self._ext_nm = 0.0  # external_torque_nm: set by the world, CCW positive torque on the output shaft
         # The static loads (properties below: setting one wakes a servo at rest).
         self._posture_nm = 0.0  # posture_torque_nm: a static posture load (a knee carrying the body), same sign
         self._gravity_nm = 0.0  # gravity_nm: pendulum load -gravity_nm·sin(angle from gravity_rest) (an arm)
         self._gravity_rest = 512
         self._asleep = False
+        # Asleep under a bus (`ServoBus.advance`): the bus then counts this servo's time towards its slow update
+        # and `_slow_us` holds the count at bus time `_slept_us`; `_wake` settles it. None: `_slow_us` is exact.
+        self._sleep_bus: object | None = None
+        self._slept_us = 0
+        self._sleep_token = 0
         self._rest_present = position
         self._rest_ext = 0.0
         # The Present Voltage and Present Temperature bytes of the last guard poll, with their floats (`_load_block`).
@@ -120,11 +125,22 @@ class AX12:
         self.power_on()
 
     # ------------------------------------------------------------------------------------------------ loads
-    # A servo at rest with nothing pushing it is "asleep": `ServoBus.advance` then only counts its time towards
-    # the slow update instead of running the physics step (most of a robot's servos, most ticks). Anything its
-    # rest depends on wakes it: a different external torque (the bus compares it, since the world sets it on every
-    # servo every tick), these static loads when set, and every goal, limit, torque or shutdown change
-    # (`_refresh_cache`, `_write_goal`, `_apply_shutdown`).
+    # A servo at rest with nothing pushing it is "asleep": its physics step would change nothing but the time
+    # towards its slow (thermal) update, so `ServoBus.advance` leaves it out of the step and out of its loops
+    # altogether, and only runs the slow update when it falls due (most of a robot's servos, most ticks). Anything
+    # its rest depends on wakes it (`_wake`): an external torque other than the one it fell asleep with, these
+    # static loads when set, and every goal, limit, torque or shutdown change (`_refresh_cache`, `_write_goal`,
+    # `_apply_shutdown`), a power cycle, and a physics step asked of it directly.
+    @property
+    def external_torque_nm(self) -> float:
+        return self._ext_nm
+
+    @external_torque_nm.setter
+    def external_torque_nm(self, value: float) -> None:
+        self._ext_nm = value
+        if self._asleep and value != self._rest_ext:  # the rest's own torque again (0.0 every tick) keeps it asleep
+            self._wake()
+
     @property
     def posture_torque_nm(self) -> float:
         return self._posture_nm
@@ -132,7 +148,8 @@ class AX12:
     @posture_torque_nm.setter
     def posture_torque_nm(self, value: float) -> None:
         self._posture_nm = value
-        self._asleep = False
+        if self._asleep:
+            self._wake()
 
     @property
     def gravity_nm(self) -> float:
@@ -141,7 +158,8 @@ class AX12:
     @gravity_nm.setter
     def gravity_nm(self, value: float) -> None:
         self._gravity_nm = value
-        self._asleep = False
+        if self._asleep:
+            self._wake()
 
     @property
     def gravity_rest(self) -> int:
@@ -150,11 +168,30 @@ class AX12:
     @gravity_rest.setter
     def gravity_rest(self, value: int) -> None:
         self._gravity_rest = value
+        if self._asleep:
+            self._wake()
+
+    def _wake(self) -> None:
+        """Not at rest any more (or not known to be): the next physics step runs in full. Asleep under a bus, the
+        time the bus counted is added to `_slow_us` first, and the bus takes the servo back into its step."""
         self._asleep = False
+        bus = self._sleep_bus
+        if bus is not None:
+            self._sleep_bus = None
+            self._slow_us += bus.elapsed_us - self._slept_us  # type: ignore[attr-defined]
+            bus._woken(self)  # type: ignore[attr-defined]
+
+    @property
+    def slow_elapsed_us(self) -> int:
+        """Time counted towards the next slow update (what `_slow_us` says once settled)."""
+        bus = self._sleep_bus
+        return self._slow_us if bus is None else self._slow_us + bus.elapsed_us - self._slept_us  # type: ignore
 
     # ---------------------------------------------------------------------------------------------------- power
     def power_on(self) -> None:
         """Power cycle: RAM back to defaults, Torque Limit from Max Torque, Goal = Present Position, Lock off."""
+        if self._asleep:
+            self._wake()
         eeprom = bytes(self.table[: ct.EEPROM_END])
         self.table = ct.defaults()
         self.table[: ct.EEPROM_END] = eeprom
@@ -194,7 +231,8 @@ class AX12:
             self.table[addr + 1] = (value >> 8) & 0xFF
 
     def _refresh_cache(self) -> None:
-        self._asleep = False
+        if self._asleep:
+            self._wake()
         g = self._get
         self.id = g(ct.ID, 1)
         self.cw_limit = g(ct.CW_LIMIT, 2)
@@ -367,7 +405,8 @@ class AX12:
         if goal > 1023:
             return self._errors | ERR_RANGE
         self._goal = goal
-        self._asleep = False
+        if self._asleep:
+            self._wake()
         self.table[ct.GOAL_POSITION] = goal & 0xFF
         self.table[ct.GOAL_POSITION + 1] = goal >> 8
         lo, hi = (self.cw_limit, self.ccw_limit) if self.cw_limit <= self.ccw_limit else (self.ccw_limit,
@@ -449,7 +488,9 @@ class AX12:
 
     def advance(self, dt_us: int) -> None:
         """Move the shaft and update effort, current, temperature and error conditions over `dt_us`."""
-        ext = self.external_torque_nm + self._posture_nm
+        if self._sleep_bus is not None:  # asked directly of a servo its bus keeps asleep: its time settled first
+            self._wake()
+        ext = self._ext_nm + self._posture_nm
         if self._gravity_nm:
             ext -= self._gravity_nm * math.sin(math.radians((self.position - self._gravity_rest) * DEG_PER_UNIT))
         drive = self._torque_on and self._torque_frac > 0.0
@@ -464,7 +505,7 @@ class AX12:
                 self.current_a = IDLE_CURRENT_A
                 self._overload_us = 0
                 self._asleep = True
-                self._rest_ext = self.external_torque_nm
+                self._rest_ext = self._ext_nm
                 p = round(self.position)  # present_position (not wheel), the clamp as comparisons
                 self._rest_present = 1023 if p > 1023 else 0 if p < 0 else p
                 self._slow_us += dt_us
@@ -583,7 +624,8 @@ class AX12:
         if self._errors & self.table[ct.ALARM_SHUTDOWN] and self._get(ct.TORQUE_LIMIT, 2):
             self._put(ct.TORQUE_LIMIT, 2, 0)
             self._torque_frac = 0.0
-            self._asleep = False
+            if self._asleep:
+                self._wake()
 
 
 def ct_u16(value: int) -> bytes:

@@ -115,6 +115,7 @@ class AssembledRobot:
         self.addr = robot_bdaddr(spec.index)
         streams = spec.streams
         self.servos = [AX12(i) for i in range(1, SERVOS + 1)]
+        self._torques_zero = True  # every servo's external torque is 0.0 (`set_joint_torques`)
         self.bus = ServoBus(self.servos)
         self.bus_port = LocalBusPort(self.bus, tap=bus_tap)
         if spec.links not in LINKS:
@@ -169,20 +170,29 @@ class AssembledRobot:
 
     def set_joint_torques(self, torques: Mapping[int, float] | None) -> None:
         """`set_torques` from {servo id: torque} as the body gives them (an id not there: no torque; None or an
-        empty mapping: no torque on any)."""
+        empty mapping: no torque on any).
+
+        The assembly owns its servos' external torques (nothing else sets them), so zeros are handed over only
+        when the last torques handed over were not all zeros: on the usual tick (nothing pushes on the body) the
+        servos already hold 0.0, which is what setting it again would leave."""
         servos = self.servos
-        if not torques:  # the usual tick: nothing pushes on the body
+        if not torques:
+            if self._torques_zero:
+                return
             for servo in servos:
                 servo.external_torque_nm = 0.0
+            self._torques_zero = True
             return
         get = torques.get
         for sid, servo in enumerate(servos, 1):
             servo.external_torque_nm = get(sid, 0.0)
+        self._torques_zero = False
 
     def set_torques(self, torques: Sequence[float]) -> None:
         """External torque on each servo (ids 1..18 in order), from the body pushing back."""
         for servo, torque in zip(self.servos, torques, strict=True):
             servo.external_torque_nm = torque
+        self._torques_zero = False
 
     def record(self) -> PhoneRecord:
         """What the phone says about itself, for scoring and for the world process's REPORT."""

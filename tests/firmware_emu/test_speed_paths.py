@@ -23,7 +23,7 @@ from world.accelerometer import Accelerometer
 
 def _state(s: AX12) -> tuple:
     return (s.position, s.velocity, s.motor_torque_nm, s.current_a, s.temperature_c, s.errors, s._target,
-            s._slow_us, s._heat_acc, s._overload_us, s.snapshot())
+            s.slow_elapsed_us, s._heat_acc, s._overload_us, s.snapshot())
 
 
 def test_goal_sync_write_is_byte_for_byte_the_codecs():
@@ -118,6 +118,93 @@ def test_an_asleep_servo_keeps_its_slow_update_on_time():
         ref.advance(8000)
         ref_temps.append(ref.temperature_c)
     assert temps == ref_temps
+
+
+def _twin_humanoids(battery: bool) -> tuple[ServoBus, ServoBus]:
+    from firmware_emu.servo import Battery, FixedSupply
+
+    pair = []
+    for _ in range(2):
+        bus = ServoBus.humanoid(battery=Battery() if battery else None, gravity=True)
+        if not battery:  # a bench supply each, whose voltage the script moves
+            supply = FixedSupply()
+            bus.battery = None
+            for s in bus.servos:
+                s.supply = supply
+        pair.append(bus)
+    return pair[0], pair[1]
+
+
+@pytest.mark.parametrize("battery", [False, True])
+def test_servos_out_of_the_step_follow_the_full_physics_step_through_every_wake(battery):
+    """A bus keeping its sleepers out of the step (their time counted once for all, each slow update run when it
+    falls due) against the same servos stepped one by one: every way of waking a sleeper (goals, torques set to
+    another value or to the same one, static loads, torque enable and limit, a power cycle, a step asked of a
+    sleeper directly, a shutdown at a slow update from a supply that sagged under it), steps of every length
+    (shorter and longer than the slow period), with and without a battery: the same state and positions."""
+    fast, slow = _twin_humanoids(battery)
+    managed = woken_by_slow = 0
+    for tick in range(4000):
+        r = random.Random(tick)
+        dt = r.choice([8000] * 12 + [1000, 30_000, 150_000])
+        for bus in (fast, slow):
+            r = random.Random(tick * 7 + 1)
+            if tick == 1500:  # the supply sags: a voltage alarm that shuts servos down at their next slow update
+                for s in bus.servos:
+                    s.write(ct.ALARM_SHUTDOWN, bytes((s.table[ct.ALARM_SHUTDOWN] | dx.ERR_VOLTAGE,)))
+            if tick == 1700 and not battery:
+                bus.servos[0].supply.voltage = 5.0
+            if tick == 2600 and not battery:
+                bus.servos[0].supply.voltage = 12.0
+            for s in bus.servos:
+                x = r.random()
+                if x < 0.01:
+                    s.write(ct.GOAL_POSITION, dx.u16(r.randrange(200, 800)))
+                elif x < 0.02:
+                    s.external_torque_nm = r.choice([0.0, -0.0, 0.05, 0.3, -1.2, 2.0, s.external_torque_nm])
+                elif x < 0.022:
+                    s.posture_torque_nm = r.choice([0.0, 0.04, -0.6])
+                elif x < 0.024:
+                    s.gravity_nm = r.choice([s.gravity_nm, 0.0, -0.3])
+                elif x < 0.026:
+                    s.write(ct.TORQUE_ENABLE, bytes((r.randrange(2),)))
+                elif x < 0.028:
+                    s.write(ct.TORQUE_LIMIT, dx.u16(r.choice([0, 300, 1023])))
+                elif x < 0.029:
+                    s.power_on()
+                elif x < 0.030:
+                    s.advance(r.choice([500, 8000]))  # a step asked of it directly, between the bus's steps
+        managed += sum(s._sleep_bus is fast for s in fast.servos)
+        before = {id(s) for s in fast.servos if s._sleep_bus is fast}
+        fast.advance(dt)
+        woken_by_slow += sum(id(s) in before and s._sleep_bus is None for s in fast.servos)
+        for s in slow.servos:
+            s.advance(dt)
+        if slow.battery is not None:
+            slow.battery.draw(sum(s.current_a for s in slow.servos), dt)
+        assert fast.positions() == slow.positions()
+        for a, b in zip(fast.servos, slow.servos, strict=True):
+            assert _state(a) == _state(b), tick
+    assert managed > 10_000, managed  # the sleepers were out of the step, often
+    if not battery:
+        assert woken_by_slow > 0, woken_by_slow  # a slow update shut a sleeper down, which woke it
+
+
+def test_positions_with_sleepers_held_are_every_servo_read():
+    bus = _bank()
+    port = LocalBusPort(bus)
+    for tick in range(600):
+        if tick % 50 == 0:
+            port.write(Controller._goal_packet(None, {i: 400 + (tick + 37 * i) % 300 for i in range(1, 19)}))
+        if tick == 300:  # an id changed through the bus: reindexed, the held positions follow
+            port.write(dx.write(18, ct.ID, b"\x13"))
+            port.read()
+        bus.advance(8000)
+        want = [0] * 20
+        for s in bus.servos:
+            want[s.id] = s.present_position
+        assert bus.positions() == want[:len(bus.positions())]
+    assert bus.positions()[19] == bus.servos[-1].present_position  # id 19: the general path
 
 
 def test_sync_write_of_unchanged_goals_reaches_the_bus_unchanged():
