@@ -143,6 +143,7 @@ class ServoBus:
         # Sleepers under this bus stay asleep (their ids cannot have changed: a table write wakes a servo); the
         # held positions are for a chain of distinct ids 1..18, the usual one, else `positions` takes every servo.
         self._awake = [s for s in self.servos if s._sleep_bus is not self]
+        self._members = set(self.servos)  # by identity (AX12 keeps object identity for equality)
         self._held = [0] * 19
         self._holds = self._top_id <= 18 and len(self._by_id) == len(self.servos)
         if self._holds:
@@ -259,7 +260,7 @@ class ServoBus:
 
     def _woken(self, s: AX12) -> None:
         """`AX12._wake` of a servo this bus kept asleep: it takes the step again from the next `advance`."""
-        if any(s is t for t in self.servos):
+        if s in self._members:
             self._awake.append(s)
 
     def reply_delay_us(self, servo: AX12, reply_len: int) -> int:

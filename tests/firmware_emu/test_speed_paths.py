@@ -638,3 +638,25 @@ def test_the_load_block_kept_bytes_are_the_arithmetic_poll_after_poll():
     s.supply = FixedSupply(math.nan)  # the arithmetic raises on a NaN: so does the kept path
     with pytest.raises(ValueError):
         s.read(ct.PRESENT_LOAD, 4)
+
+
+def test_a_sleeper_woken_is_taken_back_into_the_step_only_by_its_own_bus():
+    """`ServoBus._woken` looks the servo up in a set of the bus's servos (by identity) instead of scanning the
+    list: a sleeper taken off the bus (and the bus reindexed) and then woken stays out of that bus's step, one
+    still on it comes back, exactly as the scan over `servos` says, and the bus steps only its own."""
+    bus = ServoBus.humanoid()
+    for _ in range(50):
+        bus.advance(8000)
+    assert all(s._sleep_bus is bus for s in bus.servos)  # all asleep at rest
+    gone = bus.servos[3]
+    bus.servos.remove(gone)
+    bus.reindex()
+    woken = [gone, *bus.servos[:5]]
+    for s in woken:
+        s.write(ct.TORQUE_ENABLE, b"\x01")  # a table write wakes it
+        s.write(ct.GOAL_POSITION, dx.u16(300))
+    assert bus._awake == [s for s in woken if any(s is t for t in bus.servos)]
+    bus.advance(8000)
+    assert gone.position == 512.0  # not stepped by a bus it is no longer on
+    assert all(s.position < 512.0 for s in bus.servos[:5])  # stepped towards their goals
+
