@@ -138,6 +138,10 @@ class PlaybackEngine:
         self._pause_left = 0
         self._step_start: np.ndarray | None = None
         self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
+        # The plan key the present target and velocity came from (None: set some other way), and, by (that key,
+        # page, step, next page), the key and target of the step that follows it: `_begin_step` without the arrays.
+        self._state: tuple | None = None
+        self._hops: dict[tuple, tuple[tuple, np.ndarray]] = {}
 
     # ---- public interface -------------------------------------------------------------------------------------
 
@@ -172,6 +176,7 @@ class PlaybackEngine:
                 target[i] = positions[joint] - self._offsets[i]
         self._target = target
         self._velocity = np.zeros(len(self._ids))
+        self._state = None
 
     def play(self, page: int, count: int = 0) -> None:
         """Start the chain at `page`; a looping chain stops (→ exit) after `count` looping-page passes (0 = never)."""
@@ -192,6 +197,7 @@ class PlaybackEngine:
         if self._target is None:
             first = self._compile(page).targets[0]
             self._target = np.where(np.isnan(first), (self._pmax + 1) / 2, first)
+            self._state = None
         self._enter_page(page)
         self._begin_step()
 
@@ -209,6 +215,7 @@ class PlaybackEngine:
         elif self._step_start is not None:
             self._target = self._step_start
         self._velocity = np.zeros(len(self._ids))
+        self._state = None
         self._finish(MotionResult.HALTED)
 
     @property
@@ -327,26 +334,40 @@ class PlaybackEngine:
         compiled = self._page
         i = self._step_i
         prev = self._target
-        row = compiled.targets[i]
-        cur = np.where(np.isnan(row), prev, row)
-        disp = cur - prev
-        v_in = np.where(np.sign(self._velocity) == np.sign(disp), self._velocity, 0.0)
         if i + 1 < len(compiled.targets):
             nxt = -1
         else:
             nxt, _repeat = self._choose_next(self._completions + (compiled.page.number in self.looping_pages))
-        # Walking pages repeat the same steps from the same state, so planned steps are memoised.
-        key = (compiled.page.number, i, nxt, prev.tobytes(), v_in.tobytes())
-        plan = self._plans.pop(key, None)  # re-inserted below: the dict's order is least recently used first
-        if plan is None:
-            plan = self._plan_step(compiled, i, nxt, prev, cur, disp, v_in)
-            if len(self._plans) >= _PLAN_CACHE_SIZE:
-                self._plans.pop(next(iter(self._plans)))
+        # The step's key is a function of the key the present target and velocity came from and of (page, step,
+        # next page): the arrays below gave it the first time; while its plan is kept, the key and target come
+        # from there (a walk repeats the same steps from the same states).
+        state = self._state
+        hop = None if state is None else self._hops.get((state, compiled.page.number, i, nxt))
+        plan = None if hop is None else self._plans.pop(hop[0], None)
+        if plan is not None:
+            key, cur = hop
+        else:
+            row = compiled.targets[i]
+            cur = np.where(np.isnan(row), prev, row)
+            disp = cur - prev
+            v_in = np.where(np.sign(self._velocity) == np.sign(disp), self._velocity, 0.0)
+            # Walking pages repeat the same steps from the same state, so planned steps are memoised.
+            key = (compiled.page.number, i, nxt, prev.tobytes(), v_in.tobytes())
+            plan = self._plans.pop(key, None)  # re-inserted below: the dict's order is least recently used first
+            if plan is None:
+                plan = self._plan_step(compiled, i, nxt, prev, cur, disp, v_in)
+                if len(self._plans) >= _PLAN_CACHE_SIZE:
+                    self._plans.pop(next(iter(self._plans)))
+            if state is not None:
+                if len(self._hops) >= _PLAN_CACHE_SIZE:
+                    self._hops.pop(next(iter(self._hops)))
+                self._hops[(state, compiled.page.number, i, nxt)] = (key, cur)
         self._plans[key] = plan
         self._rows, self._velocity, self._pause_left = plan
         self._row_i = 0
         self._step_start = prev
         self._target = cur
+        self._state = key
 
     def _plan_step(self, compiled: _CompiledPage, i: int, nxt: int, prev: np.ndarray, cur: np.ndarray,
                    disp: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:

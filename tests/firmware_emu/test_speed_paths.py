@@ -640,6 +640,55 @@ def test_the_load_block_kept_bytes_are_the_arithmetic_poll_after_poll():
         s.read(ct.PRESENT_LOAD, 4)
 
 
+def test_step_keys_taken_from_the_previous_step_are_the_arrays_keys():
+    """The engine takes a step's plan key and target from the step it follows (`_hops`) once it has seen the
+    pair; an engine made to forget them every tick works each out from its arrays. The same random script of
+    commands, stops, halts mid-step and resynchronisations gives the same rows, targets and events."""
+    from firmware_emu.motion import PlaybackEngine
+    from firmware_emu.motion.project_format import load_project
+    from motions import default_motion_path
+
+    motion_set, _ = load_project(default_motion_path())
+    pages = sorted(motion_set.commands.values())
+
+    class Counted(dict):
+        hits = 0
+
+        def get(self, key, default=None):  # noqa: ANN001, ANN202
+            got = super().get(key, default)
+            Counted.hits += got is not None
+            return got
+
+    fast, slow = PlaybackEngine(motion_set), PlaybackEngine(motion_set)
+    fast._hops = Counted()
+    r = random.Random(5)
+    for tick in range(30_000):
+        x = r.random()
+        # Pages 1 and 2 (one step each) often: a halt then lands on a step whose successor was seen.
+        page, count = r.choice(pages + [1, 1, 2, 2]), r.choice([0, 1, 2, 5])
+        halt_at = r.random() < 0.5
+        for engine in (fast, slow):
+            if not engine.busy and x < 0.2:
+                engine.play(page, count)
+            elif engine.busy and x < 0.0015:
+                engine.stop()
+            elif engine.busy and x < 0.01 and halt_at:
+                engine.halt()
+            elif not engine.busy and 0.2 <= x < 0.3:
+                engine.sync_positions({j: 300 + (tick * j) % 400 for j in motion_set.joints})
+        a, b = fast.tick_row(), slow.tick_row()
+        slow._hops.clear()
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.tobytes() == b.tobytes(), tick
+        assert fast.pop_events() == slow.pop_events()
+        assert (fast._target is None) == (slow._target is None)
+        if fast._target is not None:
+            assert fast._target.tobytes() == slow._target.tobytes()
+            assert fast._velocity.tobytes() == slow._velocity.tobytes()
+    assert Counted.hits > 1000  # many steps came from the step before
+
+
 def test_a_sleeper_woken_is_taken_back_into_the_step_only_by_its_own_bus():
     """`ServoBus._woken` looks the servo up in a set of the bus's servos (by identity) instead of scanning the
     list: a sleeper taken off the bus (and the bus reindexed) and then woken stays out of that bus's step, one
