@@ -29,7 +29,13 @@ from firmware_emu import flash as fl
 from firmware_emu.bus import LocalBusPort
 from firmware_emu.load_guard import REDUCED_TORQUE_LIMIT, LoadGuard
 from firmware_emu.motion.model import MotionSet
-from firmware_emu.motion.playback import DEFAULT_TICK_US, PlaybackBusyError, PlaybackEngine, UnknownPageError
+from firmware_emu.motion.playback import (
+    DEFAULT_TICK_US,
+    PlaybackBusyError,
+    PlaybackEngine,
+    SharedPlans,
+    UnknownPageError,
+)
 
 log = logging.getLogger(__name__)
 
@@ -138,6 +144,8 @@ class Controller:
     name: str = DEVICE_NAME
     guard: LoadGuard = field(default_factory=LoadGuard)
     counters: ControllerCounters = field(default_factory=ControllerCounters)
+    # Planned steps shared with the other controllers of a mission (None: this controller's own).
+    plans: SharedPlans | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.tick_us <= 0:
@@ -176,7 +184,7 @@ class Controller:
             except (ValueError, UnicodeDecodeError) as exc:
                 log.warning("flash motion set unreadable, keeping the built-in one: %s", exc)
         self.motion_set = motion_set
-        self.engine = PlaybackEngine(motion_set, tick_us=self.tick_us)
+        self.engine = PlaybackEngine(motion_set, tick_us=self.tick_us, shared=self.plans)
         self._goal_packets = {}  # keyed on rows in this engine's joint order
         self._goal_row_layout = self._row_layout(self.engine.joint_ids)
         self.guard.clear()

@@ -27,6 +27,7 @@ from bridge.world_link import robot_bdaddr
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
 from firmware_emu.motion.model import MotionSet
+from firmware_emu.motion.playback import SharedPlans
 from firmware_emu.servo import AX12
 from phone_app import method
 from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
@@ -108,7 +109,8 @@ class AssembledRobot:
     """The robot's electronics and software: servos, bus, controller, IrDA link, phone and (later) its radio."""
 
     def __init__(self, spec: RobotSpec, motion_set: MotionSet, bus_tap: Tap | None = None,
-                 irda_tap: Tap | None = None) -> None:
+                 irda_tap: Tap | None = None, plans: SharedPlans | None = None) -> None:
+        """`plans`: the planned steps the controllers of one mission share (None: the robot's own)."""
         self.spec = spec
         self.name = spec.robot_name
         self.index = spec.index
@@ -132,7 +134,8 @@ class AssembledRobot:
             wires = [TapStream(w, w.name, irda_tap) for w in wires]
         self.ir_phone = PhoneLink(wires[0], seed=streams.int_seed("irda_phone"))
         self.ir_chip = Mcp2150Link(wires[1], seed=streams.int_seed("irda_chip"))
-        self.controller = Controller(motion_set, self.bus_port, self.ir_chip.host, tick_us=spec.tick_us)
+        self.controller = Controller(motion_set, self.bus_port, self.ir_chip.host, tick_us=spec.tick_us,
+                                     plans=plans)
         features = method.profile(method.MASLAM) if spec.features is None else spec.features
         cfg = method.apply(PhoneConfig(
             robot_id=spec.index, name=self.name, rows=spec.rows, cols=spec.cols, cell_mm=spec.cell_mm,
@@ -210,5 +213,5 @@ class AssembledRobot:
 
 
 def build_robot(spec: RobotSpec, motion_set: MotionSet, bus_tap: Tap | None = None,
-                irda_tap: Tap | None = None) -> AssembledRobot:
-    return AssembledRobot(spec, motion_set, bus_tap, irda_tap)
+                irda_tap: Tap | None = None, plans: SharedPlans | None = None) -> AssembledRobot:
+    return AssembledRobot(spec, motion_set, bus_tap, irda_tap, plans)

@@ -25,7 +25,7 @@ from bridge.stream import memory_pair
 from bridge.world_link import robot_bdaddr
 from firmware_emu.bus import LocalBusPort, ServoBus
 from firmware_emu.controller import Controller
-from firmware_emu.motion.playback import DEFAULT_TICK_US
+from firmware_emu.motion.playback import DEFAULT_TICK_US, SharedPlans
 from firmware_emu.motion.project_format import load_project
 from firmware_emu.servo import AX12
 from motions import default_motion_path
@@ -123,7 +123,7 @@ class Robot(Embodied):
         self.mission = mission
         bus_tap = None if cfg.bus_tap is None else (lambda d, data, _n=self.name: cfg.bus_tap(_n, d, data))
         irda_tap = None if cfg.irda_tap is None else (lambda d, data, _n=self.name: cfg.irda_tap(_n, d, data))
-        self.hw = build_robot(spec, mission.motion_set, bus_tap, irda_tap)
+        self.hw = build_robot(spec, mission.motion_set, bus_tap, irda_tap, mission.plans)
         self.phone, self.addr = self.hw.phone, self.hw.addr
         self.bus, self.controller, self.ir_wire_ends = self.hw.bus, self.hw.controller, self.hw.ir_wire_ends
         self.session = mission.stack.enter_context(zenoh_conf.open_session(
@@ -204,6 +204,7 @@ class Mission:
         self.allow_remote = bool(getattr(placement, "allow_remote", False))
         self.clock = VirtualClock()
         self.motion_set, _warnings = load_project(default_motion_path())
+        self.plans = SharedPlans()  # the robots walk the same gait: a step planned once serves every controller
         self.camera = CameraModel()
         self.phone_camera = calibrated_camera(self.motion_set, cfg.arena, self.camera)
         self.stack = contextlib.ExitStack()  # sessions and the socket folder, closed in reverse order

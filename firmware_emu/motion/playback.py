@@ -13,6 +13,7 @@ row, because it runs every 8 ms for every robot of every run.
 from __future__ import annotations
 
 import logging
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -27,7 +28,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_TICK_US = 8000
 # Planned steps kept per robot: a walking robot meets a few hundred distinct (step, state) pairs in half an
-# hour; the least recently used go first, so a long mission's cache stays under 400 KiB (1.4 KiB a plan).
+# hour; the least recently used go first, so a long mission's cache stays under 400 KiB (1.4 KiB a plan). Engines
+# sharing their plans (`SharedPlans`) keep this many per engine, together.
 _PLAN_CACHE_SIZE = 256
 
 
@@ -101,6 +103,44 @@ class _CompiledPage:
         self.slopes = page.slopes
 
 
+class _Shelf:
+    """The compiled pages, planned steps and step-to-step hops of one motion set with one set of offsets, and the
+    engines using them (their count sets how many plans are kept)."""
+
+    __slots__ = ("motion_set", "compiled", "plans", "hops", "engines")
+
+    def __init__(self, motion_set: MotionSet) -> None:
+        self.motion_set = motion_set  # held, so that the id in the shelf's key stays this set's
+        self.compiled: dict[int, _CompiledPage] = {}
+        self.plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
+        self.hops: dict[tuple, tuple[tuple, np.ndarray]] = {}
+        self.engines: weakref.WeakSet = weakref.WeakSet()
+
+    def kept(self) -> int:
+        return _PLAN_CACHE_SIZE * max(1, len(self.engines))
+
+
+class SharedPlans:
+    """Planned steps shared by the engines given it (the robots of one mission): a team walks the same gait pages
+    from the same states, so a step one robot planned is the step the next would plan (of a 2-robot minute's 211
+    plans, 87 were another robot's; of a 4-robot minute's 384, 246), and a plan is about 0.2 ms of numpy.
+
+    A plan is a pure function of its key and of the engine's compiled pages, offsets and position range, so engines
+    share a shelf only when they play the same motion set object with the same offsets; any other engine gets a
+    shelf of its own. The motion set must not be edited while engines play it (an engine compiles a page once).
+    One per mission, not per process: a second mission plans its steps afresh, as a separate run would."""
+
+    def __init__(self) -> None:
+        self._shelves: dict[tuple[int, bytes], _Shelf] = {}
+
+    def shelf(self, motion_set: MotionSet, offsets: np.ndarray) -> _Shelf:
+        key = (id(motion_set), offsets.tobytes())
+        shelf = self._shelves.get(key)
+        if shelf is None or shelf.motion_set is not motion_set:
+            shelf = self._shelves[key] = _Shelf(motion_set)
+        return shelf
+
+
 class PlaybackEngine:
     """Plays one chain of pages at a time; the owner calls `tick()` once per motion tick (`tick_us`).
 
@@ -111,7 +151,7 @@ class PlaybackEngine:
     """
 
     def __init__(self, motion_set: MotionSet, tick_us: int = DEFAULT_TICK_US,
-                 offsets: Mapping[int, int] | None = None) -> None:
+                 offsets: Mapping[int, int] | None = None, shared: SharedPlans | None = None) -> None:
         if tick_us <= 0:
             raise ValueError(f"tick_us must be positive, got {tick_us}")
         self.motion_set = motion_set
@@ -124,7 +164,11 @@ class PlaybackEngine:
             raise ValueError(f"offsets for joints {sorted(unknown)} that the motion set does not drive")
         self._offsets = np.array([offsets.get(joint, 0) for joint in self._ids], dtype=float)
         self._pmax = motion_set.position_max
-        self._compiled: dict[int, _CompiledPage] = {}
+        # Compiled pages, plans and hops: the engine's own, or a shelf shared with the other engines given `shared`.
+        shelf = (shared if shared is not None else SharedPlans()).shelf(motion_set, self._offsets)
+        shelf.engines.add(self)
+        self._shelf = shelf
+        self._compiled = shelf.compiled
         self.looping_pages = frozenset(self._find_looping_pages())
         self._target: np.ndarray | None = None  # last key frame (without offsets)
         self._velocity = np.zeros(len(self._ids))
@@ -137,11 +181,11 @@ class PlaybackEngine:
         self._row_i = 0
         self._pause_left = 0
         self._step_start: np.ndarray | None = None
-        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
+        self._plans = shelf.plans
         # The plan key the present target and velocity came from (None: set some other way), and, by (that key,
         # page, step, next page), the key and target of the step that follows it: `_begin_step` without the arrays.
         self._state: tuple | None = None
-        self._hops: dict[tuple, tuple[tuple, np.ndarray]] = {}
+        self._hops = shelf.hops
 
     # ---- public interface -------------------------------------------------------------------------------------
 
@@ -349,6 +393,7 @@ class PlaybackEngine:
         else:
             row = compiled.targets[i]
             cur = np.where(np.isnan(row), prev, row)
+            cur.flags.writeable = False  # the next target of every engine whose hop leads here
             disp = cur - prev
             v_in = np.where(np.sign(self._velocity) == np.sign(disp), self._velocity, 0.0)
             # Walking pages repeat the same steps from the same state, so planned steps are memoised.
@@ -356,10 +401,10 @@ class PlaybackEngine:
             plan = self._plans.pop(key, None)  # re-inserted below: the dict's order is least recently used first
             if plan is None:
                 plan = self._plan_step(compiled, i, nxt, prev, cur, disp, v_in)
-                if len(self._plans) >= _PLAN_CACHE_SIZE:
+                if len(self._plans) >= self._shelf.kept():
                     self._plans.pop(next(iter(self._plans)))
             if state is not None:
-                if len(self._hops) >= _PLAN_CACHE_SIZE:
+                if len(self._hops) >= self._shelf.kept():
                     self._hops.pop(next(iter(self._hops)))
                 self._hops[(state, compiled.page.number, i, nxt)] = (key, cur)
         self._plans[key] = plan

@@ -709,3 +709,56 @@ def test_a_sleeper_woken_is_taken_back_into_the_step_only_by_its_own_bus():
     assert gone.position == 512.0  # not stepped by a bus it is no longer on
     assert all(s.position < 512.0 for s in bus.servos[:5])  # stepped towards their goals
 
+
+def test_engines_sharing_their_plans_play_what_engines_of_their_own_play():
+    """Three engines given one `SharedPlans` (two with the same offsets, sharing a shelf, and one with other
+    offsets, which must not) against three engines planning alone, each pair driven by its own random script of
+    plays, stops, halts and resynchronisations: the same rows, targets, velocities and events, and the two on the
+    shared shelf planned fewer steps between them than their twins did."""
+    from firmware_emu.motion import PlaybackEngine
+    from firmware_emu.motion.playback import SharedPlans
+    from firmware_emu.motion.project_format import load_project
+    from motions import default_motion_path
+
+    motion_set, _ = load_project(default_motion_path())
+    pages = sorted(motion_set.commands.values())
+    walks = [motion_set.commands["forward"], motion_set.commands["turn_left"]]
+    shared = SharedPlans()
+    offsets = [{}, {}, {j: (7 * j) % 11 - 5 for j in motion_set.joints}]
+    fast = [PlaybackEngine(motion_set, offsets=o, shared=shared) for o in offsets]
+    slow = [PlaybackEngine(motion_set, offsets=o) for o in offsets]
+    planned = {"fast": 0, "slow": 0}
+    for engines, name in ((fast, "fast"), (slow, "slow")):
+        for e in engines[:2]:
+            plan = e._plan_step
+
+            def counted(*args, _plan=plan, _name=name):  # noqa: ANN002, ANN202
+                planned[_name] += 1
+                return _plan(*args)
+
+            e._plan_step = counted
+    scripts = [random.Random(k) for k in range(3)]
+    for tick in range(20_000):
+        for k, r in enumerate(scripts):
+            x = r.random()
+            page, count = r.choice(pages + walks * 4), r.choice([0, 1, 2, 5])
+            for engine in (fast[k], slow[k]):
+                if not engine.busy and x < 0.2:
+                    engine.play(page, count)
+                elif engine.busy and x < 0.002:
+                    engine.stop()
+                elif engine.busy and x < 0.003:
+                    engine.halt()
+                elif not engine.busy and 0.2 <= x < 0.25:
+                    engine.sync_positions({j: 400 + (tick * j) % 200 for j in motion_set.joints})
+            a, b = fast[k].tick_row(), slow[k].tick_row()
+            assert (a is None) == (b is None)
+            if a is not None:
+                assert a.tobytes() == b.tobytes(), (tick, k)
+            assert fast[k].pop_events() == slow[k].pop_events()
+            assert (fast[k]._target is None) == (slow[k]._target is None)
+            if fast[k]._target is not None:
+                assert fast[k]._target.tobytes() == slow[k]._target.tobytes()
+                assert fast[k]._velocity.tobytes() == slow[k]._velocity.tobytes()
+    assert fast[0]._plans is fast[1]._plans and fast[2]._plans is not fast[0]._plans
+    assert planned["fast"] < 0.8 * planned["slow"], planned  # steps one engine planned served the other
