@@ -638,3 +638,127 @@ def test_the_load_block_kept_bytes_are_the_arithmetic_poll_after_poll():
     s.supply = FixedSupply(math.nan)  # the arithmetic raises on a NaN: so does the kept path
     with pytest.raises(ValueError):
         s.read(ct.PRESENT_LOAD, 4)
+
+
+def test_step_keys_taken_from_the_previous_step_are_the_arrays_keys():
+    """The engine takes a step's plan key and target from the step it follows (`_hops`) once it has seen the
+    pair; an engine made to forget them every tick works each out from its arrays. The same random script of
+    commands, stops, halts mid-step and resynchronisations gives the same rows, targets and events."""
+    from firmware_emu.motion import PlaybackEngine
+    from firmware_emu.motion.project_format import load_project
+    from motions import default_motion_path
+
+    motion_set, _ = load_project(default_motion_path())
+    pages = sorted(motion_set.commands.values())
+
+    class Counted(dict):
+        hits = 0
+
+        def get(self, key, default=None):  # noqa: ANN001, ANN202
+            got = super().get(key, default)
+            Counted.hits += got is not None
+            return got
+
+    fast, slow = PlaybackEngine(motion_set), PlaybackEngine(motion_set)
+    fast._hops = Counted()
+    r = random.Random(5)
+    for tick in range(30_000):
+        x = r.random()
+        # Pages 1 and 2 (one step each) often: a halt then lands on a step whose successor was seen.
+        page, count = r.choice(pages + [1, 1, 2, 2]), r.choice([0, 1, 2, 5])
+        halt_at = r.random() < 0.5
+        for engine in (fast, slow):
+            if not engine.busy and x < 0.2:
+                engine.play(page, count)
+            elif engine.busy and x < 0.0015:
+                engine.stop()
+            elif engine.busy and x < 0.01 and halt_at:
+                engine.halt()
+            elif not engine.busy and 0.2 <= x < 0.3:
+                engine.sync_positions({j: 300 + (tick * j) % 400 for j in motion_set.joints})
+        a, b = fast.tick_row(), slow.tick_row()
+        slow._hops.clear()
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.tobytes() == b.tobytes(), tick
+        assert fast.pop_events() == slow.pop_events()
+        assert (fast._target is None) == (slow._target is None)
+        if fast._target is not None:
+            assert fast._target.tobytes() == slow._target.tobytes()
+            assert fast._velocity.tobytes() == slow._velocity.tobytes()
+    assert Counted.hits > 1000  # many steps came from the step before
+
+
+def test_a_sleeper_woken_is_taken_back_into_the_step_only_by_its_own_bus():
+    """`ServoBus._woken` looks the servo up in a set of the bus's servos (by identity) instead of scanning the
+    list: a sleeper taken off the bus (and the bus reindexed) and then woken stays out of that bus's step, one
+    still on it comes back, exactly as the scan over `servos` says, and the bus steps only its own."""
+    bus = ServoBus.humanoid()
+    for _ in range(50):
+        bus.advance(8000)
+    assert all(s._sleep_bus is bus for s in bus.servos)  # all asleep at rest
+    gone = bus.servos[3]
+    bus.servos.remove(gone)
+    bus.reindex()
+    woken = [gone, *bus.servos[:5]]
+    for s in woken:
+        s.write(ct.TORQUE_ENABLE, b"\x01")  # a table write wakes it
+        s.write(ct.GOAL_POSITION, dx.u16(300))
+    assert bus._awake == [s for s in woken if any(s is t for t in bus.servos)]
+    bus.advance(8000)
+    assert gone.position == 512.0  # not stepped by a bus it is no longer on
+    assert all(s.position < 512.0 for s in bus.servos[:5])  # stepped towards their goals
+
+
+def test_engines_sharing_their_plans_play_what_engines_of_their_own_play():
+    """Three engines given one `SharedPlans` (two with the same offsets, sharing a shelf, and one with other
+    offsets, which must not) against three engines planning alone, each pair driven by its own random script of
+    plays, stops, halts and resynchronisations: the same rows, targets, velocities and events, and the two on the
+    shared shelf planned fewer steps between them than their twins did."""
+    from firmware_emu.motion import PlaybackEngine
+    from firmware_emu.motion.playback import SharedPlans
+    from firmware_emu.motion.project_format import load_project
+    from motions import default_motion_path
+
+    motion_set, _ = load_project(default_motion_path())
+    pages = sorted(motion_set.commands.values())
+    walks = [motion_set.commands["forward"], motion_set.commands["turn_left"]]
+    shared = SharedPlans()
+    offsets = [{}, {}, {j: (7 * j) % 11 - 5 for j in motion_set.joints}]
+    fast = [PlaybackEngine(motion_set, offsets=o, shared=shared) for o in offsets]
+    slow = [PlaybackEngine(motion_set, offsets=o) for o in offsets]
+    planned = {"fast": 0, "slow": 0}
+    for engines, name in ((fast, "fast"), (slow, "slow")):
+        for e in engines[:2]:
+            plan = e._plan_step
+
+            def counted(*args, _plan=plan, _name=name):  # noqa: ANN002, ANN202
+                planned[_name] += 1
+                return _plan(*args)
+
+            e._plan_step = counted
+    scripts = [random.Random(k) for k in range(3)]
+    for tick in range(20_000):
+        for k, r in enumerate(scripts):
+            x = r.random()
+            page, count = r.choice(pages + walks * 4), r.choice([0, 1, 2, 5])
+            for engine in (fast[k], slow[k]):
+                if not engine.busy and x < 0.2:
+                    engine.play(page, count)
+                elif engine.busy and x < 0.002:
+                    engine.stop()
+                elif engine.busy and x < 0.003:
+                    engine.halt()
+                elif not engine.busy and 0.2 <= x < 0.25:
+                    engine.sync_positions({j: 400 + (tick * j) % 200 for j in motion_set.joints})
+            a, b = fast[k].tick_row(), slow[k].tick_row()
+            assert (a is None) == (b is None)
+            if a is not None:
+                assert a.tobytes() == b.tobytes(), (tick, k)
+            assert fast[k].pop_events() == slow[k].pop_events()
+            assert (fast[k]._target is None) == (slow[k]._target is None)
+            if fast[k]._target is not None:
+                assert fast[k]._target.tobytes() == slow[k]._target.tobytes()
+                assert fast[k]._velocity.tobytes() == slow[k]._velocity.tobytes()
+    assert fast[0]._plans is fast[1]._plans and fast[2]._plans is not fast[0]._plans
+    assert planned["fast"] < 0.8 * planned["slow"], planned  # steps one engine planned served the other
