@@ -171,18 +171,7 @@ class ServoBus:
         # positions are held (a sleeper's shaft does not move) and only the awake servos are visited.
         if self._holds:
             out = self._held[:]
-            for s in self._awake:
-                if s._asleep:  # asleep by a step asked of it directly, not under this bus
-                    out[s.id] = s._rest_present
-                    continue
-                p = round(s.position)
-                if s.wheel_mode:
-                    p %= 1024
-                elif p > 1023:
-                    p = 1023
-                elif p < 0:
-                    p = 0
-                out[s.id] = p
+            self._fill_positions(out, self._awake)  # one asleep there was put to rest by a step asked of it directly
             return out
         servos = self.servos
         if self._top_id <= 18:
@@ -190,14 +179,15 @@ class ServoBus:
         else:
             out = [0] * (max(max((s.id for s in servos), default=0), 18) + 1)
         try:
-            self._fill_positions(out)
+            self._fill_positions(out, servos)
         except IndexError:
             out = [0] * (max(max((s.id for s in servos), default=0), 18) + 1)
-            self._fill_positions(out)
+            self._fill_positions(out, servos)
         return out
 
-    def _fill_positions(self, out: list[int]) -> None:
-        for s in self.servos:
+    @staticmethod
+    def _fill_positions(out: list[int], servos: list[AX12]) -> None:
+        for s in servos:
             if s._asleep:  # at rest since its last physics step: the shaft has not moved
                 out[s.id] = s._rest_present
                 continue
