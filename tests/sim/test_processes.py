@@ -214,8 +214,14 @@ def test_sigterm_ends_worlds_and_robots_cleanly(missions, maslam, socket_dir, tm
     time.sleep(1.0)
     for p in (idle, busy, lonely):
         p.popen.send_signal(signal.SIGTERM)
-    for p in (idle, busy, lonely):
-        assert p.wait(timeout=30) == 143, (p.args, p.err[-10:])
+    for p in (idle, busy, lonely):  # a generous bound: a clean-clone CI run on a slow day saw lonely take over 30 s
+        try:
+            code = p.wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            p.popen.kill()
+            p.wait(timeout=10)
+            raise AssertionError(f"{p.args}: still running 90 s after SIGTERM; stderr {p.err[-20:]}") from None
+        assert code == 143, (p.args, p.err[-10:])
     assert worker.wait(timeout=30) == 0, worker.err[-10:]  # ended by the world's END, not by a signal
     assert idle.wait_line("stopped before any robot joined")
     assert worker.wait_line("DONE")

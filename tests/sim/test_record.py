@@ -131,7 +131,7 @@ def test_world_live_and_recorded(tmp_path):
     endpoint = f"unixsock-stream/{sockets / 'w.sock'}"
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
     out = tmp_path / "world"
-    world = subprocess.Popen([*MASLAM, *with_key(["world", "--listen", endpoint, "--agents", "1", "--minutes", "0.6",
+    world = subprocess.Popen([*MASLAM, *with_key(["world", "--listen", endpoint, "--agents", "1", "--minutes", "1",
                                                  "--live", "--port", "0", "--no-video", "--out", str(out), "--realm",
                                                  "fox"])], cwd=REPO, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -160,7 +160,7 @@ def test_world_live_and_recorded(tmp_path):
     assert {"/arena": "foxglove.Grid", "/scout/map": "foxglove.Grid", "/team/map": "foxglove.Grid",
             "/scout/pose/true": "foxglove.PoseInFrame", "/scout/pose/estimate": "foxglove.PoseInFrame",
             "/scout/camera": "foxglove.CompressedImage", "/tf": "foxglove.FrameTransforms"}.items() <= topics.items()
-    assert times and times == sorted(times) and times[-1] <= 36 * 10**9  # the 0.6 simulated minutes
+    assert times and times == sorted(times) and times[-1] <= 60 * 10**9  # the 1 simulated minute
 
 
 def test_mcap_that_cannot_be_written_is_one_line_exit_2(tmp_path):
