@@ -29,7 +29,7 @@ from phone_app.behaviour import MOTION_BEARING_BAU, Behaviour, Command, fall_sid
 from phone_app.budget import PHONE_MHZ
 from phone_app.explore import Explorer, OtherRobot, unit_vector_1024
 from phone_app.fixedpoint import BAU_PER_TURN
-from phone_app.localization import MORE_PARTICLES, FilterParams, ParticleFilter
+from phone_app.localization import MORE_PARTICLES, FilterParams, ParticleFilter, Sighting
 from phone_app.ranges import MAX_SENSOR_RANGE_MM, NEAR_MAPPING_RANGE_MM
 from phone_app.recency_map import GATE, RecencyMap, RecencyParams
 from phone_app.team import TeamNode
@@ -106,6 +106,17 @@ class PhoneConfig:
     # (no standing still to look: the body is still settling, so they are blurred and count at 5/8).
     walking_frames: str = "held"
     explore_range_mm: int = MAX_SENSOR_RANGE_MM  # the target rule's maximum sensor range
+    # Beyond the paper, off by default (`teammate-sightings`, measured not to win: docs/perception.md): send our
+    # cloud's spread with our pose, and weigh a teammate seen in a frame (ParticleFilter's sightings) when its pose
+    # is recent and its own spread small. `team_hues` is the team's paint, a fixed table a real app would be
+    # configured with: OpenCV hue (0..179) by robot id; a detection within `sighting_hue_tolerance` of exactly one
+    # teammate's hue is that teammate. A robot's range is only good near: far ones stand on the horizon rows.
+    teammate_sightings: bool = False
+    team_hues: tuple[int, ...] = ()
+    sighting_hue_tolerance: int = 12
+    sighting_max_range_mm: int = 2500
+    sighting_max_age_us: int = 1_500_000
+    sighting_max_spread_mm: int = 120
 
 
 CLEAR_START_MM = 400
@@ -253,7 +264,7 @@ class PhoneApp:
                 and (self.cfg.stop_and_look or self._in_flight is None):
             _, result = self._pending
             self._pending = None
-            self.pf.update(result, self.map)
+            self.pf.update(result, self.map, self._sightings(result, now_us) if self.cfg.teammate_sightings else ())
             if self.may_map():
                 self.map.observe(self.pf.estimate(), self._agreed(result))
             else:
@@ -266,6 +277,26 @@ class PhoneApp:
         if (self._in_flight is None and self._fresh_frames > 0 and self._pending is None
                 and now_us >= self._still_since_us + self.cfg.look_us and not self._joining(now_us)):
             self._decide(now_us)
+
+    def _sightings(self, result, now_us: int) -> list[Sighting]:
+        """The robots in this frame that are a teammate we can name by its paint, near enough to range, whose pose
+        is at most `sighting_max_age_us` old and whose own spread is at most `sighting_max_spread_mm`: only a
+        teammate sure of itself may pull our cloud."""
+        cfg = self.cfg
+        out = []
+        for d in result.detections:
+            if d.cls != "robot" or d.hue < 0 or d.range_mm > cfg.sighting_max_range_mm:
+                continue
+            near = [rid for rid, hue in enumerate(cfg.team_hues) if rid != cfg.robot_id
+                    and min((d.hue - hue) % 180, (hue - d.hue) % 180) <= cfg.sighting_hue_tolerance]
+            if len(near) != 1:  # no teammate has that paint, or two do (more robots than colours)
+                continue
+            mate = self.team.teammates.get(near[0])
+            if (mate is None or mate.spread_mm is None or mate.spread_mm > cfg.sighting_max_spread_mm
+                    or now_us - mate.last_heard_us > cfg.sighting_max_age_us):
+                continue
+            out.append(Sighting(d.range_mm, d.bearing_bau, mate.pose[0], mate.pose[1], mate.spread_mm))
+        return out
 
     def may_map(self) -> bool:
         """May this frame go on the map? The spread gate (beyond the paper) asks for a tight cloud; without it
@@ -411,7 +442,8 @@ class PhoneApp:
         crowded = 0 < self.cfg.crowded_teammates <= len(channels)
         self.team.share_min_recency = self.cfg.share_min_recency_crowded if crowded else self.cfg.share_min_recency
         data = self.team.make_message(self.map.grid, self.pf.estimate(), self.target, now_us, mtu=mtu,
-                                      kind=self.map.kind, seen=self.map.seen)
+                                      kind=self.map.kind, seen=self.map.seen,
+                                      spread_mm=self.pf.spread_mm() if self.cfg.teammate_sightings else None)
         sent = self.mesh.broadcast(data)
         self.stats.team_bytes_sent += len(data) * sent
         self.stats.team_messages_sent += 1

@@ -36,6 +36,7 @@ from phone_app.fixedpoint import (
     isqrt_array,
     sin_q14,
     wrap_bau,
+    wrap_bau_signed,
 )
 
 # Index clamps below are np.minimum(np.maximum(...)), not np.clip: the same integers, and on a hundred particles
@@ -121,7 +122,32 @@ class FilterParams:
     step_calibration: bool = True
     step_gain_div: int = 8
     step_scale_max_permille: int = 120
+    # Teammate sightings (`teammate-sightings`; the app passes them only with the switch on): a robot seen in the
+    # frame, matched by its paint to a teammate whose pose came over the radio, is a position cue from outside our
+    # own map, which a robot slowly drifting with its map has no other way to get. Each sighting weighs the particles
+    # by the miss between the detection and the teammate's reported pose seen from the particle: across (the chord
+    # at the bearing residual) with sd sighting_sigma_mm + the teammate's spread + range x bearing_permille / 1024,
+    # along with sd sighting_sigma_mm + its spread + range x range_permille / 1024. The vision ranges a robot to
+    # its near side, sighting_radius_mm short of its centre. Certainty sighting_weight_q8 / 256 x 255: below a
+    # contact's, since the teammate may have stepped since it sent its pose, and a lost teammate looks sure too.
+    sighting_weight_q8: int = 96
+    sighting_sigma_mm: int = 60
+    sighting_bearing_permille: int = 110
+    sighting_range_permille: int = 60
+    sighting_radius_mm: int = 60
     profile: dict[str, StepModel] = field(default_factory=default_motion_profile)
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """A teammate in this frame: the detection's range (mm, to its near side) and bearing (bau), and the pose and
+    cloud spread that teammate last reported (mm)."""
+
+    range_mm: int
+    bearing_bau: int
+    mate_x_mm: int
+    mate_y_mm: int
+    mate_spread_mm: int
 
 
 PARTICLES = 100  # the paper's particle count
@@ -228,8 +254,9 @@ class ParticleFilter:
             self.rng = IntRng(int(self.rng.u32(1)[0]), lanes=n)
 
     # -- measurement ----------------------------------------------------------------------------------------------
-    def update(self, result, recency_map) -> int:
-        """Weight update from one frame; resamples when there was evidence. Returns modelled cycles."""
+    def update(self, result, recency_map, sightings=()) -> int:
+        """Weight update from one frame; resamples when there was evidence. Returns modelled cycles.
+        `sightings` (Sighting): teammates seen in this frame whose reported pose is trusted (the app chooses)."""
         p = self.params
         n = self.n
         rows, cols, cell = recency_map.rows, recency_map.cols, recency_map.cell_mm
@@ -269,6 +296,11 @@ class ParticleFilter:
         if near:
             scores.append(self._face_offset_scores(near, cell))
             certs.append(np.full(len(near), 255 * p.face_offset_weight_q8 >> 8, dtype=np.int64))
+        if sightings:
+            lateral, along = self._sighting_scores(sightings)
+            cert = np.full(len(sightings), 255 * p.sighting_weight_q8 >> 8, dtype=np.int64)
+            scores += [lateral, along]
+            certs += [cert, cert]
         if result.free_rays and occ.any():
             fr = np.array(result.free_rays, dtype=np.int64)
             found = _free_ray_crossings(self.x, self.y, self.th, fr, occ, cell, p.free_ray_step_mm)
@@ -313,6 +345,27 @@ class ParticleFilter:
         res = (across + half) % cell - half
         sigma = p.face_offset_sigma_mm + ((fx * p.face_offset_permille) >> 10)
         return _gauss_q8(res * res, sigma * sigma)
+
+    def _sighting_scores(self, sightings) -> tuple[np.ndarray, np.ndarray]:
+        """(n, k) matches across and along each sighting (0..256), per particle: integers only. The distance to
+        the teammate is the offset projected on its direction (no square root); the miss across is the chord
+        2 d sin(residual / 2), which keeps growing past a quarter turn where d sin(residual) would fall back."""
+        p = self.params
+        rng = np.array([s.range_mm for s in sightings], dtype=np.int64)
+        bear = np.array([s.bearing_bau for s in sightings], dtype=np.int64)
+        mx = np.array([s.mate_x_mm for s in sightings], dtype=np.int64)[None, :]
+        my = np.array([s.mate_y_mm for s in sightings], dtype=np.int64)[None, :]
+        spread = np.array([s.mate_spread_mm for s in sightings], dtype=np.int64)
+        dx, dy = mx - self.x[:, None], my - self.y[:, None]
+        toward = atan2_bau(dy, dx)
+        dist = (dx * cos_q14(toward) + dy * sin_q14(toward)) >> 14
+        res = wrap_bau_signed(toward - self.th[:, None] - bear[None, :])
+        chord = (dist * np.abs(sin_q14(res >> 1))) >> 13
+        miss = dist - p.sighting_radius_mm - rng[None, :]
+        across_sd = p.sighting_sigma_mm + spread + ((rng * p.sighting_bearing_permille) >> 10)
+        along_sd = p.sighting_sigma_mm + spread + ((rng * p.sighting_range_permille) >> 10)
+        return (_gauss_q8(chord * chord, (across_sd * across_sd)[None, :]),
+                _gauss_q8(miss * miss, (along_sd * along_sd)[None, :]))
 
     def _track_health(self, best_score: int) -> None:
         if self._ema_slow == 0:

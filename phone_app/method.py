@@ -44,6 +44,9 @@ class Feature:
     description: str
     maps_onto: str  # the settings it owns, as the switch table shows them
     off: Callable[[Settings], None]  # write the paper's values into the settings
+    # A feature measured not to win is kept but off in the default method (`OFF_BY_DEFAULT`): PhoneConfig()'s
+    # defaults then have it off too, so `on` writes the values `--with` it needs (None: the defaults are "on").
+    on: Callable[[Settings], None] | None = None
 
 
 def _set(part: str, **values) -> Callable[[Settings], None]:
@@ -99,9 +102,15 @@ FEATURES: tuple[Feature, ...] = (
             "PhoneConfig.particles 300 (paper: 100)", _set("phone", particles=PARTICLES)),
     Feature("sharper-likelihood", "temper the filter's log-likelihood by 1/2, not the paper amount's 1/4",
             "FilterParams.temper_q8 128 (paper: 64)", _set("filter", temper_q8=64)),
+    Feature("teammate-sightings", "send our cloud's spread with our pose; weigh sightings of sure teammates",
+            "PhoneConfig.teammate_sightings (off: no spread byte sent, sightings unused)",
+            _set("phone", teammate_sightings=False), _set("phone", teammate_sightings=True)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
-LADDER: tuple[str, ...] = tuple(f.name for f in FEATURES)  # paper, +1st, +1st+2nd, ... = maslam
+NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)  # every switch, in table order
+# Switches present but off in the default method: screened and not adopted (docs/perception.md, issue 15 item 5).
+OFF_BY_DEFAULT: frozenset[str] = frozenset({"teammate-sightings"})
+LADDER: tuple[str, ...] = tuple(n for n in NAMES if n not in OFF_BY_DEFAULT)  # paper, +1st, ... = maslam
 
 
 def profile(method: str) -> frozenset[str]:
@@ -126,7 +135,7 @@ def check_names(names: Iterable[str]) -> list[str]:
     names = list(names)
     unknown = [n for n in names if n not in BY_NAME]
     if unknown:
-        raise ValueError(f"unknown feature(s) {', '.join(unknown)} (one of {', '.join(LADDER)})")
+        raise ValueError(f"unknown feature(s) {', '.join(unknown)} (one of {', '.join(NAMES)})")
     return names
 
 
@@ -150,20 +159,23 @@ def label(features: frozenset[str]) -> str:
         return PAPER
     if features == profile(MASLAM):
         return MASLAM
+    default = profile(MASLAM)
     missing = [n for n in LADDER if n not in features]
     if len(features) <= len(missing):
-        return PAPER + "".join(f"+{n}" for n in LADDER if n in features)
-    return MASLAM + "".join(f"-{n}" for n in missing)
+        return PAPER + "".join(f"+{n}" for n in NAMES if n in features)
+    return MASLAM + "".join(f"-{n}" for n in missing) + "".join(f"+{n}" for n in NAMES
+                                                                 if n in features and n not in default)
 
 
 def cli_args(features: frozenset[str]) -> str:
     """The `--method ... --with/--without ...` arguments that select these features (shortest form)."""
     features = frozenset(check_names(features))
-    on = [n for n in LADDER if n in features]
+    on = [n for n in NAMES if n in features]
     off = [n for n in LADDER if n not in features]
     if len(on) <= len(off):
         return " ".join(["--method paper"] + [f"--with {n}" for n in on])
-    return " ".join(["--method maslam"] + [f"--without {n}" for n in off])
+    extra = [n for n in NAMES if n in features and n in OFF_BY_DEFAULT]
+    return " ".join(["--method maslam"] + [f"--without {n}" for n in off] + [f"--with {n}" for n in extra])
 
 
 def settings(features: frozenset[str]) -> Settings:
@@ -171,6 +183,8 @@ def settings(features: frozenset[str]) -> Settings:
     for f in FEATURES:
         if f.name not in features:
             f.off(s)
+        elif f.on is not None:
+            f.on(s)
     return s
 
 

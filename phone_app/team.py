@@ -4,10 +4,11 @@ The paper (section 5.3) sends pose, landmarks and target "encoded such that the 
 as possible", merges each received landmark through the recency rule and tracks the nearest other robot; nobody
 waits for anybody. One message is one L2CAP SDU, so it must never exceed the peer's MTU (default 672).
 
-Wire format, version 1, little endian (docs/team.md has the rationale and measured sizes):
+Wire format, version 2 or 3, little endian (docs/team.md has the rationale and measured sizes):
 
     magic 'T' | version | flags | sender | seq u16 | rows u8 | cols u8 | pose (x i16 mm, y i16 mm, theta u16 bau)
-    | [target pose, if flags.HAS_TARGET] | n_acks u8 | n_acks x (peer u8, seq u16, mask u16)
+    | [spread u8, if flags.SPREAD (version 3 only)] | [target pose, if flags.HAS_TARGET]
+    | n_acks u8 | n_acks x (peer u8, seq u16, mask u16)
     | encoding u8 | [count u16, landmark block, [gate bits, if flags.GATE_BITS]] | CRC-16/X-25 of all before, u16
 
 Landmarks are (cell index = row * cols + col, recency) pairs, only the cells that changed since what each live
@@ -38,13 +39,25 @@ from bridge.l2cap.constants import DEFAULT_MTU, MIN_MTU
 log = logging.getLogger(__name__)
 
 MAGIC = 0x54  # 'T'
-VERSION = 2  # 2: the optional seen-rows block (FLAG_SEEN_ROWS)
+# 2: the optional seen-rows block (FLAG_SEEN_ROWS); 3: the optional spread byte (FLAG_SPREAD). A message without
+# the spread is still written as version 2, byte for byte what it was, so a phone on the version-2 decoder still
+# reads every message of a teammate that does not send its confidence.
+VERSION = 3
+OLDEST_VERSION = 2
 
 FLAG_HAS_TARGET = 0x01
 FLAG_SNAPSHOT = 0x02  # the landmark block carries (part of) a periodic full snapshot
 FLAG_GATE_BITS = 0x04  # a bitmap after the values says which landmarks are gates (absent: all walls)
 FLAG_SEEN_ROWS = 0x08  # a block of the sender's seen-cells mask, a few rows at a time, follows the landmarks
-_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT | FLAG_GATE_BITS | FLAG_SEEN_ROWS
+FLAG_SPREAD = 0x10  # version 3: one byte after the pose, the sender's particle-cloud spread (its own confidence)
+_KNOWN_FLAGS = FLAG_HAS_TARGET | FLAG_SNAPSHOT | FLAG_GATE_BITS | FLAG_SEEN_ROWS | FLAG_SPREAD
+_KNOWN_FLAGS_V2 = _KNOWN_FLAGS & ~FLAG_SPREAD
+
+# The spread byte: the cloud's position spread (`ParticleFilter.spread_mm`) in units of SPREAD_UNIT_MM, rounded up
+# (a teammate must never read us as surer than we are) and capped at SPREAD_MAX (2 m: "not sure at all"). Values
+# above SPREAD_MAX are not a spread, so the decoder rejects them.
+SPREAD_UNIT_MM = 8
+SPREAD_MAX = 250
 
 # Landmark classes, as in the recency map's `kind` array.
 WALL, GATE = 1, 2
@@ -102,6 +115,16 @@ class TeamMessage:
     gates: tuple[bool, ...] = ()  # per cell: a gate (crawl under) rather than a wall; () = all walls
     seen_first_row: int = 0  # the seen-rows block: rows first..first+len(seen_rows)//cols-1 of the seen mask
     seen_rows: tuple[bool, ...] = ()  # row-major, cols bits per row; () = no block
+    # The sender's cloud spread in mm, a multiple of SPREAD_UNIT_MM up to SPREAD_MAX units; None = not sent
+    # (version 2). How far a teammate may trust `pose`: see ParticleFilter's teammate sightings.
+    spread_mm: int | None = None
+
+
+def spread_byte(spread_mm: int) -> int:
+    """A spread in mm as the wire's byte: units of SPREAD_UNIT_MM rounded up, capped at SPREAD_MAX."""
+    if spread_mm < 0:
+        raise ValueError(f"spread {spread_mm} mm is negative")
+    return min(SPREAD_MAX, -(-int(spread_mm) // SPREAD_UNIT_MM))
 
 
 # Encoding ----------------------------------------------------------------------------------------------------
@@ -144,8 +167,8 @@ def block_sizes(cells: np.ndarray) -> tuple[int, int]:
     return gaps, bitmap
 
 
-def header_size(n_acks: int, has_target: bool) -> int:
-    return FIXED_SIZE + (_POSE.size if has_target else 0) + _ACK.size * n_acks
+def header_size(n_acks: int, has_target: bool, has_spread: bool = False) -> int:
+    return FIXED_SIZE + (_POSE.size if has_target else 0) + _ACK.size * n_acks + (1 if has_spread else 0)
 
 
 def seen_block_size(n_rows: int, cols: int) -> int:
@@ -153,8 +176,8 @@ def seen_block_size(n_rows: int, cols: int) -> int:
 
 
 def encoded_size(msg: TeamMessage) -> int:
-    size = header_size(len(msg.acks), msg.target is not None) + seen_block_size(len(msg.seen_rows) // msg.cols,
-                                                                                  msg.cols)
+    size = (header_size(len(msg.acks), msg.target is not None, msg.spread_mm is not None)
+            + seen_block_size(len(msg.seen_rows) // msg.cols, msg.cols))
     if msg.cells:
         size += min(block_sizes(np.asarray(msg.cells, dtype=np.int64)))
         if any(msg.gates):
@@ -188,6 +211,10 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
     if len(msg.seen_rows) % msg.cols or not (0 <= msg.seen_first_row and msg.seen_first_row + n_seen_rows <= msg.rows):
         raise ValueError(f"seen rows: {len(msg.seen_rows)} bits from row {msg.seen_first_row} do not fit "
                          f"{msg.rows} rows of {msg.cols}")
+    if msg.spread_mm is not None and (msg.spread_mm % SPREAD_UNIT_MM
+                                      or not 0 <= msg.spread_mm <= SPREAD_MAX * SPREAD_UNIT_MM):
+        raise ValueError(f"spread {msg.spread_mm} mm is not a multiple of {SPREAD_UNIT_MM} up to "
+                         f"{SPREAD_MAX * SPREAD_UNIT_MM} (see spread_byte)")
     ncells = msg.rows * msg.cols
     cells = np.asarray(msg.cells, dtype=np.int64)
     values = np.asarray(msg.values, dtype=np.int64)
@@ -197,9 +224,13 @@ def encode(msg: TeamMessage, mtu: int = DEFAULT_MTU) -> bytes:
         if values.min() < 0 or values.max() > 255:
             raise ValueError("recency values must be 0..255")
     flags = ((FLAG_HAS_TARGET if msg.target is not None else 0) | (FLAG_SNAPSHOT if msg.snapshot else 0)
-             | (FLAG_GATE_BITS if with_gates else 0) | (FLAG_SEEN_ROWS if n_seen_rows else 0))
-    out = bytearray(_HEAD.pack(MAGIC, VERSION, flags, msg.sender, msg.seq & 0xFFFF, msg.rows & 0xFF, msg.cols))
+             | (FLAG_GATE_BITS if with_gates else 0) | (FLAG_SEEN_ROWS if n_seen_rows else 0)
+             | (FLAG_SPREAD if msg.spread_mm is not None else 0))
+    version = VERSION if msg.spread_mm is not None else OLDEST_VERSION
+    out = bytearray(_HEAD.pack(MAGIC, version, flags, msg.sender, msg.seq & 0xFFFF, msg.rows & 0xFF, msg.cols))
     out += _POSE.pack(*_check_pose("pose", msg.pose))
+    if msg.spread_mm is not None:
+        out.append(msg.spread_mm // SPREAD_UNIT_MM)
     if msg.target is not None:
         out += _POSE.pack(*_check_pose("target", msg.target))
     out.append(len(msg.acks))
@@ -277,15 +308,16 @@ def decode(
         raise TeamMessageError("truncated", len(data), f"{len(data)} bytes, a message has at least {FIXED_SIZE}")
     if data[0] != MAGIC:
         raise TeamMessageError("bad_magic", 0, f"0x{data[0]:02X}, expected 0x{MAGIC:02X}")
-    if data[1] != VERSION:
-        raise TeamMessageError("bad_version", 1, f"version {data[1]}, this decoder speaks {VERSION}")
+    if not OLDEST_VERSION <= data[1] <= VERSION:
+        raise TeamMessageError("bad_version", 1, f"version {data[1]}, this decoder speaks {OLDEST_VERSION}..{VERSION}")
     (fcs,) = _U16.unpack_from(data, len(data) - 2)
     if crc.x25(bytes(data[:-2])) != fcs:
         raise TeamMessageError("bad_crc", len(data) - 2, "CRC-16/X-25 mismatch")
     r = _Reader(bytes(data), len(data) - 2)
     _magic, _version, flags, sender, seq, mrows, mcols = _HEAD.unpack(r.take(_HEAD.size, "header"))
-    if flags & ~_KNOWN_FLAGS:
-        raise TeamMessageError("bad_field", 2, f"unknown flag bits 0x{flags & ~_KNOWN_FLAGS:02X}")
+    known = _KNOWN_FLAGS if _version >= 3 else _KNOWN_FLAGS_V2
+    if flags & ~known:
+        raise TeamMessageError("bad_field", 2, f"unknown flag bits 0x{flags & ~known:02X} in version {_version}")
     if sender == NO_ID:
         raise TeamMessageError("bad_field", 3, f"sender id {NO_ID} is reserved")
     if mrows == 0 or mcols == 0:
@@ -301,6 +333,12 @@ def decode(
         return x, y, theta
 
     own = pose("pose")
+    spread = None
+    if flags & FLAG_SPREAD:
+        units = r.take(1, "spread")[0]
+        if units > SPREAD_MAX:
+            raise TeamMessageError("bad_field", r.pos - 1, f"spread byte {units}, at most {SPREAD_MAX}")
+        spread = units * SPREAD_UNIT_MM
     target = pose("target") if flags & FLAG_HAS_TARGET else None
     n_acks = r.take(1, "ack count")[0]
     if n_acks > MAX_ACKS:
@@ -374,7 +412,7 @@ def decode(
     if r.pos != r.end:
         raise TeamMessageError("trailing_bytes", r.pos, f"{r.end - r.pos} bytes after the last block")
     return TeamMessage(sender, seq, mrows, mcols, own, target, tuple(acks), cells, values,
-                       bool(flags & FLAG_SNAPSHOT), gates, seen_first, seen_rows)
+                       bool(flags & FLAG_SNAPSHOT), gates, seen_first, seen_rows, spread)
 
 
 # Merge -------------------------------------------------------------------------------------------------------
@@ -445,6 +483,7 @@ class Teammate:
     target: tuple[int, int, int] | None
     last_heard_us: int
     messages: int = 0
+    spread_mm: int | None = None  # its cloud's spread with that pose (None: it does not send one)
 
 
 @dataclass
@@ -588,7 +627,7 @@ class TeamNode:
         if mate is None:
             mate = self.teammates[msg.sender] = Teammate(msg.sender, msg.pose, msg.target, now_us)
             log.info("robot %d joined the team", msg.sender)
-        mate.pose, mate.target, mate.last_heard_us = msg.pose, msg.target, now_us
+        mate.pose, mate.target, mate.last_heard_us, mate.spread_mm = msg.pose, msg.target, now_us, msg.spread_mm
         mate.messages += 1
         peer = self._peers.setdefault(msg.sender, self._new_peer())
         for ack in msg.acks:
@@ -716,11 +755,13 @@ class TeamNode:
         mtu: int | None = None,
         kind: np.ndarray | None = None,
         seen: np.ndarray | None = None,
+        spread_mm: int | None = None,
     ) -> bytes:
         """Our next message: pose, target, acks, and the landmark changes our peers lack, most important first,
         as many as fit in the MTU (`mtu` overrides the node's, e.g. the smallest a peer negotiated). Never exceeds
         it. `now_us` (if given) expires silent peers first; `kind` (the map's WALL/GATE array) adds gate bits;
-        `seen` (our seen-cells mask) adds the next rows of it, in turn, if the node has `seen_bytes`."""
+        `seen` (our seen-cells mask) adds the next rows of it, in turn, if the node has `seen_bytes`; `spread_mm`
+        (our cloud's spread) goes with the pose as one byte, so a teammate that sees us knows how far to trust it."""
         mtu = self.mtu if mtu is None else mtu
         if mtu < MIN_MTU:
             raise ValueError(f"MTU {mtu} below the L2CAP minimum {MIN_MTU}")
@@ -742,7 +783,9 @@ class TeamNode:
             rx = self._rx[rid]
             acks.append(Ack(rid, rx.highest & 0xFFFF, rx.mask))
         has_target = target is not None
-        base = header_size(0, has_target)
+        spread = None if spread_mm is None else spread_byte(spread_mm) * SPREAD_UNIT_MM
+        has_spread = spread is not None
+        base = header_size(0, has_target, has_spread)
         max_acks = max(0, min(MAX_ACKS, (mtu - base) // _ACK.size))
         acks = acks[:max_acks]
         n_seen = 0
@@ -750,10 +793,10 @@ class TeamNode:
             if seen.shape != grid.shape:
                 raise ValueError(f"seen of shape {seen.shape}, the grid is {grid.shape}")
             n_seen = min(self.seen_rows_per_message, self.rows - self._seen_cursor)
-            if header_size(len(acks), has_target) + seen_block_size(n_seen, self.cols) > mtu:
+            if header_size(len(acks), has_target, has_spread) + seen_block_size(n_seen, self.cols) > mtu:
                 n_seen = 0
         seen_first = self._seen_cursor
-        budget = mtu - header_size(len(acks), has_target) - seen_block_size(n_seen, self.cols)
+        budget = mtu - header_size(len(acks), has_target, has_spread) - seen_block_size(n_seen, self.cols)
 
         wanted = self._pending.copy()
         urgent = self._pending & (current > 0)
@@ -798,6 +841,7 @@ class TeamNode:
             tuple(bool(g) for g in gate_flags) if gate_flags.any() else (),
             seen_first if n_seen else 0,
             tuple(bool(b) for b in np.asarray(seen[seen_first:seen_first + n_seen]).reshape(-1)) if n_seen else (),
+            spread,
         )
         data = encode(msg, mtu)
         if n_seen:

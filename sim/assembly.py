@@ -33,6 +33,7 @@ from phone_app import method
 from phone_app.app import PhoneApp, PhoneConfig, clear_start_mm_for
 from phone_app.budget import PHONE_MHZ
 from phone_app.vision import Vision
+from sim.embodiment import body_colour, paint_hue
 from sim.metrics import PhoneRecord
 from sim.phone_units import PhonePose
 from sim.streams import RobotStreams, robot_streams
@@ -141,7 +142,8 @@ class AssembledRobot:
             robot_id=spec.index, name=self.name, rows=spec.rows, cols=spec.cols, cell_mm=spec.cell_mm,
             start_pose=spec.start_pose, commands=motion_set.commands, seed=streams.int_seed("phone"),
             mhz=spec.phone_mhz, policy=spec.policy, resampler=spec.resampler,
-            clear_start_mm=clear_start_mm_for(spec.index, spec.agents)), features)
+            clear_start_mm=clear_start_mm_for(spec.index, spec.agents),
+            team_hues=tuple(paint_hue(body_colour(i)) for i in range(spec.agents))), features)
         if spec.particles is not None:  # an explicit count wins over the method's
             cfg = dataclasses.replace(cfg, particles=spec.particles)
         self.phone = PhoneApp(cfg, self.ir_phone, None, Vision(spec.camera, method.vision_params(features)))

@@ -12,6 +12,7 @@ import math
 from array import array
 from collections.abc import Callable, Sequence
 
+import cv2
 import numpy as np
 
 from sim.streams import RobotStreams
@@ -29,6 +30,12 @@ StepTap = Callable[[str, StepEvent], None]  # (robot name, a completed step): tr
 def body_colour(index: int) -> tuple[int, int, int]:
     """The paint on robot `index`'s body, as the other robots' cameras see it."""
     return ROBOT_COLOURS_BGR[index % len(ROBOT_COLOURS_BGR)]
+
+
+def paint_hue(bgr: tuple[int, int, int]) -> int:
+    """The OpenCV hue (0..179) of a paint: the table a phone is configured with to name the teammates it sees
+    (PhoneConfig.team_hues), in the units its vision reports a robot's hue in."""
+    return int(cv2.cvtColor(np.array([[bgr]], dtype=np.uint8), cv2.COLOR_BGR2HSV)[0, 0, 0])
 
 
 def error_log() -> array:

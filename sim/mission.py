@@ -500,7 +500,7 @@ def mission_settings(cfg: MissionConfig) -> dict:
     features = method.profile(method.MASLAM) if cfg.features is None else cfg.features
     return {"arena": cfg.arena.name, "agents": cfg.agents, "seed": cfg.seed, "phone_mhz": cfg.phone_mhz,
             "policy": cfg.policy, "resampler": cfg.resampler, "method": method.label(features),
-            "features": [n for n in method.LADDER if n in features]}
+            "features": [n for n in method.NAMES if n in features]}
 
 
 def coverage_title(cfg: MissionConfig) -> str:

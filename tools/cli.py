@@ -149,12 +149,13 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     from phone_app import method
 
     parser.add_argument("--method", choices=method.METHODS, default=method.MASLAM,
-                        help="paper: the paper's pipeline only; maslam (default): with every beyond-paper feature")
+                        help="paper: the paper's pipeline only; maslam (default): with every beyond-paper feature "
+                             f"but those off by default ({', '.join(sorted(method.OFF_BY_DEFAULT))})")
     parser.add_argument("--with", dest="with_features", action="append", default=[], metavar="FEATURE",
-                        choices=method.LADDER,
-                        help=f"add a feature to --method (repeatable): {', '.join(method.LADDER)}")
+                        choices=method.NAMES,
+                        help=f"add a feature to --method (repeatable): {', '.join(method.NAMES)}")
     parser.add_argument("--without", dest="without_features", action="append", default=[], metavar="FEATURE",
-                        choices=method.LADDER, help="remove a feature from --method (repeatable)")
+                        choices=method.NAMES, help="remove a feature from --method (repeatable)")
     parser.add_argument("--stop-when-covered", action="store_true",
                         help="the paper's protocol: stop at 100 %% coverage or at --minutes, whichever is first")
 

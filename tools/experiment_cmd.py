@@ -182,7 +182,7 @@ def _variants(args: argparse.Namespace) -> list[tuple[str, list[str], str]]:
     out = []
     for name, features in rungs:
         label = name or method.label(features)
-        out.append((label, [n for n in method.LADDER if n in features],
+        out.append((label, [n for n in method.NAMES if n in features],
                     f"{common} {method.cli_args(features)}"))
     return out
 

@@ -80,16 +80,23 @@ def test_the_paper_profile_uses_no_switch():
     assert cfg.team_seen_bytes == 0 and cfg.policy == "paper"
 
 
-@pytest.mark.parametrize("name", method.LADDER)
+def _differ(a: dict, b: dict) -> set:
+    """The settings two overrides give different values (an absent key = the parameter set's default)."""
+    absent = object()
+    return {k for k in set(a) | set(b) if a.get(k, absent) != b.get(k, absent)}
+
+
+@pytest.mark.parametrize("name", method.NAMES)
 def test_each_switch_owns_its_settings_only(name):
-    """paper + X differs from the paper in X's settings and nowhere else; maslam - X from maslam likewise."""
-    owned = method.settings(frozenset()).__dict__
+    """paper + X differs from the paper in X's settings and nowhere else; every switch but X from every switch
+    likewise (a switch off by default writes its on values, so it is compared by value, not by key)."""
+    paper_ = method.settings(frozenset()).__dict__
     alone = method.settings(frozenset({name})).__dict__
-    all_but = method.settings(frozenset(method.LADDER) - {name}).__dict__
+    every = method.settings(frozenset(method.NAMES)).__dict__
+    all_but = method.settings(frozenset(method.NAMES) - {name}).__dict__
     for part in ("phone", "filter", "recency", "vision"):
-        dropped = set(owned[part]) - set(alone[part])
-        assert dropped == set(all_but[part]), (part, dropped, all_but[part])
-    assert any(all_but[part] for part in all_but), f"{name} switches nothing"
+        assert _differ(paper_[part], alone[part]) == _differ(every[part], all_but[part]), part
+    assert any(_differ(every[part], all_but[part]) for part in every), f"{name} switches nothing"
 
 
 def test_resolve_labels_and_command_lines_round_trip():
