@@ -22,7 +22,7 @@ HOT = {
                    "ParticleFilter._resample_if_needed", "ParticleFilter.estimate", "ParticleFilter._best_cluster",
                    "ParticleFilter.resize", "DeadReckoning.predict", "ParticleFilter.spread_mm",
                    "ParticleFilter.heading_spread_bau", "ParticleFilter.cell_agreement_q8",
-                   "ParticleFilter.confident", "_gauss_q8",
+                   "ParticleFilter.confident", "ParticleFilter._sighting_scores", "_gauss_q8",
                    "_box_distance2", "_product_update", "_border_distance",
                    "_normalise", "_weighted_pose"],
     recency_map: ["RecencyMap.observe", "RecencyMap.merge_cell", "RecencyMap.cell_of_mm", "RecencyMap.cell_centre_mm",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phone_app.fixedpoint import bau_from_deg, rad_from_bau
-from phone_app.localization import WEIGHT_TOTAL, DeadReckoning, FilterParams, ParticleFilter
+from phone_app.localization import WEIGHT_TOTAL, DeadReckoning, FilterParams, ParticleFilter, Sighting
 from phone_app.recency_map import RecencyMap
 from phone_app.vision import Detection, VisionResult
 from world.body import NoiseProfile
@@ -384,3 +384,53 @@ def test_box_distance_over_the_neighbourhood_at_once_is_the_neighbour_loop():
         ey = rng.integers(lo, hi, shape).astype(np.int64)
         got = _box_distance2(ex, ey, occ, cell)
         assert got.dtype == np.int64 and np.array_equal(got, _box_distance2_general(ex, ey, occ, cell))
+
+
+def _sighting_cloud() -> ParticleFilter:
+    """A cloud 150 mm wide around (2000, 2000) facing east, the robot truly at (2100, 1900)."""
+    return ParticleFilter(300, (2000, 2000, 0), seed=3, start_sd_mm=150, start_sd_bau=0,
+                          params=FilterParams(resampler="systematic"))
+
+
+def test_a_teammate_sighting_pulls_the_cloud_towards_the_true_pose():
+    """A teammate reported at (3100, 1900), seen dead ahead 1 m off (940 mm to its near side): the particles
+    that would see it there gain weight, so the estimate moves from (2000, 2000) towards (2100, 1900): slowly, by
+    design (tempered: a third of the way in six frames)."""
+    truth = (2100, 1900)
+    seen = Sighting(1000 - FilterParams().sighting_radius_mm, 0, 3100, 1900, 16)
+    pf = _sighting_cloud()
+    before = math.hypot(pf.estimate()[0] - truth[0], pf.estimate()[1] - truth[1])
+    for _ in range(6):
+        pf.update(VisionResult(), RecencyMap(16, 16, 250), [seen])
+    after = math.hypot(pf.estimate()[0] - truth[0], pf.estimate()[1] - truth[1])
+    assert before > 140 and after < before * 0.65
+    untouched = _sighting_cloud()
+    untouched.update(VisionResult(), RecencyMap(16, 16, 250))  # no sighting: no evidence, nothing moves
+    assert untouched.estimate() == _sighting_cloud().estimate()
+
+
+def test_a_sighting_is_tempered_and_an_unsure_teammate_pulls_less():
+    """One sighting moves any particle's weight by at most ~2.4 x (two tempered terms at the floor), so one wrong
+    sighting cannot throw the cloud; and a teammate with a wide cloud of its own (its spread in the noise) pulls
+    less than a sure one."""
+    ratios = {}
+    for spread in (16, 400):
+        pf = _sighting_cloud()
+        pf.params = FilterParams(resampler="systematic")
+        w0 = pf.w.copy()
+        pf._resample_if_needed = lambda: 0  # look at the weights this one sighting gives, before resampling
+        pf.update(VisionResult(), RecencyMap(16, 16, 250), [Sighting(940, 0, 3100, 1900, spread)])
+        ratios[spread] = int(pf.w.max()) / max(1, int(pf.w.min()))
+        assert (w0 == w0[0]).all()
+    assert 1.5 < ratios[16] <= 2.5
+    assert ratios[400] < ratios[16]
+
+
+def test_a_sighting_behind_the_robot_is_a_miss_not_a_match():
+    """The miss across is the chord at the bearing residual: a teammate seen straight ahead but reported straight
+    behind scores no better than one a quarter turn off (d sin(residual) would call it a perfect match)."""
+    pf = ParticleFilter(3, (2000, 2000, 0), seed=1, start_sd_mm=0, start_sd_bau=0)
+    pf.th[:] = [0, bau_from_deg(90), bau_from_deg(180)]  # the mate at (3000, 2000): ahead, right, behind
+    across, along = pf._sighting_scores([Sighting(940, 0, 3000, 2000, 0)])
+    assert across[0, 0] == 256 and across[1, 0] < 8 and across[2, 0] <= across[1, 0]
+    assert (along[:, 0] == along[0, 0]).all()  # the range does not depend on the heading

@@ -14,7 +14,7 @@ from phone_app import method
 from phone_app.app import PhoneApp, PhoneConfig
 from phone_app.behaviour import Command
 from phone_app.faces import Face
-from phone_app.localization import PARTICLES, FilterParams, ParticleFilter
+from phone_app.localization import PARTICLES, FilterParams, ParticleFilter, Sighting
 from phone_app.ranges import MAX_SENSOR_RANGE_MM
 from phone_app.recency_map import RecencyMap
 from phone_app.team import TeamNode, decode
@@ -114,6 +114,22 @@ def test_resolve_labels_and_command_lines_round_trip():
     with pytest.raises(ValueError, match="unknown feature"):
         method.resolve("paper", ["telepathy"])
     assert len(method.ladder()) == len(method.LADDER) + 1 and method.ladder()[-1][1] == method.profile("maslam")
+
+
+def test_a_switch_off_by_default_is_named_and_selected_from_the_default_method():
+    """`teammate-sightings` was screened and not adopted: present, off in "maslam" (whose PhoneConfig has it off),
+    and `--with` it gives a label and a command line that select exactly it."""
+    assert "teammate-sightings" in method.OFF_BY_DEFAULT and "teammate-sightings" not in method.LADDER
+    assert method.NAMES[-1] == "teammate-sightings" and not base_cfg().teammate_sightings
+    on = method.resolve("maslam", ["teammate-sightings"])
+    assert on == method.profile("maslam") | {"teammate-sightings"}
+    assert method.label(on) == "maslam+teammate-sightings"
+    assert method.cli_args(on) == "--method maslam --with teammate-sightings"
+    assert method.apply(base_cfg(), on).teammate_sightings
+    assert method.label(on - {"faces"}) == "maslam-faces+teammate-sightings"
+    args = method.cli_args(on - {"faces"}).split()
+    assert method.resolve(args[1], [args[i + 1] for i, a in enumerate(args) if a == "--with"],
+                          [args[i + 1] for i, a in enumerate(args) if a == "--without"]) == on - {"faces"}
 
 
 # -- one behaviour test per switch ------------------------------------------------------------------------------
@@ -318,3 +334,52 @@ def test_paper_walking_frames_after_takes_no_frame_during_a_motion():
     after._in_flight = None
     after._accel = [(0, 0, 50), (0, 0, 60), (0, 0, 40), (0, 0, 70)]  # still swaying: stepping, but taken
     assert after.stepping() and after.ready_for_frame(1_000_000)
+
+
+class FakeMesh:
+    """The radio as `_send_team` uses it: one open channel, and what is broadcast on it."""
+
+    def __init__(self) -> None:
+        self.open_channels = {1: types.SimpleNamespace(outgoing_mtu=672)}
+        self.sent: list[bytes] = []
+
+    def broadcast(self, data: bytes) -> int:
+        self.sent.append(data)
+        return 1
+
+    def poll(self) -> list:
+        return []
+
+
+HUES = (0, 108, 62, 150)  # the four paints' OpenCV hues (sim.embodiment.paint_hue)
+
+
+def test_switch_teammate_sightings_sends_our_spread_and_names_sure_teammates_by_their_paint():
+    plain, seeing = (app_for(f, team_hues=HUES) for f in (paper(), paper("teammate-sightings")))
+    for app in (plain, seeing):
+        app.mesh = FakeMesh()
+        app._send_team(0)
+    assert decode(plain.mesh.sent[0]).spread_mm is None
+    assert decode(seeing.mesh.sent[0]).spread_mm == -(-seeing.pf.spread_mm() // 8) * 8
+    sure, unsure = TeamNode(2, 16, 16), TeamNode(3, 16, 16)
+    grid = np.zeros((16, 16), np.uint8)
+    seeing.team.receive(sure.make_message(grid, (1000, 1500, 0), now_us=0, spread_mm=40), 1_000_000)
+    seeing.team.receive(unsure.make_message(grid, (2500, 1500, 0), now_us=0, spread_mm=400), 1_000_000)
+    frame = VisionResult(detections=[
+        Detection(900, 100, "robot", 200, 57),  # green within the tolerance: robot 2, sure of itself
+        Detection(900, 200, "robot", 200, 151),  # magenta: robot 3, whose cloud is 400 mm wide
+        Detection(900, 300, "robot", 200, 108),  # blue: robot 1, never heard
+        Detection(900, 400, "robot", 200, 30),  # no paint of ours (a yellow gate's edge)
+        Detection(4000, 500, "robot", 200, 62),  # robot 2 again, but too far to range
+        Detection(900, 600, "wall", 200),
+    ])
+    assert seeing._sightings(frame, 2_000_000) == [Sighting(900, 100, 1000, 1500, 40)]
+    assert seeing._sightings(frame, 2_600_000) == []  # its pose is 1.6 s old: it may have walked on
+    # the filter is handed the sightings only with the switch on
+    handed = {}
+    for app in (plain, seeing):
+        app.pf.update = lambda result, m, sightings=(), app=app: handed.__setitem__(app, list(sightings)) or 0
+        app.team.receive(sure.make_message(grid, (1000, 1500, 0), now_us=0, spread_mm=40), 1_900_000)
+        app._pending = (0, frame)
+        app.tick(2_000_000)
+    assert handed[plain] == [] and handed[seeing] == [Sighting(900, 100, 1000, 1500, 40)]

@@ -29,6 +29,7 @@ def messages(draw):
         sender=draw(st.integers(0, 254)), seq=draw(st.integers(0, 65535)), rows=rows, cols=cols,
         pose=draw(poses), target=draw(st.none() | poses), acks=tuple(acks), cells=tuple(cells),
         values=tuple(values), snapshot=draw(st.booleans()), gates=tuple(gates) if any(gates) else (),
+        spread_mm=draw(st.none() | st.integers(0, team.SPREAD_MAX).map(lambda u: u * team.SPREAD_UNIT_MM)),
     )
 
 
@@ -455,3 +456,54 @@ def test_seen_rows_travel_in_turn_and_are_ored_into_the_receivers_mask():
     assert int(theirs.sum()) == 4
     plain = TeamNode(2, 16, 16)  # seen_bytes 0: the paper's message, no block
     assert b.receive(plain.make_message(grid, (0, 0, 0), seen=seen), now_us=9, seen=theirs).seen_rows == ()
+
+
+# -- the sender's spread (beyond the paper: `teammate-sightings`, off by default) ---------------------------------
+
+def test_spread_round_trips_as_one_byte_and_a_message_without_it_is_version_2_unchanged():
+    plain = TeamMessage(1, 9, 16, 16, (100, 200, 300), target=(5, 6, 7), acks=(Ack(2, 3, 4),))
+    sure = TeamMessage(1, 9, 16, 16, (100, 200, 300), target=(5, 6, 7), acks=(Ack(2, 3, 4),), spread_mm=56)
+    a, b = encode(plain), encode(sure)
+    assert a[1] == 2 and b[1] == 3  # the version-2 decoder still reads every message that carries no spread
+    assert len(b) == len(a) + 1 == team.header_size(1, True, True)
+    assert len(b) == team.encoded_size(sure) and len(a) == team.encoded_size(plain)
+    assert decode(a) == plain and decode(a).spread_mm is None
+    assert decode(b) == sure and decode(b).spread_mm == 56
+    # rounded up (never read as surer than it is) and capped at 2 m
+    assert [team.spread_byte(v) for v in (0, 1, 8, 9, 2000, 99_999)] == [0, 1, 1, 2, 250, 250]
+    with pytest.raises(ValueError, match="multiple of 8"):
+        encode(TeamMessage(1, 9, 16, 16, (0, 0, 0), spread_mm=57))
+
+
+def test_a_bad_spread_byte_and_a_spread_flag_in_version_2_are_rejected():
+    data = bytearray(encode(TeamMessage(1, 9, 16, 16, (100, 200, 300), spread_mm=80)))
+    at = 8 + 6  # head, pose: the spread byte
+    assert data[at] == 10
+    body = bytearray(data[:-2])
+    body[at] = team.SPREAD_MAX + 1
+    with pytest.raises(TeamMessageError) as err:
+        decode(_with_crc(bytes(body)))
+    assert err.value.reason == "bad_field" and "spread byte 251" in str(err.value) and err.value.offset == at
+    body = bytearray(data[:-2])
+    body[1] = 2  # a version-2 message has no spread flag
+    with pytest.raises(TeamMessageError, match="unknown flag bits 0x10 in version 2"):
+        decode(_with_crc(bytes(body)))
+    body[1] = 4
+    with pytest.raises(TeamMessageError) as err:
+        decode(_with_crc(bytes(body)))
+    assert err.value.reason == "bad_version"
+
+
+def test_spread_reaches_the_teammates_table_and_the_message_still_fits_the_mtu():
+    grid = np.full((16, 16), 200, np.uint8)  # every cell a landmark: the biggest message there is
+    a, b = TeamNode(0, 16, 16), TeamNode(1, 16, 16)
+    for peer in range(2, 2 + team.MAX_ACKS):  # 15 acks in the header
+        a.receive(TeamNode(peer, 16, 16).make_message(np.zeros((16, 16), np.uint8), (0, 0, 0)), now_us=0)
+    for mtu in range(team.MIN_MTU, team.MIN_MTU + 12):  # the byte counted where the acks and landmarks are fitted
+        data = a.make_message(grid, (500, 600, 0), target=(1, 2, 3), now_us=1, mtu=mtu, spread_mm=61)
+        msg = decode(data)
+        assert len(data) <= mtu and len(msg.acks) == (mtu - team.header_size(0, True, True)) // 5
+    msg = b.receive(data, now_us=2)
+    assert msg.spread_mm == 64 and b.teammates[0].spread_mm == 64
+    assert b.receive(a.make_message(grid, (500, 600, 0), now_us=3), now_us=4).spread_mm is None
+    assert b.teammates[0].spread_mm is None  # it stopped sending one: no stale confidence kept
