@@ -75,6 +75,11 @@ class PhoneConfig:
     # more shifted copies the team map holds: four robots' arena2 map scored 231 with 144 for everyone.
     share_min_recency_crowded: int = 176
     crowded_teammates: int = 2
+    # The map a robot reports (`reported_map`, what it is scored on) holds only landmarks of at least this recency;
+    # its working map, which the filter matches against and the team shares from, keeps every one. 1 = every
+    # landmark (the paper); the `confirmed-map` switch (off by default) sets 160: seen three times (128 + 2 x 16).
+    # A contact mapped one cell off from a pose a little off is seldom seen there again, a true face is.
+    report_min_recency: int = 1
     # Put a detection on the map only if at least this share (of 256) of the particles, by weight, put it in the
     # same cell as the estimate does; 0 maps every detection (the paper). The others still clear the floor in front.
     map_min_agreement_q8: int = 200
@@ -297,6 +302,14 @@ class PhoneApp:
                 continue
             out.append(Sighting(d.range_mm, d.bearing_bau, mate.pose[0], mate.pose[1], mate.spread_mm))
         return out
+
+    def reported_map(self) -> np.ndarray:
+        """The map this robot reports: its working map less the landmarks under `report_min_recency` (a copy then;
+        the working map itself otherwise)."""
+        grid = self.map.grid
+        if self.cfg.report_min_recency <= 1:
+            return grid
+        return np.where(grid >= self.cfg.report_min_recency, grid, 0).astype(grid.dtype)
 
     def may_map(self) -> bool:
         """May this frame go on the map? The spread gate (beyond the paper) asks for a tight cloud; without it

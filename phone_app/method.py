@@ -105,11 +105,14 @@ FEATURES: tuple[Feature, ...] = (
     Feature("teammate-sightings", "send our cloud's spread with our pose; weigh sightings of sure teammates",
             "PhoneConfig.teammate_sightings (off: no spread byte sent, sightings unused)",
             _set("phone", teammate_sightings=False), _set("phone", teammate_sightings=True)),
+    Feature("confirmed-map", "report only landmarks seen three times (recency 160); the working map keeps all",
+            "PhoneConfig.report_min_recency 160 (paper: 1, every landmark)",
+            _set("phone", report_min_recency=1), _set("phone", report_min_recency=160)),
 )
 BY_NAME = {f.name: f for f in FEATURES}
 NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)  # every switch, in table order
 # Switches present but off in the default method: screened and not adopted (docs/perception.md, issue 15 item 5).
-OFF_BY_DEFAULT: frozenset[str] = frozenset({"teammate-sightings"})
+OFF_BY_DEFAULT: frozenset[str] = frozenset({"teammate-sightings", "confirmed-map"})
 LADDER: tuple[str, ...] = tuple(n for n in NAMES if n not in OFF_BY_DEFAULT)  # paper, +1st, ... = maslam
 
 

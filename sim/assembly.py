@@ -203,7 +203,7 @@ class AssembledRobot:
         """What the phone says about itself, for scoring and for the world process's REPORT."""
         phone = self.phone
         stats = {name: value for name, value in vars(phone.stats).items() if isinstance(value, int)}
-        return PhoneRecord(phone.map.grid, phone.pf.estimate(), phone.pf.dead_reckoning(), phone.target, stats,
+        return PhoneRecord(phone.reported_map(), phone.pf.estimate(), phone.pf.dead_reckoning(), phone.target, stats,
                            dict(phone.budget.totals()))
 
     def close(self) -> None:

@@ -120,7 +120,7 @@ def test_a_switch_off_by_default_is_named_and_selected_from_the_default_method()
     """`teammate-sightings` was screened and not adopted: present, off in "maslam" (whose PhoneConfig has it off),
     and `--with` it gives a label and a command line that select exactly it."""
     assert "teammate-sightings" in method.OFF_BY_DEFAULT and "teammate-sightings" not in method.LADDER
-    assert method.NAMES[-1] == "teammate-sightings" and not base_cfg().teammate_sightings
+    assert "teammate-sightings" in method.NAMES and not base_cfg().teammate_sightings
     on = method.resolve("maslam", ["teammate-sightings"])
     assert on == method.profile("maslam") | {"teammate-sightings"}
     assert method.label(on) == "maslam+teammate-sightings"
@@ -383,3 +383,16 @@ def test_switch_teammate_sightings_sends_our_spread_and_names_sure_teammates_by_
         app._pending = (0, frame)
         app.tick(2_000_000)
     assert handed[plain] == [] and handed[seeing] == [Sighting(900, 100, 1000, 1500, 40)]
+
+
+def test_switch_confirmed_map_reports_only_landmarks_seen_three_times_and_keeps_the_working_map():
+    plain, confirmed = (app_for(f) for f in (paper(), paper("confirmed-map")))
+    for app in (plain, confirmed):
+        app.map.grid[2, 2], app.map.grid[3, 3], app.map.grid[4, 4], app.map.grid[5, 5] = 64, 128, 160, 255
+    working = confirmed.map.grid.copy()
+    assert np.array_equal(plain.reported_map(), plain.map.grid)
+    reported = confirmed.reported_map()
+    assert [tuple(rc) for rc in np.argwhere(reported)] == [(4, 4), (5, 5)]
+    assert reported[4, 4] == 160 and reported[5, 5] == 255
+    assert np.array_equal(confirmed.map.grid, working)  # what the filter matches against keeps every landmark
+    assert method.apply(base_cfg(), method.profile("maslam")).report_min_recency == 1  # off in the default method

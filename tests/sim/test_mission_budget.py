@@ -38,3 +38,23 @@ def test_an_explicit_particle_count_wins_over_the_methods():
             assert [r.phone.pf.n for r in mission.robots] == [want, want], (sorted(features), particles)
         finally:
             mission.close()
+
+
+def test_a_robots_record_is_its_reported_map():
+    """What a mission scores (and a robot process reports) is the phone's reported map, not its working map."""
+    import numpy as np
+
+    from phone_app import method
+
+    features = method.resolve(with_=["confirmed-map"])
+    mission = Mission(MissionConfig(arena=load_arena("arena1"), agents=1, minutes=0.5, seed=0, features=features,
+                                    video_path=None))
+    try:
+        mission.run()
+        (robot,) = mission.robots
+        working = robot.phone.map.grid
+        record = mission.judged()[0].record.grid
+        assert np.any((working > 0) & (working < 160)), "the half-minute run should hold a landmark seen once"
+        assert np.array_equal(record, np.where(working >= 160, working, 0))
+    finally:
+        mission.close()
